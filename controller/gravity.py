@@ -1,0 +1,97 @@
+"""Gravity compensation torques and their identification (dissertation section 1.5.2).
+
+The gravity torque is linear in each link's mass m_k and first moment m_k c_k (c_k its centre of
+mass in link k's frame): tau_g(q) = Y(q) pi, with pi = [m_1, m_1 c_1, ..., m_7, m_7 c_7] (28).
+Y(q) is the static part of Pinocchio's joint-torque regressor (v = a = 0) of the model built
+from the exported URDF (``controller.urdf``): no hand-written dynamics. The dissertation says its
+gravity model was fit experimentally; ``identify`` does that by least squares from static poses
+(joint angles and the torques that hold them). Not every one of the 28 parameters is
+identifiable from gravity torques (link 1's first moment along axis 1, for instance, never
+produces torque); ``identify`` returns the minimum-norm solution, which predicts the same
+torques as any other least-squares solution, and reports the rank.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from controller import validate
+from controller.errors import InputError
+from controller.model import GRAVITY_MPS2, N_JOINTS, Arm
+from controller.urdf import urdf_text
+
+N_PARAMS = 4 * N_JOINTS
+_PARAM_COLUMNS = np.array([10 * k + c for k in range(N_JOINTS) for c in range(4)])
+
+
+def pinocchio_model(a: Arm) -> pin.Model:
+    """The Pinocchio model of arm ``a``, built from its URDF, gravity -9.81 m/s^2 along z."""
+    m = pin.buildModelFromXML(urdf_text(a))
+    m.gravity.linear = np.array([0.0, 0.0, -GRAVITY_MPS2])
+    return m
+
+
+def table_parameters(a: Arm) -> np.ndarray:
+    """pi (28,) from table A.3: per link [m, m c_x, m c_y, m c_z], c in the link frame."""
+    com_local = a.link_com0_m - a.axis_points_m
+    return np.column_stack([a.link_mass_kg, a.link_mass_kg[:, None] * com_local]).ravel()
+
+
+class GravityModel:
+    """tau_g(q) = Y(q) pi for one arm; ``params`` defaults to table A.3."""
+
+    def __init__(self, a: Arm, params=None):
+        self.arm = a
+        self.model = pinocchio_model(a)
+        self.data = self.model.createData()
+        self.params = table_parameters(a) if params is None else validate.vector(params, "params", N_PARAMS)
+        self._zero = np.zeros(N_JOINTS)
+
+    def regressor(self, q) -> np.ndarray:
+        """Y(q), 7 x 28: joint torque per unit of each parameter, at rest."""
+        q = validate.vector(q, "q", N_JOINTS)
+        full = pin.computeJointTorqueRegressor(self.model, self.data, q, self._zero, self._zero)
+        return full[:, _PARAM_COLUMNS]
+
+    def torque(self, q) -> np.ndarray:
+        """Joint torques (N m) that hold the arm still against gravity at ``q``."""
+        return self.regressor(q) @ self.params
+
+
+@dataclass(frozen=True)
+class GravityFit:
+    params: np.ndarray  # (28,)
+    rank: int  # identifiable combinations
+    residual_rms_nm: np.ndarray  # (7,) per joint, on the fitting poses
+    n_poses: int
+
+
+def identify(a: Arm, q_poses, torque_poses_nm, noise_std_nm=None) -> GravityFit:
+    """Least-squares fit of pi from N static poses: ``q_poses`` (N, 7) rad, ``torque_poses_nm``
+    (N, 7) holding torques. Needs N >= 5 poses that excite every joint.
+
+    ``noise_std_nm`` (7,): the standard deviation of each joint's torque measurement. Rows are
+    weighted by its inverse (weighted least squares): without it the large torques of the
+    shoulder joints drown the wrist's, whose parameters they also contain.
+    """
+    q_poses = np.asarray(q_poses, dtype=float)
+    tau = np.asarray(torque_poses_nm, dtype=float)
+    if q_poses.ndim != 2 or q_poses.shape[1] != N_JOINTS or q_poses.shape[0] < 5:
+        raise InputError("q_poses", f"has shape {q_poses.shape}", "(N, 7) with N >= 5 poses")
+    if tau.shape != q_poses.shape:
+        raise InputError("torque_poses_nm", f"has shape {tau.shape}", f"the shape of q_poses, {q_poses.shape}")
+    if not (np.all(np.isfinite(q_poses)) and np.all(np.isfinite(tau))):
+        raise InputError("q_poses / torque_poses_nm", "contain NaN or infinity", "finite numbers")
+    weight = np.ones(N_JOINTS) if noise_std_nm is None else 1.0 / validate.vector(noise_std_nm, "noise_std_nm", N_JOINTS)
+    if np.any(weight <= 0):
+        raise InputError("noise_std_nm", "has a value <= 0", "7 positive standard deviations (N m)")
+    g = GravityModel(a)
+    y = np.vstack([g.regressor(q) * weight[:, None] for q in q_poses])
+    params, _, rank, _ = np.linalg.lstsq(y, (tau * weight).ravel(), rcond=None)
+    y = y / np.tile(weight, len(q_poses))[:, None]
+    resid = (y @ params - tau.ravel()).reshape(tau.shape)
+    return GravityFit(params=params, rank=int(rank), residual_rms_nm=np.sqrt(np.mean(resid ** 2, axis=0)),
+                      n_poses=len(q_poses))
