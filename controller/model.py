@@ -57,17 +57,21 @@ LINK_COM0_RIGHT_M = (
 # arms.xml, BSD-3): elbow 0..105, pronation(+)/supination -40..70, radial(+)/ulnar -30..30, and
 # wrist extension/flexion -30..45 about -y there, which is q6 in [-45, 30] about EXO's +y.
 # Joints 1-3 are combined axes: scripts/derive_limits.py maps gtfo's shoulder box (abduction
-# 0..90 about -y, flexion -10..90 about +x, internal rotation -15..70 about +z, in that chain)
-# onto (q1, q2, q3) with the closed-form subproblems and adds a 5 degree margin; joint 3 is
-# capped 5 degrees inside the +-180 wrap. Axis 1 stays >= 11 degrees from the upper arm over
-# the whole (q1, q2) box, so the joint 1-3 singularity is outside the limits.
+# 0..90 about -y, extended to -40 for the cross-body reaches of the dissertation's targets 5-6;
+# flexion -10..90 about +x; internal rotation -15..70 about +z; in that chain) onto (q1, q2, q3)
+# with the closed-form subproblems and adds a 5 degree margin; joint 3 is capped 5 degrees
+# inside the +-180 wrap. Axis 1 stays >= 11 degrees from the upper arm over the whole (q1, q2)
+# box, so the joint 1-3 singularity is outside the limits. Two limits are then widened so the
+# dissertation's own protocols fit (the real device reached them): q2 to 85 and q6 to -55
+# (wrist extension 55 deg), which chapter 4's target 6 (high, cross-body) needs with the peg
+# pointing into a plate that faces the patient (scripts/derive_limits.py --protocols).
 JOINT_LIMITS_DEG = (
-    (-15.0, 140.0),
-    (-50.0, 65.0),
-    (-30.0, 175.0),
+    (-40.0, 140.0),
+    (-50.0, 85.0),
+    (-65.0, 175.0),
     (0.0, 105.0),
     (-40.0, 70.0),
-    (-45.0, 30.0),
+    (-55.0, 30.0),
     (-30.0, 30.0),
 )
 

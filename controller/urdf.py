@@ -50,34 +50,38 @@ def _visuals(a: Arm, k: int) -> list[str]:
     return out
 
 
-def urdf_text(a: Arm) -> str:
-    """The URDF of arm ``a`` as a string."""
-    name = f"exo_ul7_{a.side}"
-    lines = ['<?xml version="1.0"?>', f'<robot name="{name}">', '  <link name="base"/>']
+def urdf_text(a: Arm, gyration_radius_m=LINK_GYRATION_RADIUS_M, name: str | None = None, visuals: bool = True,
+              prefix: str = "") -> str:
+    """The URDF of arm ``a`` as a string (``gyration_radius_m`` per link sets the inertias;
+    ``prefix`` is put before every link and joint name)."""
+    name = name or f"exo_ul7_{a.side}"
+    p_ = prefix
+    lines = ['<?xml version="1.0"?>', f'<robot name="{name}">', f'  <link name="{p_}base"/>']
     prev = np.zeros(3)
     for k in range(N_JOINTS):
         p = a.axis_points_m[k]
         lo, hi = a.joint_limits_rad[k]
         lines.append(
-            f'  <joint name="joint{k + 1}" type="revolute"><parent link="{"base" if k == 0 else f"link{k}"}"/>'
-            f'<child link="link{k + 1}"/><origin xyz="{_v(p - prev)}" rpy="0 0 0"/><axis xyz="{_v(a.axes[k])}"/>'
+            f'  <joint name="{p_}joint{k + 1}" type="revolute"><parent link="{p_}{"base" if k == 0 else f"link{k}"}"/>'
+            f'<child link="{p_}link{k + 1}"/><origin xyz="{_v(p - prev)}" rpy="0 0 0"/><axis xyz="{_v(a.axes[k])}"/>'
             f'<limit lower="{float(lo)!r}" upper="{float(hi)!r}" effort="{JOINT_EFFORT_NM[k]:g}" '
             f'velocity="{JOINT_VELOCITY_RADPS[k]:g}"/></joint>')
         m = a.link_mass_kg[k]
-        i = m * LINK_GYRATION_RADIUS_M[k] ** 2
-        lines.append(f'  <link name="link{k + 1}">')
+        i = m * gyration_radius_m[k] ** 2
+        lines.append(f'  <link name="{p_}link{k + 1}">')
         lines.append(f'    <inertial><origin xyz="{_v(a.link_com0_m[k] - p)}" rpy="0 0 0"/><mass value="{m:.9g}"/>'
                      f'<inertia ixx="{i:.9g}" ixy="0" ixz="0" iyy="{i:.9g}" iyz="0" izz="{i:.9g}"/></inertial>')
-        lines.extend(_visuals(a, k + 1))
+        if visuals:
+            lines.extend(_visuals(a, k + 1))
         lines.append("  </link>")
         prev = p
     for frame in FRAME_NAMES:
         parent, pose = a.frames0[frame]
         xyz = pose[:3, 3] - a.axis_points_m[parent - 1]
         rpy = _rpy(pose[:3, :3])
-        lines.append(f'  <joint name="{frame}_joint" type="fixed"><parent link="link{parent}"/><child link="{frame}"/>'
-                     f'<origin xyz="{_v(xyz)}" rpy="{_v(rpy)}"/></joint>')
-        lines.append(f'  <link name="{frame}"/>')
+        lines.append(f'  <joint name="{p_}{frame}_joint" type="fixed"><parent link="{p_}link{parent}"/>'
+                     f'<child link="{p_}{frame}"/><origin xyz="{_v(xyz)}" rpy="{_v(rpy)}"/></joint>')
+        lines.append(f'  <link name="{p_}{frame}"/>')
     lines.append("</robot>")
     return "\n".join(lines) + "\n"
 

@@ -2,7 +2,7 @@
 
 The UCLA Bionics Lab's test arm (jianwei-sun/gtfo, Core/Models/Mujoco/Samples/arms.xml, BSD-3)
 chains abduction about -y (0..90 deg), flexion about +x (-10..90) and internal rotation about +z
-(-15..70). EXO-UL7's joints 1 and 2 are combined axes, so each anatomical orientation of the
+(-15..70), extended to abduction -40 for cross-body reaching. EXO-UL7's joints 1 and 2 are combined axes, so each anatomical orientation of the
 humerus is mapped to (q1, q2, q3) with the controller's own subproblems, and the limits are the
 range of those angles plus a margin. Run: python scripts/derive_limits.py [--json]
 """
@@ -18,6 +18,10 @@ from controller import model
 from controller import vec3 as v3
 
 MARGIN_DEG = 5.0
+# gtfo's abduction starts at 0: its arm never crosses the body's midline. The dissertation's own
+# peg-in-hole targets 5 and 6 lie 0.325 m to the left of the right shoulder, so the range is
+# extended by 40 degrees of adduction in front of the body (cross-body reaching).
+ABDUCTION_DEG = (-40.0, 90.0)
 
 
 def rot(axis, deg):
@@ -40,7 +44,7 @@ def shoulder_angles(a, r_humerus):
 def main():
     a = model.arm("right")
     rows = []
-    for abd in np.linspace(0, 90, 19):
+    for abd in np.linspace(ABDUCTION_DEG[0], ABDUCTION_DEG[1], 27):
         for flx in np.linspace(-10, 90, 21):
             for rot_deg in np.linspace(-15, 70, 18):
                 r_h = rot((0, -1, 0), abd) @ rot((1, 0, 0), flx) @ rot((0, 0, 1), rot_deg)

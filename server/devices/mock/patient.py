@@ -1,0 +1,336 @@
+"""The virtual patient strapped into the mock device: an arm of its own, an intent, a nervous
+system with delays and limited strength, and muscles that produce its shoulder and elbow torques.
+
+- Arm: the device's axis directions with the patient's own segment lengths and a shoulder
+  centre a few mm off the device's (misalignment). Anthropometric masses after Winter (upper
+  arm 2.8 %, forearm 1.6 %, hand 0.6 % of body mass), isotropic inertias. The two virtual
+  links of the shoulder (joints 1 and 2) get 0.011 kg m^2 each, centred on the shoulder (no
+  gravity torque): with none, the null motion of joints 1 and 3 near their alignment has no
+  inertia and the dynamics become too stiff to integrate.
+- Intent: a script of moves. Each move goes to a posture by a minimum-jerk profile in joint
+  space (Flash and Hogan's profile; planning in joint space keeps the path away from the
+  IK's branch changes). A move to a tool pose takes the posture from the patient's own IK with
+  its swivel habit: the mouth-point rule of eq. 5.22-5.24 plus a personal offset.
+  The patient presses the enable switch (after its reaction time) before it moves and releases
+  it after it is back at rest.
+- Control (every 10 ms, for the moment one electromechanical delay ahead): inverse dynamics of
+  its own arm along the plan, PD feedback on the state predicted one delay ahead, and a leaky
+  integral of the tracking error (how it comes to carry a steady load such as the device's
+  weight); torques limited by its strength. (Feeding the felt strap load back directly is
+  positive feedback: the strap pushes back on every push of its own.) Delayed feedback alone
+  cannot hold a light limb still (the wrist oscillates), so the muscles' intrinsic stiffness
+  and damping about the commanded posture act without delay (``K_INTRINSIC``, applied as a
+  joint torque, not through the Hill model).
+  Shoulder and elbow torques go through static optimisation to the seven muscles' excitations;
+  what they cannot make is left to "other muscles" (a residual without EMG, at most 20-30 % of
+  a joint's capacity, 80 % for the humerus' axial rotation, the rotator cuff's); the wrist is
+  driven directly. Near a target the patient corrects its aim from where it sees the device's
+  peg (visual feedback through shoulder and elbow, 1 /s), as it must to get the peg into the hole.
+- Muscles: activation follows excitation (first order); force follows activation one
+  electromechanical delay later (``muscles.py``); EMG follows activation (``emg.py``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, replace
+
+import numpy as np
+import pinocchio as pin
+
+from controller import kinematics as K
+from controller import model
+from controller.errors import ExoError
+from controller.urdf import urdf_text
+from server.devices.mock.config import PatientConfig
+from server.devices.mock.muscles import MuscleSet
+from server.devices.mock.physics import PatientBody
+
+HEALTHY_MAX_TORQUE_NM = np.array([60.0, 60.0, 40.0, 60.0, 8.0, 10.0, 10.0])
+REST_Q_RAD = np.radians([0.0, 0.0, 0.0, 10.0, 0.0, 0.0, 0.0])
+CONTROL_PERIOD_S = 0.01
+# Delayed voluntary feedback (on the state predicted one EMD ahead) ...
+# (gains tuned so the patient neither oscillates at rest nor lags more than ~20 deg when it
+# carries the device; higher delayed gains make a 5 Hz limit cycle)
+KP = np.array([8.0, 8.0, 5.0, 5.0, 0.5, 0.5, 0.5])
+KD = np.array([0.8, 0.8, 0.5, 0.4, 0.02, 0.02, 0.02])
+# ... and the muscles' intrinsic impedance about the commanded posture, which acts at once.
+K_INTRINSIC = np.array([25.0, 25.0, 12.5, 16.5, 1.5, 1.5, 1.5])
+B_INTRINSIC = np.array([1.5, 1.5, 0.8, 1.0, 0.05, 0.05, 0.05])
+PASSIVE_DAMPING = np.array([0.5, 0.5, 0.3, 0.3, 0.05, 0.05, 0.05])
+# What the seven muscles cannot make, "other muscles" may, up to this fraction of each joint's
+# capacity: most for joint 3 (axial rotation is the rotator cuff's, none of the seven).
+RESIDUAL_FRACTION = np.array([0.3, 0.3, 0.8, 0.2])
+VISUAL_GAIN_PER_S = 1.0  # how fast the patient corrects its aim from where it sees the peg
+MAX_AIM_CORRECTION_RAD = 0.5
+KI = np.array([40.0, 40.0, 27.0, 27.0, 3.0, 3.0, 3.0])
+INTEGRAL_LEAK_PER_S = 0.05
+SWIVEL_OFFSET_RAD = math.radians(4.0)
+
+
+def minimum_jerk(s: float) -> tuple[float, float, float]:
+    """Position, velocity and acceleration of the unit minimum-jerk profile at s in [0, 1]."""
+    s = min(1.0, max(0.0, s))
+    return (10 * s**3 - 15 * s**4 + 6 * s**5, 30 * s**2 - 60 * s**3 + 30 * s**4, 60 * s - 180 * s**2 + 120 * s**3)
+
+
+def mouth_swivel(arm: model.Arm, wrist_m: np.ndarray, mouth_m: np.ndarray) -> float:
+    """Eq. 5.22-5.24: the swivel angle that puts the mouth direction in the arm's plane."""
+    c = K.elbow_circle(arm, wrist_m)
+    n, u = np.array(c.n), np.array(c.u)
+    f = wrist_m - mouth_m
+    f = f - (f @ n) * n
+    return math.atan2(float(n @ np.cross(f, u)), float(f @ u))
+
+
+def human_arm(cfg: PatientConfig) -> model.Arm:
+    """The patient's arm as an ``Arm`` (same axes as the device, its own lengths and masses)."""
+    dev = model.arm(cfg.side)
+    mirror = model.MIRROR if cfg.side == "left" else np.eye(3)
+    offset = mirror @ np.array(cfg.misalignment_m)
+    u, l = cfg.upper_arm_m, cfg.forearm_m
+    shoulder = offset
+    elbow = offset + (0, 0, -u)
+    wrist = elbow + (0, 0, -l)
+    m_ua, m_fa, m_h = 0.028 * cfg.mass_kg, 0.016 * cfg.mass_kg, 0.006 * cfg.mass_kg
+    masses = (0.5, 0.5, m_ua, 0.6 * m_fa, 0.4 * m_fa, 0.01, m_h)
+    com = np.array([shoulder, shoulder, shoulder + (0, 0, -0.436 * u), elbow + (0, 0, -0.3 * l),
+                    elbow + (0, 0, -0.7 * l), wrist, wrist + (0, 0, -0.06)])
+    points = np.array([shoulder] * 3 + [elbow] + [wrist] * 3)
+    limits = np.degrees(dev.joint_limits_rad) + [-15, 15]
+    return replace(dev, axis_points_m=_ro(points), shoulder_m=_ro(shoulder), elbow0_m=_ro(elbow), wrist0_m=_ro(wrist),
+                   upper_length_m=u, lower_length_m=l, link_mass_kg=_ro(masses), link_com0_m=_ro(com),
+                   joint_limits_rad=_ro(np.radians(limits)), frames0=dict(dev.frames0))
+
+
+def _ro(a) -> np.ndarray:
+    arr = np.array(a, dtype=float)
+    arr.flags.writeable = False
+    return arr
+
+
+@dataclass(frozen=True)
+class Move:
+    """One part of a trial: a tool pose to reach (4x4, world) or ``None`` for the rest posture.
+
+    duration_s: None = the patient's own pace; dwell_s: how long it stays afterwards."""
+
+    tool_pose: np.ndarray | None
+    duration_s: float | None = None
+    dwell_s: float = 0.0
+
+
+@dataclass
+class _Segment:
+    t0: float
+    duration: float
+    start: np.ndarray
+    end: np.ndarray
+    tool_pose: np.ndarray | None = None  # the target the patient aims the peg at, if any
+    dwell: float = 0.0
+    aim: np.ndarray = None  # correction to ``end`` learned from seeing the peg
+
+    def __post_init__(self):
+        self.aim = np.zeros(7)
+
+
+class VirtualPatient:
+    """The patient's state, intent and nervous system. Owned by ``MockDevice``."""
+
+    def __init__(self, cfg: PatientConfig, device_arm: model.Arm, rng: np.random.Generator):
+        self.cfg = cfg
+        self.rng = rng
+        self.arm = self._attach(human_arm(cfg), device_arm)
+        self.model = pin.buildModelFromXML(urdf_text(self.arm, gyration_radius_m=(
+            0.15, 0.15, 0.3 * cfg.upper_arm_m, 0.25 * cfg.forearm_m, 0.25 * cfg.forearm_m, 0.01, 0.04),
+            name=f"patient_{cfg.id}", visuals=False, prefix="patient_"))
+        self.model.gravity.linear = np.array([0.0, 0.0, -model.GRAVITY_MPS2])
+        self.data = self.model.createData()
+        self.muscles = MuscleSet(cfg, model.arm("right").axes)
+        self.mouth_m = np.array(cfg.mouth_m) + self.arm.shoulder_m
+        self.max_torque = HEALTHY_MAX_TORQUE_NM * np.array(cfg.strength)
+        # Excitation ceiling per muscle: the weakest joint it crosses.
+        crosses_elbow = np.abs(self.muscles.elbow_ab_m).sum(axis=1) > 0
+        shoulder_strength = float(np.mean(cfg.strength[:3]))
+        self.u_max = np.where(crosses_elbow, min(shoulder_strength, cfg.strength[3]), shoulder_strength)
+        self.excitation = np.zeros(self.muscles.n)
+        self.activation = np.zeros(self.muscles.n)
+        delay_steps = max(1, int(round(cfg.emd_s / 0.001)))
+        self._act_delay = deque([np.zeros(self.muscles.n)] * delay_steps, maxlen=delay_steps)
+        self._tau_delay = deque([np.zeros(7)] * delay_steps, maxlen=delay_steps)
+        self._tau_extra = np.zeros(7)  # residual + wrist torque (for t + delay)
+        self.error_integral = np.zeros(7)
+        self._eq_queue: deque = deque()  # (time, q, v): the commanded posture, for intrinsic impedance
+        self._eq = (REST_Q_RAD.copy(), np.zeros(7))
+        self.enable = False
+        self.segments: list[_Segment] = []
+        self.script_end_s = -1.0
+        self.press_at_s = math.inf
+        self.release_at_s = math.inf
+        self.hold_q = REST_Q_RAD.copy()
+        self.next_control_s = 0.0
+        self.seen_tool_m: np.ndarray | None = None  # where the patient sees the device's peg
+        self.unmet_torque_nm = np.zeros(7)
+        self.swivel_offset = SWIVEL_OFFSET_RAD * (1 if rng.random() > 0.5 else -1)
+
+    # ------------------------------------------------------------------ setup
+    @staticmethod
+    def _attach(h: model.Arm, dev: model.Arm) -> model.Arm:
+        """Strap points on the patient's arm: where the device's cuffs and handle are at rest."""
+        fk_dev = K.forward(dev, REST_Q_RAD)
+        fk_h = K.forward(h, REST_Q_RAD)
+        parents = {"upper_sensor": 3, "forearm_sensor": 5, "handle": 7, "handle_sensor": 7, "tip_sensor": 7, "tool": 7}
+        frames = {}
+        for name, parent in parents.items():
+            link_rest, link_zero = fk_h.links[parent - 1], _link_zero(h, parent)
+            local = np.linalg.inv(link_rest) @ fk_dev.frames[name]
+            pose = link_zero @ local
+            pose.flags.writeable = False
+            frames[name] = (parent, pose)
+        return replace(h, frames0=frames)
+
+    # ------------------------------------------------------------------ intent
+    @property
+    def busy(self) -> bool:
+        return bool(self.segments) or self.enable or math.isfinite(self.press_at_s)
+
+    def perform(self, moves: list[Move], now_s: float, q_now: np.ndarray) -> float:
+        """Start a trial: press enable after the reaction time, do ``moves``, release at rest.
+
+        Returns the planned end time (s)."""
+        t = now_s + self.cfg.reaction_s
+        self.press_at_s = t
+        t += 0.25  # from pressing the switch to starting to move
+        self.segments = []
+        q_from = np.array(q_now, dtype=float)
+        for mv in moves:
+            q_to = REST_Q_RAD.copy() if mv.tool_pose is None else self._ik(np.asarray(mv.tool_pose, float), q_from)
+            dur = mv.duration_s or self._duration(q_from, q_to)
+            self.segments.append(_Segment(t, dur, q_from, q_to, None if mv.tool_pose is None else
+                                          np.asarray(mv.tool_pose, float), mv.dwell_s))
+            q_from = q_to
+            t += dur + mv.dwell_s
+        self.release_at_s = t + 0.3
+        self.script_end_s = self.release_at_s
+        return self.release_at_s
+
+    def _duration(self, a: np.ndarray, b: np.ndarray) -> float:
+        """Self-paced duration: longer for larger joint excursions (shoulder and elbow)."""
+        return (0.5 + 1.0 * float(np.linalg.norm(b[:4] - a[:4]))) / self.cfg.reach_speed
+
+    def _ik(self, tool_pose: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+        """The patient's own joint angles for a tool pose, elbow by its swivel habit."""
+        try:
+            g = tool_pose @ np.linalg.inv(self.arm.tool0)
+            wrist = g[:3, :3] @ self.arm.wrist0_m + g[:3, 3]
+            phi = mouth_swivel(self.arm, wrist, self.mouth_m) + self.swivel_offset
+            return K.inverse(self.arm, tool_pose, phi)
+        except ExoError:
+            return np.array(fallback, dtype=float)
+
+    def _plan(self, t: float) -> np.ndarray:
+        """The planned joint angles at time t (a new array)."""
+        seg = self.segments[0]
+        for s in self.segments:
+            if t >= s.t0:
+                seg = s
+        x = minimum_jerk((t - seg.t0) / seg.duration)[0]
+        prev = self._previous_aim(seg)
+        if seg.tool_pose is not None and not seg.aim.any():
+            seg.aim = prev.copy()  # what it learned aiming at the last target carries over
+        return seg.start + prev + (seg.end + seg.aim - seg.start - prev) * x
+
+    def _previous_aim(self, seg: _Segment) -> np.ndarray:
+        i = self.segments.index(seg)
+        return self.segments[i - 1].aim if i > 0 else np.zeros(7)
+
+    def _correct_aim(self, t: float, q: np.ndarray) -> None:
+        """Visual feedback: in the second half of a move to a target and while dwelling there,
+        nudge the aimed posture so the device's peg (which the patient sees) meets the target."""
+        if self.seen_tool_m is None:
+            return
+        for seg in self.segments:
+            if seg.tool_pose is not None and seg.t0 + 0.5 * seg.duration <= t <= seg.t0 + seg.duration + seg.dwell:
+                err = seg.tool_pose[:3, 3] - self.seen_tool_m
+                jac = K.jacobian(self.arm, q, "tool")[:3, :4]  # aim with the shoulder and elbow
+                step = np.zeros(7)
+                step[:4] = np.linalg.lstsq(jac, err, rcond=None)[0] * (VISUAL_GAIN_PER_S * CONTROL_PERIOD_S)
+                seg.aim = np.clip(seg.aim + step, -MAX_AIM_CORRECTION_RAD, MAX_AIM_CORRECTION_RAD)
+
+    # ------------------------------------------------------------------ nervous system
+    def control(self, t: float, q: np.ndarray, qd: np.ndarray) -> None:
+        """Every 10 ms: decide excitations and torques for the moment t + EMD."""
+        if t >= self.press_at_s:
+            self.enable, self.press_at_s = True, math.inf
+        if t >= self.release_at_s:
+            self.enable, self.release_at_s = False, math.inf
+            self.hold_q = REST_Q_RAD.copy()
+            self.segments = []
+        if t > self.script_end_s and self.segments:
+            self.segments = []
+        d, h = self.cfg.emd_s, CONTROL_PERIOD_S
+        if self.segments:
+            self._correct_aim(t, q)
+            q0, q1, q2 = (self._plan(t + d + k * h) for k in (-1, 0, 1))
+            self.hold_q = q1
+        else:
+            q0 = q1 = q2 = self.hold_q.copy()
+        v_plan = (q2 - q0) / (2 * h)
+        a_plan = (q2 - 2 * q1 + q0) / (h * h)
+        self._eq_queue.append((t + d, q1.copy(), v_plan.copy()))
+        tau_id = pin.rnea(self.model, self.data, q1, v_plan, a_plan)
+        q_pred = q + qd * d
+        err = q1 - q_pred
+        self.error_integral += (err - INTEGRAL_LEAK_PER_S * self.error_integral) * h
+        # anti-windup: the integral can only ask for what the patient's strength allows
+        self.error_integral = np.clip(self.error_integral, -self.max_torque / KI, self.max_torque / KI)
+        tau = tau_id + KP * err + KD * (v_plan - qd) + KI * self.error_integral
+        tau = np.clip(tau, -self.max_torque, self.max_torque)
+        u, unmet = self.muscles.activations_for(tau[:4], q, qd, self.u_max, self.excitation)
+        self.excitation = u
+        extra = tau.copy()
+        extra[:4] = np.clip(unmet, -RESIDUAL_FRACTION * self.max_torque[:4], RESIDUAL_FRACTION * self.max_torque[:4])
+        self._tau_extra = extra
+        self.unmet_torque_nm = np.concatenate([unmet - extra[:4], np.zeros(3)])
+
+    def step(self, t: float, dt: float, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """Advance activation and delays by ``dt``; return the patient's active joint torques now."""
+        if t >= self.next_control_s:
+            self.control(t, q, qd)
+            self.next_control_s = t + CONTROL_PERIOD_S
+        self.activation += (self.excitation - self.activation) * (dt / self.cfg.activation_tau_s)
+        delayed_a = self._act_delay[0]
+        self._act_delay.append(self.activation.copy())
+        delayed_tau = self._tau_delay[0]
+        self._tau_delay.append(self._tau_extra)
+        while self._eq_queue and self._eq_queue[0][0] <= t:
+            _, q_eq, v_eq = self._eq_queue.popleft()
+            self._eq = (q_eq, v_eq)
+        out = delayed_tau + K_INTRINSIC * (self._eq[0] - q) + B_INTRINSIC * (self._eq[1] - qd)
+        out[:4] += self.muscles.joint_torques(delayed_a, q, qd)
+        return out
+
+    def body(self, strap: dict) -> PatientBody:
+        """The patient's arm for the physics: its joint damping and soft end-of-range stiffness."""
+        return PatientBody(model=self.model, limits_rad=np.array(self.arm.joint_limits_rad),
+                           damping_nms=PASSIVE_DAMPING, limit_stiffness_nm_per_rad=20.0, strap=strap)
+
+    def ground_truth(self) -> dict:
+        """The patient's parameters, for scoring fits against the truth."""
+        return {
+            "id": self.cfg.id, "side": self.cfg.side, "source": self.cfg.source,
+            "mouth_m": self.mouth_m.tolist(), "swivel_offset_rad": self.swivel_offset,
+            "emd_s": self.cfg.emd_s, "activation_tau_s": self.cfg.activation_tau_s,
+            "upper_arm_m": self.cfg.upper_arm_m, "forearm_m": self.cfg.forearm_m,
+            "misalignment_m": list(self.cfg.misalignment_m), "strength": list(self.cfg.strength),
+            "muscles": [m.__dict__ for m in self.cfg.muscles],
+            "muscle_model": "rigid-tendon Hill, constant shoulder moment arms (server/devices/mock/muscles.py)",
+        }
+
+
+def _link_zero(a: model.Arm, parent: int) -> np.ndarray:
+    pose = np.eye(4)
+    pose[:3, 3] = a.axis_points_m[parent - 1]
+    return pose
+
