@@ -6,7 +6,7 @@ Per channel: v(t) = A_mvc a(t) n(t) + hum(t) + baseline(t), where
   power sits in 50-150 Hz);
 - hum(t): 60 Hz mains pickup, amplitude hum_v x (electrode impedance / 10 kOhm), its own phase;
 - baseline(t): white amplifier noise, baseline_v RMS.
-The noise is generated in one-second blocks (independent of the activation), so each physics
+The noise is generated in 0.1 s blocks (independent of the activation), so each physics
 step only scales and adds.
 """
 
@@ -20,6 +20,7 @@ from scipy import signal
 from server.devices.mock.config import PatientConfig
 
 _HP_HZ, _LP_HZ = 40.0, 150.0
+BLOCK_S = 0.1  # noise is made 0.1 s at a time (small blocks: no long step in a 1 kHz loop)
 
 
 class EmgSynth:
@@ -42,7 +43,7 @@ class EmgSynth:
 
     def _noise(self, k: int) -> np.ndarray:
         if self.pos + k > len(self.block):
-            white = self.rng.standard_normal((int(self.rate_hz), self.n))
+            white = self.rng.standard_normal((max(k, int(self.rate_hz * BLOCK_S)), self.n))
             fresh, self.zi = signal.sosfilt(self.sos, white, axis=0, zi=self.zi)
             self.block = np.vstack([self.block[self.pos:], fresh * self.unit])
             self.pos = 0

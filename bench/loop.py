@@ -1,0 +1,90 @@
+"""Hardware-loop benchmark: the clinic server in real time on the mock device, recording on and
+the server's other tasks busy; tick statistics from the recording.
+
+    python bench/loop.py --seconds 60 --json [--rate 1000] [--no-patient]
+
+Prints one JSON object: ticks, overruns (period > 1.5 ms), period error |period - 1/rate|
+p50/p99/max, tick compute p50/p99 (the controller's pipeline), device I/O p50/p99, and what the
+loop process got from the OS (CPU, scheduling). Targets on a 2-core machine: 0 overruns, period
+error p99 <= 100 us, compute p99 <= 300 us.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import tempfile
+import time
+
+import numpy as np
+
+from server import recording
+from server.app import ClinicServer, ServerConfig
+
+
+async def busy(stop: asyncio.Event) -> None:
+    """The server's other work: snapshots to JSON at 30 Hz (a UI), and 2 ms of CPU every 20 ms."""
+    while not stop.is_set():
+        t = time.perf_counter()
+        while time.perf_counter() - t < 0.002:
+            sum(i * i for i in range(200))
+        await asyncio.sleep(0.018)
+
+
+async def run(seconds: float, rate: float, patient: bool, listeners: int) -> dict:
+    data = tempfile.mkdtemp(prefix="exo-bench-")
+    cfg = ServerConfig(realtime=True, rate_hz=rate, data_dir=data,
+                       device_options={"patient": "p01_mild" if patient else None})
+    server = ClinicServer(cfg)
+    await server.start()
+    server.add_patient(patient_id="BENCH", side="right", height_m=1.74, mass_kg=75, upper_arm_m=0.3, forearm_m=0.27,
+                       device_height_m=0.86)
+    server.select_patient("BENCH")
+    server.set_mode("gravity")
+    sink = []
+    for _ in range(listeners):
+        server.listeners.append(lambda snap: sink.append(json.dumps(snap, default=str)[:10]))
+    stop = asyncio.Event()
+    burner = asyncio.create_task(busy(stop))
+    await asyncio.sleep(seconds)
+    stop.set()
+    await burner
+    path = server.recorder.path
+    setup = server.runner.info.get("setup", {})
+    await server.stop()
+    setup = dict(setup, loop_stats=server.runner.stats)
+    d = recording.read(path)
+    period = d.column("period_s")[1:]
+    err = np.abs(period - 1.0 / rate)
+    compute, io = d.column("compute_s"), d.column("io_s")
+    return {
+        "seconds": seconds, "rate_hz": rate, "patient": patient, "ui_listeners": listeners,
+        "ticks": int(len(d.ticks)), "expected_ticks": int(seconds * rate),
+        "overruns": int(np.sum(period > 1.5e-3)),
+        "period_error_p50_us": float(np.percentile(err, 50) * 1e6),
+        "period_error_p99_us": float(np.percentile(err, 99) * 1e6),
+        "period_error_max_us": float(err.max() * 1e6),
+        "compute_p50_us": float(np.percentile(compute, 50) * 1e6),
+        "compute_p99_us": float(np.percentile(compute, 99) * 1e6),
+        "device_io_p50_us": float(np.percentile(io, 50) * 1e6),
+        "device_io_p99_us": float(np.percentile(io, 99) * 1e6),
+        "faults": [ev["code"] for ev in d.events if ev.get("kind") == "fault"],
+        "loop_process": setup, "recording_complete": d.complete,
+    }
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seconds", type=float, default=60.0)
+    p.add_argument("--rate", type=float, default=1000.0)
+    p.add_argument("--no-patient", action="store_true")
+    p.add_argument("--ui-listeners", type=int, default=1)
+    p.add_argument("--json", action="store_true")
+    a = p.parse_args()
+    out = asyncio.run(run(a.seconds, a.rate, not a.no_patient, a.ui_listeners))
+    print(json.dumps(out) if a.json else json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,309 @@
+"""The clinic server: owns the hardware loop, the recorder and the patient store, and exposes one
+facade (``ClinicServer``) to the UI, the CLI and the protocol runners.
+
+Two ways to run the loop, same code (``server.loop.LoopCore``):
+- real time (``realtime=True``): the loop in its own process (``server.process``), the server
+  pumping its batches into the recorder every few ms and beating the loop's heartbeat;
+- simulated time (``realtime=False``, mock only): the loop ticks in-process only while a caller
+  awaits ``run_for`` or ``run_until``, so tests and headless protocols run far faster than real
+  time and deterministically.
+
+Every command goes to the loop at a tick boundary; bad arguments are refused here with an
+``InputError`` that names the field and its range. The server's own tasks (pump, heartbeat,
+watchdog) run on asyncio; nothing here blocks the loop.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from controller import model
+from controller import modes as M
+from controller.errors import InputError
+from server import recording
+from server.clock import SimClock
+from server.loop import (TICK_LAYOUT, ClientLost, DeviceCall, EStop, LoopConfig, LoopCore, Reset, SetMode,
+                         SimRunner, Tare)
+from server.safety import FAULT_BIT
+from server.store import Store
+
+UI_PERIOD_S = 1.0 / 30.0
+
+
+@dataclass(frozen=True)
+class ServerConfig:
+    device: str = "mock"
+    device_options: dict = field(default_factory=lambda: {"patient": "p01_mild"})
+    realtime: bool = True
+    rate_hz: float = 1000.0
+    data_dir: Path = Path("var")
+
+    @property
+    def store_path(self) -> Path:
+        return Path(self.data_dir) / "clinic.db"
+
+    @property
+    def recordings_dir(self) -> Path:
+        return Path(self.data_dir) / "recordings"
+
+
+def decode_row(row: np.ndarray) -> dict:
+    """A tick row as named values (lists for vectors)."""
+    out = {}
+    for name, width in TICK_LAYOUT.fields:
+        v = row[TICK_LAYOUT.slices[name]]
+        out[name] = float(v) if width == 1 else np.asarray(v).tolist()
+    out["faults"] = [c for c, bit in FAULT_BIT.items() if int(out["faults"]) & bit]
+    return out
+
+
+def _keep_off_cpu(cpu) -> None:
+    """Leave the loop's CPU to the loop: the server's threads run on the others."""
+    import os
+
+    if cpu is None or not hasattr(os, "sched_setaffinity"):
+        return
+    others = set(range(os.cpu_count() or 1)) - {cpu}
+    if others:
+        try:
+            os.sched_setaffinity(0, others)
+        except OSError:
+            pass
+
+
+class ClinicServer:
+    def __init__(self, config: ServerConfig | None = None):
+        self.config = config or ServerConfig()
+        self.store: Store | None = None
+        self.runner = None
+        self.device = None  # the in-process (simulated) device, if any
+        self.arm: model.Arm | None = None
+        self.recorder: recording.Recorder | None = None
+        self.session_id: int | None = None
+        self.patient_id: str | None = None
+        self.latest: np.ndarray | None = None
+        self.status: dict = {}
+        self.events: list[dict] = []  # the most recent events, for the UI
+        self.listeners: list = []
+        self.tick_hooks: list = []  # callables(row) on every tick row (protocol runners)
+        self.patient_truth: dict | None = None
+        self._tasks: list[asyncio.Task] = []
+        self._last_ui = 0.0
+        self._last_batch = time.monotonic()
+        self.loop_error: str | None = None
+        self.started = False
+
+    # ------------------------------------------------------------------ life cycle
+    async def start(self) -> None:
+        cfg = self.config
+        self.store = Store(cfg.store_path)
+        cfg.recordings_dir.mkdir(parents=True, exist_ok=True)
+        if cfg.realtime:
+            from server.process import ProcessRunner
+
+            spec = {"device": cfg.device, "options": cfg.device_options, "rate_hz": cfg.rate_hz}
+            self.runner = await asyncio.to_thread(ProcessRunner, spec)
+            _keep_off_cpu(self.runner.info["setup"].get("cpu"))
+            self.arm = model.arm(self.runner.info["side"])
+            self.patient_truth = self.runner.info.get("patient_truth")
+            self._tasks = [asyncio.create_task(self._pump()), asyncio.create_task(self._heartbeat())]
+        else:
+            if cfg.device != "mock":
+                raise InputError("device", f"{cfg.device!r} cannot run on simulated time", "'mock'")
+            from server.devices.mock import MockDevice
+
+            clock = SimClock()
+            self.device = MockDevice(clock=clock, **cfg.device_options)
+            self.arm = self.device.arm
+            core = LoopCore(self.arm, LoopConfig(rate_hz=cfg.rate_hz))
+            self.runner = SimRunner(core, self.device, clock)
+            self.patient_truth = self.device.patient.ground_truth() if self.device.patient else None
+            self.status = core.status()
+        self.started = True
+
+    async def stop(self) -> None:
+        if not self.started:
+            return
+        for t in self._tasks:
+            t.cancel()
+        if self.config.realtime:
+            batches = await asyncio.to_thread(self.runner.stop)
+            for b in batches:
+                self._consume(*b)
+        self.end_session()
+        self.store.close()
+        self.started = False
+
+    async def __aenter__(self):
+        await self.start()
+        return self
+
+    async def __aexit__(self, *exc):
+        await self.stop()
+
+    # ------------------------------------------------------------------ tasks
+    async def _pump(self) -> None:
+        """Real time: move the loop's batches into the recorder and the snapshot, every 5 ms."""
+        while True:
+            batches = self.runner.poll()
+            for b in batches:
+                self._consume(*b)
+            if batches:
+                self._last_batch = time.monotonic()
+            elif time.monotonic() - self._last_batch > 0.5 and not self.runner.alive:
+                self.loop_error = self.runner.error or "the hardware loop process has stopped"
+                self.events.append({"t_s": self._t(), "kind": "fault", "code": "loop_dead", "message": self.loop_error})
+                self._notify(force=True)
+                return
+            await asyncio.sleep(0.005)
+
+    async def _heartbeat(self) -> None:
+        while True:
+            self.runner.beat()
+            await asyncio.sleep(0.05)
+
+    def _consume(self, rows: np.ndarray, emg: list, events: list, status: dict | None = None) -> None:
+        if self.recorder is not None:
+            self.recorder.write(rows, emg, events)
+        if len(rows):
+            self.latest = rows[-1]
+            for hook in self.tick_hooks:
+                for row in rows:
+                    hook(row)
+        if status is not None:
+            self.status = status
+        if events:
+            self.events = (self.events + events)[-200:]
+        self._notify(force=bool(events))
+
+    def _notify(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if not self.listeners or (not force and now - self._last_ui < UI_PERIOD_S):
+            return
+        self._last_ui = now
+        snap = self.snapshot()
+        for cb in list(self.listeners):
+            try:
+                cb(snap)
+            except Exception:  # a listener's bug must not stop the server
+                pass
+
+    def _t(self) -> float:
+        return float(self.latest[TICK_LAYOUT.slices["t_s"]]) if self.latest is not None else 0.0
+
+    # ------------------------------------------------------------------ simulated time
+    async def run_for(self, seconds: float, chunk_s: float = 0.05) -> None:
+        """Simulated time only: tick the loop for ``seconds`` (yielding to other tasks between
+        chunks)."""
+        if self.config.realtime:
+            await asyncio.sleep(seconds)
+            return
+        remaining = seconds
+        while remaining > 1e-9:
+            step = min(chunk_s, remaining)
+            self._sim_chunk(step)
+            remaining -= step
+            await asyncio.sleep(0)
+
+    def _sim_chunk(self, seconds: float) -> None:
+        self.runner.run(seconds)
+        rows, emg, events = self.runner.drain()
+        self._consume(rows, emg, events, self.runner.core.status())
+
+    async def run_until(self, predicate, timeout_s: float, chunk_s: float = 0.01) -> bool:
+        """Run (simulated) or wait (real time) until ``predicate(snapshot)``; False on timeout."""
+        t_end = self._t() + timeout_s
+        wall_end = time.monotonic() + timeout_s
+        while True:
+            if self.latest is not None and predicate(self.snapshot()):
+                return True
+            if (self.config.realtime and time.monotonic() > wall_end) or (not self.config.realtime and self._t() >= t_end):
+                return False
+            await self.run_for(chunk_s) if not self.config.realtime else await asyncio.sleep(chunk_s)
+
+    # ------------------------------------------------------------------ facade: patients and sessions
+    def add_patient(self, **fields):
+        return self.store.add_patient(**fields)
+
+    def patients(self):
+        return self.store.patients()
+
+    def select_patient(self, patient_id: str) -> int:
+        """Start a session (and its recording) for ``patient_id``; ends any session open."""
+        patient = self.store.patient(patient_id)
+        self.end_session()
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        folder = self.config.recordings_dir / patient.id
+        path = folder / f"{stamp}-{time.time_ns() % 1_000_000:06d}.mcap"
+        self.session_id = self.store.open_session(patient.id, self.config.device, str(path))
+        session = {"session_id": self.session_id, "patient_id": patient.id, "side": patient.side,
+                   "device": self.config.device, "device_options": self.config.device_options,
+                   "rate_hz": self.config.rate_hz, "realtime": self.config.realtime,
+                   "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+        extra = {"patient": patient.__dict__}
+        if self.patient_truth is not None:
+            extra["patient_truth"] = self.patient_truth
+        emg_names = tuple(m["name"] for m in self.patient_truth["muscles"]) if self.patient_truth else ()
+        self.recorder = recording.Recorder(path, self.arm, session, extra, emg_channels=emg_names)
+        self.patient_id = patient.id
+        self.recorder.event(self._t(), "session_start", session_id=self.session_id, patient_id=patient.id)
+        return self.session_id
+
+    def end_session(self, status: str = "closed") -> None:
+        if self.recorder is None:
+            return
+        self.recorder.event(self._t(), "session_end", session_id=self.session_id)
+        self.recorder.finish()
+        self.store.close_session(self.session_id, status, {"ticks": self.recorder.ticks})
+        self.recorder = None
+        self.session_id = None
+
+    def event(self, kind: str, **data) -> None:
+        """Record an event (protocol runners: trials, instructions)."""
+        ev = {"t_s": self._t(), "kind": kind, **data}
+        if self.recorder is not None:
+            self.recorder.write(np.zeros((0, TICK_LAYOUT.size)), [], [ev])
+        self.events = (self.events + [ev])[-200:]
+        self._notify(force=True)
+
+    # ------------------------------------------------------------------ facade: control
+    def modes(self) -> list[dict]:
+        return [m.describe() for m in M.REGISTRY.values()]
+
+    def set_mode(self, name: str, **params) -> dict:
+        """Switch treatment mode (bumpless); returns the checked parameters."""
+        checked = M.get(name).check_params(params)
+        self.runner.send(SetMode(name, checked))
+        return checked
+
+    def estop(self, source: str = "ui") -> None:
+        self.runner.send(EStop(source))
+        self.event("estop_command", source=source)
+
+    def reset(self) -> None:
+        self.runner.send(Reset())
+
+    def tare(self) -> None:
+        self.runner.send(Tare())
+
+    def client_lost(self) -> None:
+        self.runner.send(ClientLost())
+
+    def device_call(self, method: str, *args) -> None:
+        """Mock-only extras (``perform``, ``inject``), made in the process that owns the device."""
+        self.runner.send(DeviceCall(method, args))
+
+    def snapshot(self) -> dict:
+        snap = decode_row(self.latest) if self.latest is not None else {}
+        snap.update({"status": self.status, "session_id": self.session_id, "patient_id": self.patient_id,
+                     "events": self.events[-20:], "loop_error": self.loop_error,
+                     "realtime": self.config.realtime})
+        return snap
+
+
+__all__ = ["ClinicServer", "ServerConfig", "decode_row"]

@@ -1,0 +1,174 @@
+"""The hardware loop in a process of its own (DESIGN.md, "Real time": a busy server thread's GIL
+breaks a 1 kHz thread), and its handle in the server.
+
+The loop process opens the device itself (the mock runs inside it on wall time), asks for
+SCHED_FIFO, 1 ns timer slack and the last CPU, and ticks ``LoopCore`` with absolute deadlines.
+Commands arrive on a queue and are applied at tick boundaries; every 10 ticks it publishes the
+tick rows, EMG blocks, events and (when something changed) the status on another queue. The
+server writes a heartbeat into shared memory; the loop faults (safe state) when it is older than
+0.5 s. When the process ends, for any reason, the device is left with zero torque and brakes on
+(and on real hardware the drives' own watchdog does the same if the process dies outright).
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import time
+import traceback
+
+import numpy as np
+
+from server.loop import TICK_LAYOUT, LoopConfig, LoopCore, Stop, realtime_setup, run_realtime
+
+
+class _PipeOut:
+    """``put`` on a one-way Pipe: pickled and written in the caller's thread (a Queue would
+    start a feeder thread in the loop process, and its GIL switches cost milliseconds)."""
+
+    def __init__(self, conn):
+        self.conn = conn
+
+    def put(self, msg) -> None:
+        self.conn.send(msg)
+
+
+def loop_main(spec: dict, cmd_conn, out_conn, heartbeat, stop_event) -> None:
+    """Entry point of the loop process."""
+    out_q = _PipeOut(out_conn)
+    try:
+        from controller import model
+        from server.clock import WallClock
+        from server.devices import open_device
+
+        import gc
+
+        cpus = os.cpu_count() or 1
+        setup = realtime_setup(cpu=cpus - 1 if cpus > 1 else None)
+        # With a CPU of its own the loop spins through its whole period: waking from sleep costs
+        # this machine ~150 us of compute per tick (cold caches), and SCHED_FIFO spinning is
+        # throttled by the kernel's RT limit, so FIFO is dropped when spinning (docs/decisions.md).
+        dedicated = cpus > 1
+        if dedicated and setup.get("sched_fifo"):
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            setup["sched_fifo"] = False
+        clock = WallClock(spin_s=2.0 / spec.get("rate_hz", 1000.0) if dedicated else 200e-6)
+        setup["spin"] = "full period" if dedicated else "last 200 us"
+        options = dict(spec.get("options", {}))
+        if spec["device"] == "mock":
+            # the patient simulation runs beside the loop, in its own process on another CPU
+            from server.devices.mock.remote import RemoteMockDevice
+
+            device = RemoteMockDevice(cpu=0 if cpus > 1 else None, **options)
+        else:
+            device = open_device(spec["device"], **options)
+        arm = getattr(device, "arm", None) or model.arm(device.side)
+        from dataclasses import replace
+
+        from server.safety import SafetyLimits
+
+        # a device may deliver feedback less regularly than a CAN drive (the simulated patient on
+        # a shared CPU): it says how many ticks without new data are still normal
+        limits = replace(SafetyLimits(), stale_ticks=getattr(device, "max_feedback_gap_ticks", SafetyLimits.stale_ticks))
+        core = LoopCore(arm, LoopConfig(rate_hz=spec.get("rate_hz", 1000.0), limits=limits))
+        patient = getattr(device, "patient", None)
+        gc.collect()
+        gc.freeze()  # what exists now is never scanned again
+        gc.disable()  # no collector pauses inside ticks; the tick allocates no reference cycles
+        out_q.put(("ready", {"setup": setup, "side": device.side, "pid": os.getpid(),
+                             "patient_truth": patient.ground_truth() if patient is not None else None}))
+        last_status = [None]
+
+        def poll():
+            out = []
+            while cmd_conn.poll():
+                out.append(cmd_conn.recv())
+            return out
+
+        def publish(rows, emg, events):
+            status = core.status()
+            changed = status != last_status[0]
+            last_status[0] = status
+            out_q.put(("batch", rows.astype("<f8").tobytes(), emg, events, status if changed else None))
+
+        stats = run_realtime(core, device, clock, poll, publish, lambda: time.monotonic() - heartbeat.value,
+                             stop_event.is_set)
+        device.close()
+        out_q.put(("stopped", stats))
+    except Exception as e:  # report, never hang: the server shows it and the device is closed
+        out_q.put(("error", f"{type(e).__name__}: {e}", traceback.format_exc()))
+
+
+class ProcessRunner:
+    """The server's handle on the loop process."""
+
+    def __init__(self, spec: dict, start_timeout_s: float = 60.0):
+        ctx = mp.get_context("spawn")
+        cmd_recv, self.cmd_send = ctx.Pipe(duplex=False)
+        self.out_recv, out_send = ctx.Pipe(duplex=False)
+        self.heartbeat = ctx.Value("d", time.monotonic(), lock=False)
+        self.stop_event = ctx.Event()
+        self.proc = ctx.Process(target=loop_main, args=(spec, cmd_recv, out_send, self.heartbeat, self.stop_event),
+                                name="exo-loop", daemon=False)
+        self.proc.start()
+        self.info: dict = {}
+        self.error: str | None = None
+        self.stats: dict | None = None
+        deadline = time.monotonic() + start_timeout_s
+        while True:
+            self.beat()
+            if not self.out_recv.poll(0.2):
+                if not self.proc.is_alive() or time.monotonic() > deadline:
+                    raise RuntimeError("the hardware loop process did not start")
+                continue
+            msg = self.out_recv.recv()
+            if msg[0] == "ready":
+                self.info = msg[1]
+                break
+            if msg[0] == "error":
+                raise RuntimeError(f"the hardware loop failed to start: {msg[1]}")
+
+    def beat(self) -> None:
+        self.heartbeat.value = time.monotonic()
+
+    def send(self, cmd) -> None:
+        self.cmd_send.send(cmd)
+
+    def poll(self) -> list:
+        """Batches published since the last poll: (rows (n, size), emg, events, status or None)."""
+        out = []
+        while True:
+            try:
+                if not self.out_recv.poll():
+                    return out
+                msg = self.out_recv.recv()
+            except (EOFError, OSError):
+                return out
+            if msg[0] == "batch":
+                rows = np.frombuffer(msg[1], "<f8").reshape(-1, TICK_LAYOUT.size)
+                out.append((rows, msg[2], msg[3], msg[4]))
+            elif msg[0] == "error":
+                self.error = msg[1]
+            elif msg[0] == "stopped":
+                self.stats = msg[1]
+
+    @property
+    def alive(self) -> bool:
+        return self.proc.is_alive()
+
+    def stop(self, timeout_s: float = 5.0) -> list:
+        try:
+            self.send(Stop())
+        except (BrokenPipeError, OSError):
+            pass
+        self.stop_event.set()
+        batches = []
+        deadline = time.monotonic() + timeout_s
+        while self.proc.is_alive() and time.monotonic() < deadline:
+            batches += self.poll()
+            time.sleep(0.01)
+        batches += self.poll()
+        if self.proc.is_alive():
+            self.proc.terminate()
+        self.proc.join(1.0)
+        return batches

@@ -1,0 +1,341 @@
+"""Every session to one MCAP file, readable by our tools and by Foxglove.
+
+Channels:
+- ``/exo/tick`` every tick: one little-endian float64 row laid out as ``server.loop.TICK_FIELDS``
+  (message encoding ``exo.tick.f64``; the layout is in the channel's metadata).
+- ``/exo/emg``: raw EMG blocks, float32 (samples x channels), rate in the channel metadata.
+- ``/exo/events``: JSON: mode changes, commands, faults, protocol and trial events.
+- ``/joint_states`` (foxglove.JointStates), ``/tf`` (foxglove.FrameTransforms of every link and
+  sensor frame) and ``/scene`` (foxglove.SceneUpdate: the arm as cylinders and the force
+  arrows), decimated for viewing, so a recording opens in Foxglove as a moving arm.
+- the URDF as an attachment, and metadata ``session`` (and ``patient_truth`` on the mock).
+
+Small chunks (64 KiB, zstd) and a flush every 0.25 s of data: a writer killed mid-session loses
+at most its last chunk; ``recover`` rebuilds a valid file from what is left (DESIGN.md: the
+default 1 MiB chunks would leave nothing).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from foxglove import messages as fm
+from mcap.reader import make_reader
+from mcap.stream_reader import StreamReader
+from mcap.records import Attachment, Channel, Message, Metadata, Schema
+from mcap.writer import CompressionType, Writer
+
+from controller import kinematics as K
+from controller.errors import ExoError, InputError
+from controller.model import SENSOR_NAMES, Arm
+from controller.urdf import urdf_text
+from server.loop import MODE_INDEX, TICK_LAYOUT
+
+CHUNK_BYTES = 64 * 1024
+FLUSH_EVERY_S = 0.25
+VIEW_EVERY_S = 0.02  # joint states and transforms at 50 Hz
+SCENE_EVERY_S = 0.05
+TICK_ENCODING = "exo.tick.f64"
+EMG_ENCODING = "exo.emg.f32"
+
+
+class RecordingError(ExoError):
+    """A recording cannot be written or read."""
+
+
+class Recorder:
+    """Writes one session. ``t_s`` values are device seconds; log times are wall-clock ns of
+    the session's start plus the device time since the first tick."""
+
+    def __init__(self, path: str | Path, arm: Arm, session: dict, extra_metadata: dict | None = None,
+                 emg_channels: tuple = ()):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.arm = arm
+        self.file = open(self.path, "wb")
+        self.writer = Writer(self.file, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD)
+        self.writer.start(profile="", library="exo-clinic")
+        self.start_ns = time.time_ns()
+        self.t0: float | None = None
+        self.ticks = 0
+        self.last_flush = -math.inf
+        self.last_view = self.last_scene = -math.inf
+        self.finished = False
+        w = self.writer
+        self.ch_tick = w.register_channel("/exo/tick", TICK_ENCODING, 0, {"layout": json.dumps(TICK_LAYOUT.describe())})
+        self.ch_emg = w.register_channel("/exo/emg", EMG_ENCODING, 0, {"channels": json.dumps(list(emg_channels))})
+        ev_schema = w.register_schema("exo.Event", "jsonschema", json.dumps({"type": "object"}).encode())
+        self.ch_event = w.register_channel("/exo/events", "json", ev_schema)
+        self.ch_joints = self._foxglove_channel("/joint_states", fm.JointStates)
+        self.ch_tf = self._foxglove_channel("/tf", fm.FrameTransforms)
+        self.ch_scene = self._foxglove_channel("/scene", fm.SceneUpdate)
+        w.add_attachment(self.start_ns, self.start_ns, f"exo_ul7_{arm.side}.urdf", "application/xml",
+                         urdf_text(arm).encode())
+        w.add_metadata("session", {k: _text(v) for k, v in session.items()})
+        for name, data in (extra_metadata or {}).items():
+            w.add_metadata(name, {"json": json.dumps(data, default=_jsonable)})
+        self.writer.flush()
+
+    def _foxglove_channel(self, topic: str, cls) -> int:
+        s = cls.get_schema()
+        sid = self.writer.register_schema(s.name, s.encoding, s.data)
+        return self.writer.register_channel(topic, "protobuf", sid)
+
+    def _ns(self, t_s: float) -> int:
+        if self.t0 is None:
+            self.t0 = t_s
+        return self.start_ns + int(round((t_s - self.t0) * 1e9))
+
+    # ------------------------------------------------------------------ writing
+    def write(self, rows: np.ndarray, emg: list, events: list) -> None:
+        """Append a batch from the loop: tick rows, (t_s, block) EMG, event dicts."""
+        if self.finished:
+            raise RecordingError(f"{self.path}: the recording is finished; start a new session")
+        w = self.writer
+        sl = TICK_LAYOUT.slices
+        for row in rows:
+            t = float(row[sl["t_s"]])
+            ns = self._ns(t)
+            w.add_message(self.ch_tick, ns, row.astype("<f8").tobytes(), ns, self.ticks)
+            self.ticks += 1
+            if t - self.last_view >= VIEW_EVERY_S:
+                self.last_view = t
+                self._view(row, ns)
+            if t - self.last_scene >= SCENE_EVERY_S:
+                self.last_scene = t
+                self._scene(row, ns)
+        for t, block in emg:
+            ns = self._ns(t)
+            w.add_message(self.ch_emg, ns, np.asarray(block, "<f4").tobytes(), ns)
+        for ev in events:
+            ns = self._ns(float(ev.get("t_s", self.t0 or 0.0)))
+            w.add_message(self.ch_event, ns, json.dumps(ev, default=_jsonable).encode(), ns)
+        last_t = float(rows[-1][sl["t_s"]]) if len(rows) else None
+        if last_t is not None and last_t - self.last_flush >= FLUSH_EVERY_S:
+            self.flush()
+            self.last_flush = last_t
+
+    def event(self, t_s: float, kind: str, **data) -> None:
+        self.write(np.zeros((0, TICK_LAYOUT.size)), [], [{"t_s": t_s, "kind": kind, **data}])
+
+    def flush(self) -> None:
+        self.writer.flush()
+
+    def finish(self) -> None:
+        if not self.finished:
+            self.writer.finish()
+            self.file.close()
+            self.finished = True
+
+    # ------------------------------------------------------------------ Foxglove views
+    def _stamp(self, ns: int):
+        return fm.Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
+
+    def _view(self, row: np.ndarray, ns: int) -> None:
+        sl = TICK_LAYOUT.slices
+        q, qd, tau = row[sl["q_rad"]], row[sl["qd_radps"]], row[sl["tau_joint_nm"]]
+        stamp = self._stamp(ns)
+        joints = fm.JointStates(timestamp=stamp, joints=[
+            fm.JointState(name=f"joint{k + 1}", position=float(q[k]), velocity=float(qd[k]), effort=float(tau[k]))
+            for k in range(7)])
+        self.writer.add_message(self.ch_joints, ns, joints.encode(), ns)
+        fk = K.forward(self.arm, q)
+        tfs = [_transform(stamp, "world", f"link{k + 1}", fk.links[k]) for k in range(7)]
+        tfs += [_transform(stamp, "world", name, pose) for name, pose in fk.frames.items()]
+        self.writer.add_message(self.ch_tf, ns, fm.FrameTransforms(transforms=tfs).encode(), ns)
+
+    def _scene(self, row: np.ndarray, ns: int) -> None:
+        sl = TICK_LAYOUT.slices
+        fk = K.forward(self.arm, row[sl["q_rad"]])
+        stamp = self._stamp(ns)
+        pts = [np.zeros(3), fk.elbow, fk.wrist, fk.tool[:3, 3]]
+        lines = fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineStrip, thickness=0.03, scale_invariant=False,
+                                 points=[fm.Point3(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in pts],
+                                 color=fm.Color(r=0.6, g=0.6, b=0.65, a=1.0))
+        arrows = []
+        wr = row[sl["wrench"]].reshape(4, 6)
+        for k, name in enumerate(SENSOR_NAMES):
+            pose = fk.frames[name]
+            f_world = pose[:3, :3] @ wr[k, :3]
+            n = float(np.linalg.norm(f_world))
+            if n < 0.5:
+                continue
+            d = f_world / n
+            arrows.append(fm.ArrowPrimitive(
+                pose=fm.Pose(position=_p3(pose[:3, 3], fm.Vector3), orientation=_quat_from_x(d)),
+                shaft_length=min(0.3, 0.005 * n), shaft_diameter=0.01, head_length=0.03, head_diameter=0.025,
+                color=fm.Color(r=0.9, g=0.3, b=0.1, a=1.0)))
+        entity = fm.SceneEntity(timestamp=stamp, frame_id="world", id="exo_arm", lines=[lines], arrows=arrows)
+        self.writer.add_message(self.ch_scene, ns, fm.SceneUpdate(entities=[entity]).encode(), ns)
+
+
+def _p3(v, cls):
+    return cls(x=float(v[0]), y=float(v[1]), z=float(v[2]))
+
+
+def _quat(r: np.ndarray):
+    w = math.sqrt(max(0.0, 1.0 + r[0, 0] + r[1, 1] + r[2, 2])) / 2
+    x = math.copysign(math.sqrt(max(0.0, 1.0 + r[0, 0] - r[1, 1] - r[2, 2])) / 2, r[2, 1] - r[1, 2])
+    y = math.copysign(math.sqrt(max(0.0, 1.0 - r[0, 0] + r[1, 1] - r[2, 2])) / 2, r[0, 2] - r[2, 0])
+    z = math.copysign(math.sqrt(max(0.0, 1.0 - r[0, 0] - r[1, 1] + r[2, 2])) / 2, r[1, 0] - r[0, 1])
+    return fm.Quaternion(x=x, y=y, z=z, w=w)
+
+
+def _quat_from_x(d: np.ndarray):
+    """Rotation taking +x to the unit vector d (Foxglove arrows point along +x)."""
+    axis = np.cross([1.0, 0.0, 0.0], d)
+    s, c = float(np.linalg.norm(axis)), float(d[0])
+    if s < 1e-9:
+        return fm.Quaternion(x=0.0, y=0.0, z=0.0 if c > 0 else 1.0, w=1.0 if c > 0 else 0.0)
+    axis = axis / s
+    half = math.atan2(s, c) / 2
+    return fm.Quaternion(x=float(axis[0] * math.sin(half)), y=float(axis[1] * math.sin(half)),
+                         z=float(axis[2] * math.sin(half)), w=math.cos(half))
+
+
+def _transform(stamp, parent: str, child: str, pose: np.ndarray):
+    return fm.FrameTransform(timestamp=stamp, parent_frame_id=parent, child_frame_id=child,
+                             translation=_p3(pose[:3, 3], fm.Vector3), rotation=_quat(pose[:3, :3]))
+
+
+def _text(v) -> str:
+    return v if isinstance(v, str) else json.dumps(v, default=_jsonable)
+
+
+def _jsonable(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    return str(o)
+
+
+# ---------------------------------------------------------------- reading
+@dataclass
+class RecordingData:
+    path: Path
+    ticks: np.ndarray  # (n, TICK_LAYOUT.size)
+    tick_times_ns: np.ndarray
+    emg: np.ndarray  # (samples, channels)
+    emg_times_s: np.ndarray  # device time of each EMG block's first sample, per sample
+    events: list
+    metadata: dict
+    complete: bool  # the file ended with a valid summary (not cut short)
+    layout: list
+
+    def column(self, name: str) -> np.ndarray:
+        return self.ticks[:, TICK_LAYOUT.slices[name]]
+
+
+def read(path: str | Path) -> RecordingData:
+    """Read a whole recording back (cut-short files too: every complete record is kept)."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError("recording", f"{path} is not a file", "the path of an .mcap recording")
+    channels, ticks, times, emg, emg_t, events, meta = {}, [], [], [], [], [], {}
+    complete = False
+    layout = TICK_LAYOUT.describe()
+    with open(path, "rb") as f:
+        try:
+            for record in StreamReader(f, skip_magic=False).records:
+                if isinstance(record, Channel):
+                    channels[record.id] = record
+                    if record.topic == "/exo/tick" and "layout" in record.metadata:
+                        layout = json.loads(record.metadata["layout"])
+                elif isinstance(record, Message):
+                    ch = channels.get(record.channel_id)
+                    if ch is None:
+                        continue
+                    if ch.topic == "/exo/tick":
+                        ticks.append(np.frombuffer(record.data, "<f8"))
+                        times.append(record.log_time)
+                    elif ch.topic == "/exo/emg":
+                        emg.append(np.frombuffer(record.data, "<f4"))
+                        emg_t.append(record.log_time)
+                    elif ch.topic == "/exo/events":
+                        events.append(json.loads(record.data))
+                elif isinstance(record, Metadata):
+                    meta[record.name] = dict(record.metadata)
+                elif type(record).__name__ == "Footer":
+                    complete = True
+        except Exception:  # a cut-short file ends in a partial record: keep what came before
+            complete = False
+    width = sum(w for _, w in layout)
+    tick_arr = np.array(ticks).reshape(-1, width) if ticks else np.zeros((0, width))
+    n_ch = len(json.loads(next((c.metadata.get("channels", "[]") for c in channels.values()
+                                if c.topic == "/exo/emg"), "[]"))) or 7
+    emg_arr = np.concatenate(emg).reshape(-1, n_ch) if emg else np.zeros((0, n_ch))
+    return RecordingData(path=path, ticks=tick_arr, tick_times_ns=np.array(times), emg=emg_arr,
+                         emg_times_s=np.array(emg_t), events=events, metadata=meta, complete=complete, layout=layout)
+
+
+def info(path: str | Path) -> dict:
+    """A summary: duration, message counts per channel, metadata, whether complete."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError("recording", f"{path} is not a file", "the path of an .mcap recording")
+    data = read(path)
+    counts: dict = {}
+    with open(path, "rb") as f:
+        try:
+            summary = make_reader(f).get_summary() if data.complete else None
+        except Exception:
+            summary = None
+    if summary is not None and summary.statistics is not None:
+        for cid, n in summary.statistics.channel_message_counts.items():
+            counts[summary.channels[cid].topic] = n
+    else:
+        counts = {"/exo/tick": len(data.ticks), "/exo/events": len(data.events)}
+    t = data.column("t_s") if len(data.ticks) else np.zeros(0)
+    return {"path": str(path), "complete": data.complete, "ticks": int(len(data.ticks)),
+            "duration_s": float(t[-1] - t[0]) if len(t) > 1 else 0.0, "messages": counts,
+            "metadata": data.metadata, "events": len(data.events), "emg_samples": int(len(data.emg)),
+            "modes": sorted({ev["mode"] for ev in data.events if ev.get("kind") == "mode"})}
+
+
+def recover(src: str | Path, dst: str | Path) -> dict:
+    """Rebuild a valid, finished MCAP file from one cut short by a crash."""
+    src, dst = Path(src), Path(dst)
+    if not src.is_file():
+        raise InputError("IN", f"{src} is not a file", "the path of a (cut-short) .mcap recording")
+    if dst.exists() and dst.samefile(src):
+        raise InputError("OUT", "is the same file as IN", "a new path")
+    schemas, channels, messages, metas, attachments = {}, {}, 0, [], []
+    with open(src, "rb") as f, open(dst, "wb") as out:
+        writer = Writer(out, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD)
+        writer.start(profile="", library="exo-clinic recover")
+        sid_map, cid_map = {0: 0}, {}
+        try:
+            for record in StreamReader(f, skip_magic=False).records:
+                if isinstance(record, Schema) and record.id not in sid_map:
+                    sid_map[record.id] = writer.register_schema(record.name, record.encoding, record.data)
+                    schemas[record.id] = record.name
+                elif isinstance(record, Channel) and record.id not in cid_map:
+                    cid_map[record.id] = writer.register_channel(record.topic, record.message_encoding,
+                                                                 sid_map.get(record.schema_id, 0), record.metadata)
+                    channels[record.id] = record.topic
+                elif isinstance(record, Message) and record.channel_id in cid_map:
+                    writer.add_message(cid_map[record.channel_id], record.log_time, record.data, record.publish_time,
+                                       record.sequence)
+                    messages += 1
+                elif isinstance(record, Metadata):
+                    writer.add_metadata(record.name, dict(record.metadata))
+                    metas.append(record.name)
+                elif isinstance(record, Attachment):
+                    writer.add_attachment(record.create_time, record.log_time, record.name, record.media_type,
+                                          record.data)
+                    attachments.append(record.name)
+        except Exception:
+            pass  # the cut: everything complete before it has been copied
+        writer.add_metadata("recovered", {"from": str(src), "at_ns": str(time.time_ns())})
+        writer.finish()
+    return {"in": str(src), "out": str(dst), "messages": messages, "channels": sorted(set(channels.values())),
+            "metadata": metas, "attachments": attachments}
+
+
+__all__ = ["Recorder", "read", "info", "recover", "RecordingData", "RecordingError", "MODE_INDEX"]
