@@ -153,7 +153,9 @@ def test_emg_spectrum_hum_and_envelope(manual_reach):
         line = rest_psd[np.argmin(np.abs(rest_f - 60.0)), ch]
         assert line > 2 * np.median(rest_psd[near, ch]), "the 60 Hz hum line"
         amplitude = 2 * abs(np.mean(rest[:, ch] * phasor))
-        assert amplitude == pytest.approx(expected[ch], rel=0.2)
+        # the EMG itself adds noise to this estimate: std about 2 rms(x) / sqrt(2 N)
+        noise = 2 * np.std(rest[:, ch]) / np.sqrt(2 * len(rest))
+        assert abs(amplitude - expected[ch]) < 4 * noise + 0.1 * expected[ch]
         p = psd[:, ch].copy()
         p[np.abs(freqs - 60.0) < 3] = 0.0  # the broadband peak, without the hum line
         assert 50.0 <= freqs[np.argmax(p)] <= 150.0
