@@ -1,14 +1,23 @@
 """The ``exo-clinic`` command line.
 
-Exit codes: 0 success, 1 runtime failure (device, store, recording), 2 bad usage or input
-(argparse's own convention), 3 refused for safety (a fault that needs a deliberate reset).
+    exo-clinic serve [--mock] [--patient-sim NAME] [--data DIR] [--port 8080] [--no-ui]
+    exo-clinic patient add|list|show ...
+    exo-clinic recording info FILE | recover IN OUT
+    exo-clinic model | urdf
+
+Exit codes: 0 success; 1 runtime failure (device, store, recording); 2 bad usage or input
+(argparse's convention); 3 refused for safety (a latched fault). ``--json`` prints data as one
+JSON object on the last line.
 """
 
 from __future__ import annotations
 
 import argparse
+import asyncio
 import json
+import os
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -16,28 +25,24 @@ from controller import model
 from controller.errors import ExoError, InputError
 
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE, EXIT_SAFETY = 0, 1, 2, 3
+DEFAULT_DATA = os.environ.get("EXO_CLINIC_DATA", "var")
 
 
+def _print(data, as_json: bool, text: str) -> None:
+    print(json.dumps(data, default=str) if as_json else text)
+
+
+# ---------------------------------------------------------------- model / urdf
 def _cmd_model(args) -> int:
     a = model.arm(args.side)
-    info = {
-        "side": a.side,
-        "upper_length_m": a.upper_length_m,
-        "lower_length_m": a.lower_length_m,
-        "axes": a.axes.round(6).tolist(),
-        "joint_limits_deg": np.degrees(a.joint_limits_rad).round(3).tolist(),
-        "link_mass_kg": a.link_mass_kg.tolist(),
-        "frames_at_zero_m": {k: v[1][:3, 3].round(4).tolist() for k, v in a.frames0.items()},
-    }
-    if args.json:
-        print(json.dumps(info))
-    else:
-        print(f"EXO-UL7 {a.side} arm: U = {a.upper_length_m} m, L = {a.lower_length_m} m")
-        for k, (lo, hi) in enumerate(info["joint_limits_deg"], start=1):
-            print(f"  joint {k}: axis {info['axes'][k - 1]}, limits {lo:g} .. {hi:g} deg, "
-                  f"link mass {a.link_mass_kg[k - 1]} kg")
-        for name, xyz in info["frames_at_zero_m"].items():
-            print(f"  {name:15s} at q = 0: {xyz} m")
+    info = {"side": a.side, "upper_length_m": a.upper_length_m, "lower_length_m": a.lower_length_m,
+            "axes": a.axes.round(6).tolist(), "joint_limits_deg": np.degrees(a.joint_limits_rad).round(3).tolist(),
+            "link_mass_kg": a.link_mass_kg.tolist(),
+            "frames_at_zero_m": {k: v[1][:3, 3].round(4).tolist() for k, v in a.frames0.items()}}
+    lines = [f"EXO-UL7 {a.side} arm: U = {a.upper_length_m} m, L = {a.lower_length_m} m"]
+    for k, (lo, hi) in enumerate(info["joint_limits_deg"], start=1):
+        lines.append(f"  joint {k}: axis {info['axes'][k - 1]}, limits {lo:g} .. {hi:g} deg")
+    _print(info, args.json, "\n".join(lines))
     return EXIT_OK
 
 
@@ -46,20 +51,164 @@ def _cmd_urdf(args) -> int:
 
     text = urdf_text(model.arm(args.side))
     if args.out:
-        with open(args.out, "w", encoding="utf-8") as f:
-            f.write(text)
+        Path(args.out).write_text(text, encoding="utf-8")
         print(f"wrote {args.out}")
     else:
         sys.stdout.write(text)
     return EXIT_OK
 
 
+# ---------------------------------------------------------------- patients
+def _store(args):
+    from server.store import Store
+
+    return Store(Path(args.data) / "clinic.db")
+
+
+def _cmd_patient_add(args) -> int:
+    store = _store(args)
+    p = store.add_patient(args.id, args.side, args.height, args.mass, args.upper_arm, args.forearm,
+                          args.device_height, args.notes or "")
+    _print(p.__dict__, args.json, f"added patient {p.id} ({p.side} arm)")
+    return EXIT_OK
+
+
+def _cmd_patient_list(args) -> int:
+    ps = [p.__dict__ for p in _store(args).patients()]
+    text = "\n".join(f"{p['id']:16s} {p['side']:5s} height {p['height_m']:.2f} m, device height "
+                     f"{p['device_height_m']:.2f} m" for p in ps) or "no patients"
+    _print({"patients": ps}, args.json, text)
+    return EXIT_OK
+
+
+def _cmd_patient_show(args) -> int:
+    store = _store(args)
+    p = store.patient(args.id)
+    data = {"patient": p.__dict__, "sessions": store.sessions(p.id), "fits": store.fits(p.id),
+            "reports": store.reports(p.id)}
+    text = "\n".join([f"{k}: {v}" for k, v in p.__dict__.items()] +
+                     [f"sessions: {len(data['sessions'])}, fitted parameters: {len(data['fits'])}, "
+                      f"reports: {len(data['reports'])}"])
+    _print(data, args.json, text)
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------- recordings
+def _cmd_recording_info(args) -> int:
+    from server import recording
+
+    info = recording.info(args.file)
+    text = (f"{info['path']}: {'complete' if info['complete'] else 'CUT SHORT (run: exo-clinic recording recover)'}, "
+            f"{info['ticks']} ticks over {info['duration_s']:.3f} s, {info['events']} events, "
+            f"{info['emg_samples']} EMG samples; modes {', '.join(info['modes']) or '-'}")
+    _print(info, args.json, text)
+    return EXIT_OK if info["complete"] else EXIT_FAILURE
+
+
+def _cmd_recording_recover(args) -> int:
+    from server import recording
+
+    out = recording.recover(args.input, args.output)
+    _print(out, args.json, f"recovered {out['messages']} messages into {out['out']}")
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------- serve
+def _cmd_serve(args) -> int:
+    from server.app import ClinicServer, ServerConfig
+
+    if not args.mock:
+        device, options = "can", {"config": args.device_config} if args.device_config else {}
+    else:
+        device, options = "mock", {"patient": args.patient_sim}
+    cfg = ServerConfig(device=device, device_options=options, realtime=True, rate_hz=args.rate, data_dir=Path(args.data))
+
+    async def main():
+        server = ClinicServer(cfg)
+        await server.start()
+        ui = None
+        try:
+            try:
+                from clinic_ui.app import ClinicUI
+            except ImportError:
+                ClinicUI = None
+                print("the browser UI is not installed in this build: running without it", flush=True)
+            if not args.no_ui and ClinicUI is not None:
+                ui = ClinicUI(server, host=args.host, port=args.port)
+                ui.start()
+                print(f"clinic UI on http://{args.host}:{args.port}  (Ctrl-C to stop)", flush=True)
+            else:
+                print(f"clinic server running on the {device} device without a UI; data in {args.data} "
+                      "(Ctrl-C to stop)", flush=True)
+            while True:
+                await asyncio.sleep(1.0)
+                snap = server.snapshot()
+                if args.verbose and snap:
+                    print(f"t {snap.get('t_s', 0):9.2f} s  mode {snap['status'].get('mode')}  "
+                          f"faults {[f['code'] for f in snap['status'].get('faults', [])]}", flush=True)
+        finally:
+            if ui is not None:
+                ui.stop()
+            await server.stop()
+
+    try:
+        asyncio.run(main())
+    except KeyboardInterrupt:
+        print("stopped")
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="exo-clinic", description="EXO-UL7 clinic platform")
+    p.add_argument("--data", default=DEFAULT_DATA, help=f"data folder: store and recordings (default {DEFAULT_DATA})")
     sub = p.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("serve", help="start the clinic server (and its browser UI)")
+    s.add_argument("--mock", action="store_true", help="run on the mock device (simulated EXO-UL7 and patient)")
+    s.add_argument("--patient-sim", default="p01_mild", help="the mock's virtual patient (default p01_mild)")
+    s.add_argument("--device-config", help="CAN device configuration (TOML) for the real device")
+    s.add_argument("--rate", type=float, default=1000.0, help="loop rate, Hz (default 1000)")
+    s.add_argument("--host", default="127.0.0.1", help="UI address (default 127.0.0.1: this machine only)")
+    s.add_argument("--port", type=int, default=8080, help="UI port (default 8080; a busy port is an error)")
+    s.add_argument("--no-ui", action="store_true", help="run without the browser UI")
+    s.add_argument("--verbose", action="store_true", help="print the loop's state every second")
+    s.set_defaults(func=_cmd_serve)
+
+    pat = sub.add_parser("patient", help="patients in the store").add_subparsers(dest="action", required=True)
+    a = pat.add_parser("add", help="add a patient (pseudonymous id)")
+    a.add_argument("id")
+    a.add_argument("--side", required=True, choices=model.SIDES)
+    a.add_argument("--height", type=float, required=True, help="body height, m")
+    a.add_argument("--mass", type=float, required=True, help="body mass, kg")
+    a.add_argument("--upper-arm", type=float, required=True, help="shoulder to elbow, m")
+    a.add_argument("--forearm", type=float, required=True, help="elbow to wrist, m")
+    a.add_argument("--device-height", type=float, required=True, help="shoulder height seated, m")
+    a.add_argument("--notes")
+    a.add_argument("--json", action="store_true")
+    a.set_defaults(func=_cmd_patient_add)
+    ls = pat.add_parser("list", help="list patients")
+    ls.add_argument("--json", action="store_true")
+    ls.set_defaults(func=_cmd_patient_list)
+    sh = pat.add_parser("show", help="one patient with sessions, fits and reports")
+    sh.add_argument("id")
+    sh.add_argument("--json", action="store_true")
+    sh.set_defaults(func=_cmd_patient_show)
+
+    rec = sub.add_parser("recording", help="session recordings (MCAP)").add_subparsers(dest="action", required=True)
+    i = rec.add_parser("info", help="summary of a recording (exit 1 if it was cut short)")
+    i.add_argument("file")
+    i.add_argument("--json", action="store_true")
+    i.set_defaults(func=_cmd_recording_info)
+    r = rec.add_parser("recover", help="rebuild a valid file from one cut short by a crash")
+    r.add_argument("input")
+    r.add_argument("output")
+    r.add_argument("--json", action="store_true")
+    r.set_defaults(func=_cmd_recording_recover)
+
     m = sub.add_parser("model", help="print the device model of one arm")
     m.add_argument("--side", choices=model.SIDES, default="right")
-    m.add_argument("--json", action="store_true", help="print JSON")
+    m.add_argument("--json", action="store_true")
     m.set_defaults(func=_cmd_model)
     u = sub.add_parser("urdf", help="export one arm as URDF")
     u.add_argument("--side", choices=model.SIDES, default="right")
@@ -82,6 +231,3 @@ def main(argv=None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
-
-
-__all__ = ["main", "build_parser"]

@@ -221,10 +221,9 @@ class LoopCore:
             tau = beta * tau + (1.0 - beta) * tau_prev
             if beta >= 1.0:
                 self.previous = None
-        n_before = len(self.supervisor.events)
         tau_safe, brakes = self.supervisor.check(sample, q, qd, tau, sample.t_s, dt, period_s, server_age_s)
-        for f in self.supervisor.events[n_before:]:
-            self._event("fault", code=f.code, message=f.message)
+        for f in self.supervisor.events:  # faults tripped by this check or by a command (e-stop)
+            self._event("fault", code=f.code, message=f.message, t_fault_s=f.t_s)
         del self.supervisor.events[:]
         tau_motor = dec.torque_inv @ tau_safe
         compute = time.perf_counter() - t0

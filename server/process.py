@@ -35,6 +35,11 @@ class _PipeOut:
 
 def loop_main(spec: dict, cmd_conn, out_conn, heartbeat, stop_event) -> None:
     """Entry point of the loop process."""
+    import signal
+
+    # Ctrl-C reaches the whole process group: the server decides when the loop stops (after
+    # putting the device in its safe state), not the keyboard.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     out_q = _PipeOut(out_conn)
     try:
         from controller import model

@@ -31,7 +31,9 @@ class SafetyLimits:
 
     position_margin_rad: float = math.radians(4.0)
     velocity_radps: tuple = (2.5, 2.5, 3.0, 3.0, 4.0, 5.0, 5.0)
-    acceleration_radps2: tuple = (60.0, 60.0, 80.0, 80.0, 150.0, 200.0, 200.0)
+    # measured acceleration: a collision or a runaway, not normal motion (a light wrist link
+    # falling with the motors off reaches a few hundred rad/s^2)
+    acceleration_radps2: tuple = (150.0, 150.0, 250.0, 250.0, 1000.0, 2000.0, 2000.0)
     torque_joint_nm: tuple = (25.0, 25.0, 12.0, 12.0, 4.0, 2.5, 2.5)
     torque_rate_nm_per_s: tuple = (150.0, 150.0, 80.0, 80.0, 30.0, 20.0, 20.0)
     # ATI Mini40 ranges (Fx, Fy, Fz N; Tx, Ty, Tz N m), US calibration SI-80-4
@@ -82,6 +84,7 @@ class Supervisor:
         self.state = SupervisorState()
         self.events: list[Fault] = []  # new faults since the last drain, for the recording and the UI
         self._present: set = set()  # fault causes seen in the last check
+        self._reset_pending = False
 
     # ------------------------------------------------------------------ faults
     def trip(self, code: str, t_s: float, message: str) -> None:
@@ -102,18 +105,14 @@ class Supervisor:
         return bits
 
     def reset(self, t_s: float) -> list[str]:
-        """Clear the latched faults; returns those that could not be cleared (cause present)."""
-        keep = {}
-        for code, f in self.state.faults.items():
-            if code in ("stale_feedback", "drive") and self._cause_present(code):
-                keep[code] = f
-        self.state.faults = keep
+        """A deliberate reset: clears the latched faults. Those whose cause is a device state
+        (stale feedback, a drive fault) are cleared by the next check only if the cause is gone
+        then. Returns the codes waiting for that check."""
+        waiting = {c: f for c, f in self.state.faults.items() if c in ("stale_feedback", "drive")}
+        self.state.faults = waiting
+        self._reset_pending = bool(waiting)
         self.state.overruns = []
-        self.state.same_seq = 0
-        return sorted(keep)
-
-    def _cause_present(self, code: str) -> bool:
-        return code in self._present
+        return sorted(waiting)
 
     # ------------------------------------------------------------------ the check
     def check(self, sample: Sample, q: np.ndarray, qd: np.ndarray, tau_wanted: np.ndarray, t_s: float,
@@ -190,6 +189,10 @@ class Supervisor:
                       f"in the last 100 ticks")
         if server_age_s is not None and server_age_s > lim.server_timeout_s:
             self.trip("server_watchdog", t_s, f"no heartbeat from the server for {server_age_s:.2f} s")
+        if self._reset_pending:
+            for code in [c for c in self.state.faults if c not in self._present]:
+                del self.state.faults[code]
+            self._reset_pending = False
         # decision
         enabled = bool(sample.enable) and not self.faulted
         if not enabled:

@@ -89,8 +89,13 @@ class Store:
         except sqlite3.Error as e:
             raise StoreError(f"{self.path}: cannot open the patient store ({e})") from None
         self.db.row_factory = sqlite3.Row
-        self.db.execute("PRAGMA foreign_keys = ON")
-        mode = self.db.execute("PRAGMA journal_mode = WAL").fetchone()[0]
+        try:
+            self.db.execute("PRAGMA foreign_keys = ON")
+            mode = self.db.execute("PRAGMA journal_mode = WAL").fetchone()[0]
+        except sqlite3.DatabaseError as e:
+            self.db.close()
+            raise StoreError(f"{self.path}: the patient store is not a database or is damaged ({e}); "
+                             "restore it from a backup") from None
         if mode.lower() != "wal":
             raise StoreError(f"{self.path}: WAL journaling is not available on this file system")
         self.db.execute("PRAGMA synchronous = FULL")

@@ -78,9 +78,9 @@ class MockDevice:
             fb, tb = cfg.sensor_force_bias_n, cfg.sensor_torque_bias_nm
             self.sensor_bias = np.hstack([self.rng.uniform(-fb, fb, (4, 3)), self.rng.uniform(-tb, tb, (4, 3))])
             self.sensor_noise = np.array([cfg.sensor_force_noise_n] * 3 + [cfg.sensor_torque_noise_nm] * 3)
-        else:
+        else:  # no patient: the sensors still have their electrical noise (ATI Mini40 class)
             self.sensor_bias = np.zeros((4, 6))
-            self.sensor_noise = np.zeros(6)
+            self.sensor_noise = np.array([0.05] * 3 + [0.002] * 3)
         self.t = self.clock.now()
         self.seq = 0
         self.tau_motor = np.zeros(7)

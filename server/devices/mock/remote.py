@@ -61,7 +61,11 @@ def _layout():
 
 def mock_process_main(shm_name: str, options: dict, calls, ready, stop, cpu) -> None:
     """The mock's process: integrate to wall time, publish samples, apply commands."""
+    import signal
+
     from server.clock import WallClock
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # stopped by its owner, not by Ctrl-C
     from server.devices.mock import MockDevice
 
     if cpu is not None and hasattr(os, "sched_setaffinity"):

@@ -1,0 +1,147 @@
+"""The loop's safety reactions and bumpless mode changes, on the mock device and simulated time."""
+
+import numpy as np
+import pytest
+
+from controller.errors import InputError
+from server.clock import SimClock
+from server.devices.mock import MockDevice, Move
+from server.loop import TICK_LAYOUT, EStop, LoopConfig, LoopCore, Reset, SetMode, SimRunner
+from server.safety import FAULT_BIT
+
+SL = TICK_LAYOUT.slices
+
+
+def enabled_runner(patient=None, mode="gravity", start_q=None):
+    clock = SimClock()
+    dev = MockDevice(patient=patient, clock=clock, start_q=start_q)
+    if patient is None:
+        dev.enable_override = True
+    runner = SimRunner(LoopCore(dev.arm, LoopConfig(initial_mode=mode)), dev, clock)
+    runner.run(0.3)
+    runner.drain()
+    return runner, dev
+
+
+def ticks_until_safe(runner, max_ticks=50):
+    """Tick until the record shows the safe state (brakes on, zero motor torque)."""
+    for k in range(1, max_ticks + 1):
+        runner.step()
+        row = runner.latest
+        if row[SL["brakes"]] == 1.0 and not np.any(row[SL["tau_motor_nm"]]):
+            return k
+    return None
+
+
+def test_running_state_is_not_safe_state():
+    runner, dev = enabled_runner(start_q=np.radians([30, 10, 10, 40, 0, 0, 0]))
+    row = runner.latest
+    assert row[SL["brakes"]] == 0.0 and np.any(row[SL["tau_motor_nm"]])
+    assert not dev.world.brakes
+
+
+def test_releasing_the_enable_switch_brakes_within_one_tick():
+    runner, dev = enabled_runner(start_q=np.radians([30, 10, 10, 40, 0, 0, 0]))
+    dev.enable_override = False
+    assert ticks_until_safe(runner) == 1
+    assert dev.world.brakes
+    dev.enable_override = True  # pressing again resumes, torque ramping from zero
+    runner.step()
+    runner.step()
+    assert runner.latest[SL["brakes"]] == 0.0
+    assert np.all(np.abs(runner.latest[SL["tau_joint_nm"]]) <= np.array(runner.core.config.limits.torque_rate_nm_per_s)
+                  * 2 * runner.core.dt + 1e-12)
+
+
+@pytest.mark.parametrize("trigger, code", [
+    (lambda r, d: r.send(EStop("test")), "estop"),
+    (lambda r, d: d.inject("drive_fault", 3), "drive"),
+    (lambda r, d: d.inject("nan_wrench", 1), "sensor_nan"),
+    (lambda r, d: d.inject("saturated_wrench", 2), "sensor_saturated"),
+])
+def test_faults_reach_the_safe_state_within_two_ticks_and_latch(trigger, code):
+    runner, dev = enabled_runner(start_q=np.radians([30, 10, 10, 40, 0, 0, 0]))
+    trigger(runner, dev)
+    assert ticks_until_safe(runner) <= 2
+    assert int(runner.latest[SL["faults"]]) & FAULT_BIT[code]
+    dev.inject("clear")
+    runner.run(0.1)
+    assert runner.latest[SL["brakes"]] == 1.0  # latched: clearing the cause is not enough
+    runner.send(Reset())
+    runner.run(0.1)
+    assert runner.latest[SL["brakes"]] == 0.0 and int(runner.latest[SL["faults"]]) == 0
+    _, _, events = runner.drain()
+    assert any(e["kind"] == "fault" and e["code"] == code and e["message"] for e in events)
+
+
+def test_stale_feedback_reaches_the_safe_state_within_two_ticks_of_three_missed_cycles():
+    runner, dev = enabled_runner(start_q=np.radians([30, 10, 10, 40, 0, 0, 0]))
+    stale_ticks = runner.core.config.limits.stale_ticks
+    dev.inject("stale")
+    assert ticks_until_safe(runner) <= stale_ticks + 2
+    assert int(runner.latest[SL["faults"]]) & FAULT_BIT["stale_feedback"]
+    runner.send(Reset())
+    runner.run(0.05)
+    assert int(runner.latest[SL["faults"]]) & FAULT_BIT["stale_feedback"]  # cause present: not cleared
+    assert runner.latest[SL["brakes"]] == 1.0
+    dev.inject("clear")
+    runner.send(Reset())
+    runner.run(0.05)
+    assert int(runner.latest[SL["faults"]]) == 0
+
+
+def test_a_burst_of_overruns_is_a_fault():
+    runner, dev = enabled_runner(start_q=np.radians([30, 10, 10, 40, 0, 0, 0]))
+    core = runner.core
+    burst = core.config.limits.overrun_burst
+    for k in range(1, burst + 3):
+        runner.clock.advance(core.dt)
+        tau, brakes, row = core.tick(dev.read(), period_s=0.002)  # each period 2 ms: an overrun
+        if brakes:
+            break
+    assert k <= burst + 1 and brakes and not np.any(tau)
+    assert int(row[SL["faults"]]) & FAULT_BIT["loop_overrun"]
+
+
+def test_joint_velocity_limit_trips():
+    runner, dev = enabled_runner(start_q=np.radians([30, 10, 10, 40, 0, 0, 0]))
+    dev.world.v[:7] = [0, 0, 0, 4.0, 0, 0, 0]  # a runaway elbow
+    assert ticks_until_safe(runner) <= 2
+    assert int(runner.latest[SL["faults"]]) & FAULT_BIT["joint_velocity"]
+
+
+def test_mode_change_mid_motion_has_no_torque_step_above_the_rate_limit():
+    runner, dev = enabled_runner(patient="p01_mild", mode="manual")
+    from protocols import targets
+
+    dev.perform([Move(targets.peg_target(3, dev.cfg.device_height_m, dev.cfg.side, 0.05)), Move(None)])
+    runner.run(1.4)  # the patient is moving the device
+    assert np.max(np.abs(dev.world.vd)) > 0.2
+    runner.send(SetMode("gravity"))
+    runner.run(0.6)
+    runner.send(SetMode("hold"))
+    runner.run(0.6)
+    runner.send(SetMode("manual", {"gravity_support": 0.5}))
+    runner.run(0.6)
+    rows, _, events = runner.drain()
+    tau = rows[:, SL["tau_joint_nm"]]
+    on = rows[1:, SL["brakes"]] == 0.0
+    step = np.abs(np.diff(tau, axis=0))[on]
+    limit = np.array(runner.core.config.limits.torque_rate_nm_per_s) * runner.core.dt
+    print("largest torque step per tick / rate limit:", np.round((step / limit).max(axis=0), 3))
+    assert np.all(step <= limit + 1e-9)
+    assert [e["mode"] for e in events if e["kind"] == "mode"] == ["gravity", "hold", "manual"]
+    assert np.max(np.abs(tau[:, :2])) > 1.0  # the modes really commanded torque
+
+
+def test_bad_commands_are_refused_not_raised():
+    runner, dev = enabled_runner()
+    runner.send(SetMode("levitate"))
+    runner.send(SetMode("gravity", {"gravity_support": 3.0}))
+    runner.run(0.01)
+    _, _, events = runner.drain()
+    refused = [e for e in events if e["kind"] == "refused"]
+    assert len(refused) == 2
+    assert "gravity_support" in refused[1]["reason"] and "0.5 .. 1" in refused[1]["reason"]
+    with pytest.raises(InputError):
+        LoopCore(dev.arm, LoopConfig(initial_mode="nope"))
