@@ -2,7 +2,8 @@
 
 Chapter 4 gives the peg-in-hole targets with x, y from the shoulder and z from the floor; the
 shoulder sits at the device height of the patient (table 4.1), so z_shoulder = z - height. The
-targets are for the right arm; a left-arm patient gets their mirror image (x -> -x).
+targets are for the right arm; a left-arm patient gets their mirror image (x -> -x). The values
+are in the protocol files (protocols/builtin/*.toml); this module turns them into tool poses.
 
 Peg orientation: the targets are vertical plates with two slotted holes one above the other,
 so the holes are horizontal. The dissertation gives neither the plates' facing (yaw) nor the
@@ -15,25 +16,27 @@ shoulder within 20-50 degrees and the palm faces down (roll 75-105 degrees).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
 from controller import validate
 from controller.model import MIRROR
 
-# Chapter 4.2: x right, y forward from the shoulder; z up from the floor (m).
-PEG_TARGETS_FLOOR_M = {
-    1: (0.450, 0.431, 0.870), 2: (0.450, 0.431, 0.978), 3: (0.09, 0.597, 0.870),
-    4: (0.09, 0.597, 0.978), 5: (-0.325, 0.575, 0.870), 6: (-0.325, 0.575, 0.978),
-}
-# Hole axis yaw (degrees from +y towards -x, i.e. positive = facing right of the patient) and peg roll.
-PEG_HOLE_YAW_DEG = {1: -20.0, 2: -20.0, 3: 20.0, 4: 20.0, 5: 50.0, 6: 50.0}
-PEG_ROLL_DEG = {1: 90.0, 2: 105.0, 3: 90.0, 4: 105.0, 5: 75.0, 6: 105.0}
-# Chapter 6.2.3: start and three targets (x, y from the shoulder, z from the floor). T3 is
-# printed with y = -0.575 (behind the patient); with T3 "to the subject's left" and chapter 4's
-# target 5 at (-0.325, 0.575), the sign of y is a typo: the code uses +0.575.
-EMG_TARGETS_FLOOR_M = {"S": (0.223, 0.423, 0.612), "T1": (0.450, 0.431, 0.924), "T2": (0.09, 0.597, 0.924),
-                       "T3": (-0.325, 0.575, 0.924)}
+# Chapter 6.2.3's T3 is printed with y = -0.575 (behind the patient); with T3 "to the subject's
+# left" and chapter 4's target 5 at (-0.325, 0.575), the sign of y is a typo: protocols/builtin/
+# emg-reach.toml uses +0.575. The targets themselves live in the protocol files.
+
+
+@dataclass(frozen=True)
+class Move:
+    """One part of a trial for the patient: a tool pose to reach (4x4, world) or ``None`` for
+    the rest posture. duration_s: None = the patient's own pace; dwell_s: the stay afterwards.
+    (The mock's virtual patient acts these out; a real patient hears the instruction.)"""
+
+    tool_pose: np.ndarray | None
+    duration_s: float | None = None
+    dwell_s: float = 0.0
 
 
 def relative_to_shoulder(point_floor_m, device_height_m: float, side: str = "right") -> np.ndarray:
@@ -72,10 +75,8 @@ def peg_pose(position_m, axis=(0.0, 1.0, 0.0), roll_rad: float = 0.0, side: str 
 
 
 def peg_target(number: int, device_height_m: float, side: str = "right", standoff_m: float = 0.0) -> np.ndarray:
-    """Chapter 4's target ``number`` (1-6) as a tool pose; ``standoff_m`` > 0 stops short of
-    the plate's face along the hole axis (the pre-insertion pose), < 0 goes into the hole."""
-    if number not in PEG_TARGETS_FLOOR_M:
-        raise validate.InputError("target", f"is {number!r}", "1 .. 6")
-    p = relative_to_shoulder(PEG_TARGETS_FLOOR_M[number], device_height_m, side)
-    axis = hole_axis(PEG_HOLE_YAW_DEG[number], side)
-    return peg_pose(p - standoff_m * axis, axis, math.radians(PEG_ROLL_DEG[number]), side)
+    """Chapter 4's target ``number`` (1-6, from protocols/builtin/peg-in-hole.toml) as a tool
+    pose; ``standoff_m`` > 0 stops short of the plate's face along the hole axis, < 0 goes in."""
+    from protocols.spec import load
+
+    return load("peg-in-hole").target(str(number)).pose(device_height_m, side, standoff_m)

@@ -1,4 +1,4 @@
-"""Choose the peg-in-hole plates' hole yaw and slot roll (protocols/targets.py).
+"""Choose the peg-in-hole plates' hole yaw and slot roll (protocols/builtin/peg-in-hole.toml).
 
 For each of chapter 4's targets, search horizontal hole axes (yaw -60..60 deg, 10 deg steps)
 and peg rolls (15 deg steps) for the one that keeps the wrist joints (5-7) nearest the middle of
@@ -13,6 +13,7 @@ import numpy as np
 from controller import kinematics as K
 from controller import model
 from protocols import targets as T
+from protocols.spec import load
 from server.devices.mock import config
 from server.devices.mock.patient import mouth_swivel
 
@@ -22,8 +23,9 @@ def main():
     lo, hi = a.joint_limits_rad[:, 0], a.joint_limits_rad[:, 1]
     mid, half = (lo + hi) / 2, (hi - lo) / 2
     mouths = [np.array(config.load(n).mouth_m) for n in config.shipped() if config.load(n).side == "right"]
-    for n in sorted(T.PEG_TARGETS_FLOOR_M):
-        p = T.relative_to_shoulder(T.PEG_TARGETS_FLOOR_M[n], 0.86)
+    for target in load("peg-in-hole").targets:
+        n = target.name
+        p = T.relative_to_shoulder(target.position_floor_m, 0.86)
         best = None
         for yaw in range(-60, 61, 10):
             axis = T.hole_axis(yaw)

@@ -113,6 +113,54 @@ def _cmd_recording_recover(args) -> int:
     return EXIT_OK
 
 
+# ---------------------------------------------------------------- protocols and reports
+def _cmd_protocol_list(args) -> int:
+    from protocols.spec import builtin, load
+
+    items = [{"name": p.name, "title": p.title, "modes": list(p.modes), "repetitions": p.repetitions,
+              "targets": [t.name for t in p.targets], "trials": p.trials()} for p in map(load, builtin())]
+    _print({"protocols": items}, args.json, "\n".join(f"{i['name']:14s} {i['title']} ({i['trials']} trials)"
+                                                      for i in items))
+    return EXIT_OK
+
+
+def _cmd_protocol_run(args) -> int:
+    from server.headless import run_protocol
+
+    summary = asyncio.run(run_protocol(args.name, args.patient, args.seed, args.data, args.device))
+    lines = [f"{summary['protocol']} on {summary['session']['patient_id']}, seed {summary['seed']}: "
+             f"{summary['trials']} trials in {summary['run']['wall_s']:.0f} s (session {summary['run']['session_id']})"]
+    for mode, m in summary["modes"].items():
+        t = m["metrics"].get("duration_s", {})
+        f = m["metrics"].get("force_mean_n.all", {})
+        lines.append(f"  {mode:18s} {m['complete']}/{m['trials']} complete; time {t.get('mean') or 0:.2f} "
+                     f"+- {t.get('ci95') or 0:.2f} s; force {f.get('mean') or 0:.1f} +- {f.get('ci95') or 0:.1f} N")
+    for mode in summary["unavailable_modes"]:
+        lines.append(f"  {mode:18s} unavailable (not built in this version)")
+    for issue in summary["issues"]:
+        lines.append(f"  note: {issue}")
+    if not args.json:
+        print("\n".join(lines))
+    else:
+        print("\n".join(lines))
+        print(json.dumps(summary, default=str))
+    return EXIT_OK
+
+
+def _cmd_report(args) -> int:
+    from server.headless import write_progress, write_report
+
+    if args.patient:
+        out = write_progress(args.patient, args.out, args.data)
+        _print({k: v for k, v in out.items() if k != "rows"}, args.json, f"wrote {out['html']}, {out['pdf']}, {out['csv']}")
+    else:
+        if args.session is None:
+            raise InputError("SESSION", "is missing", "a session id, or --patient ID for a progress report")
+        out = write_report(args.session, args.out, args.data)
+        _print({k: v for k, v in out.items()}, args.json, f"wrote {out['html']}, {out['pdf']}, {out['csv']}")
+    return EXIT_OK
+
+
 # ---------------------------------------------------------------- serve
 def _cmd_serve(args) -> int:
     from server.app import ClinicServer, ServerConfig
@@ -205,6 +253,24 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("output")
     r.add_argument("--json", action="store_true")
     r.set_defaults(func=_cmd_recording_recover)
+
+    pr = sub.add_parser("protocol", help="therapy protocols").add_subparsers(dest="action", required=True)
+    pl = pr.add_parser("list", help="the built-in protocols")
+    pl.add_argument("--json", action="store_true")
+    pl.set_defaults(func=_cmd_protocol_list)
+    run = pr.add_parser("run", help="run a whole protocol headless on the mock device (simulated time)")
+    run.add_argument("name", help="a built-in protocol or a protocol TOML file")
+    run.add_argument("--device", default="mock", choices=["mock"])
+    run.add_argument("--patient", default="p01_mild", help="the virtual patient (a shipped name or a TOML file)")
+    run.add_argument("--seed", type=int, default=0, help="seed of the target order (recorded)")
+    run.add_argument("--json", action="store_true")
+    run.set_defaults(func=_cmd_protocol_run)
+    rp = sub.add_parser("report", help="write a session report (HTML, PDF, CSV) or a patient's progress report")
+    rp.add_argument("session", nargs="?", type=int, help="the session id")
+    rp.add_argument("--patient", help="a progress report over this patient's sessions instead")
+    rp.add_argument("--out", required=True, help="the HTML file to write (PDF and CSV beside it)")
+    rp.add_argument("--json", action="store_true")
+    rp.set_defaults(func=_cmd_report)
 
     m = sub.add_parser("model", help="print the device model of one arm")
     m.add_argument("--side", choices=model.SIDES, default="right")

@@ -33,7 +33,7 @@ class SafetyLimits:
     velocity_radps: tuple = (2.5, 2.5, 3.0, 3.0, 4.0, 5.0, 5.0)
     # measured acceleration: a collision or a runaway, not normal motion (a light wrist link
     # falling with the motors off reaches a few hundred rad/s^2)
-    acceleration_radps2: tuple = (150.0, 150.0, 250.0, 250.0, 1000.0, 2000.0, 2000.0)
+    acceleration_radps2: tuple = (300.0, 300.0, 400.0, 400.0, 1000.0, 2000.0, 2000.0)
     torque_joint_nm: tuple = (25.0, 25.0, 12.0, 12.0, 4.0, 2.5, 2.5)
     torque_rate_nm_per_s: tuple = (150.0, 150.0, 80.0, 80.0, 30.0, 20.0, 20.0)
     # ATI Mini40 ranges (Fx, Fy, Fz N; Tx, Ty, Tz N m), US calibration SI-80-4

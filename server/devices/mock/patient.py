@@ -25,7 +25,8 @@ system with delays and limited strength, and muscles that produce its shoulder a
   what they cannot make is left to "other muscles" (a residual without EMG, at most 20-30 % of
   a joint's capacity, 80 % for the humerus' axial rotation, the rotator cuff's); the wrist is
   driven directly. Near a target the patient corrects its aim from where it sees the device's
-  peg (visual feedback through shoulder and elbow, 1 /s), as it must to get the peg into the hole.
+  peg (visual feedback through shoulder and elbow, 0.5 /s), as it must to get the peg into the hole.
+  Its planned postures stay 10 degrees inside the device's joint limits (it has felt the stops).
 - Muscles: activation follows excitation (first order); force follows activation one
   electromechanical delay later (``muscles.py``); EMG follows activation (``emg.py``).
 """
@@ -44,6 +45,7 @@ from controller import model
 from controller.errors import ExoError
 from controller.urdf import urdf_text
 from server.devices.mock.config import PatientConfig
+from protocols.targets import Move  # noqa: F401  (re-exported: what a trial asks of the patient)
 from server.devices.mock.muscles import MuscleSet
 from server.devices.mock.physics import PatientBody
 
@@ -62,11 +64,12 @@ PASSIVE_DAMPING = np.array([0.5, 0.5, 0.3, 0.3, 0.05, 0.05, 0.05])
 # What the seven muscles cannot make, "other muscles" may, up to this fraction of each joint's
 # capacity: most for joint 3 (axial rotation is the rotator cuff's, none of the seven).
 RESIDUAL_FRACTION = np.array([0.3, 0.3, 0.8, 0.2])
-VISUAL_GAIN_PER_S = 1.0  # how fast the patient corrects its aim from where it sees the peg
-MAX_AIM_CORRECTION_RAD = 0.5
+VISUAL_GAIN_PER_S = 0.5  # how fast the patient corrects its aim from where it sees the peg
+MAX_AIM_CORRECTION_RAD = 0.25
 KI = np.array([40.0, 40.0, 27.0, 27.0, 3.0, 3.0, 3.0])
 INTEGRAL_LEAK_PER_S = 0.05
 SWIVEL_OFFSET_RAD = math.radians(4.0)
+PLAN_MARGIN_RAD = math.radians(10.0)
 
 
 def minimum_jerk(s: float) -> tuple[float, float, float]:
@@ -110,17 +113,6 @@ def _ro(a) -> np.ndarray:
     return arr
 
 
-@dataclass(frozen=True)
-class Move:
-    """One part of a trial: a tool pose to reach (4x4, world) or ``None`` for the rest posture.
-
-    duration_s: None = the patient's own pace; dwell_s: how long it stays afterwards."""
-
-    tool_pose: np.ndarray | None
-    duration_s: float | None = None
-    dwell_s: float = 0.0
-
-
 @dataclass
 class _Segment:
     t0: float
@@ -142,6 +134,7 @@ class VirtualPatient:
         self.cfg = cfg
         self.rng = rng
         self.arm = self._attach(human_arm(cfg), device_arm)
+        self.device_limits = np.array(device_arm.joint_limits_rad)
         self.model = pin.buildModelFromXML(urdf_text(self.arm, gyration_radius_m=(
             0.15, 0.15, 0.3 * cfg.upper_arm_m, 0.25 * cfg.forearm_m, 0.25 * cfg.forearm_m, 0.01, 0.04),
             name=f"patient_{cfg.id}", visuals=False, prefix="patient_"))
@@ -204,8 +197,10 @@ class VirtualPatient:
         t += 0.25  # from pressing the switch to starting to move
         self.segments = []
         q_from = np.array(q_now, dtype=float)
+        lo, hi = self.device_limits[:, 0] + PLAN_MARGIN_RAD, self.device_limits[:, 1] - PLAN_MARGIN_RAD
         for mv in moves:
             q_to = REST_Q_RAD.copy() if mv.tool_pose is None else self._ik(np.asarray(mv.tool_pose, float), q_from)
+            q_to = np.clip(q_to, lo, np.maximum(hi, lo))
             dur = mv.duration_s or self._duration(q_from, q_to)
             self.segments.append(_Segment(t, dur, q_from, q_to, None if mv.tool_pose is None else
                                           np.asarray(mv.tool_pose, float), mv.dwell_s))
@@ -265,7 +260,6 @@ class VirtualPatient:
             self.enable, self.press_at_s = True, math.inf
         if t >= self.release_at_s:
             self.enable, self.release_at_s = False, math.inf
-            self.hold_q = REST_Q_RAD.copy()
             self.segments = []
         if t > self.script_end_s and self.segments:
             self.segments = []
@@ -274,7 +268,9 @@ class VirtualPatient:
             self._correct_aim(t, q)
             q0, q1, q2 = (self._plan(t + d + k * h) for k in (-1, 0, 1))
             self.hold_q = q1
-        else:
+        else:  # idle: the patient relaxes into the device and keeps its arm where it is
+            self.hold_q = q.copy()
+            self.error_integral *= 0.9
             q0 = q1 = q2 = self.hold_q.copy()
         v_plan = (q2 - q0) / (2 * h)
         a_plan = (q2 - 2 * q1 + q0) / (h * h)

@@ -1,0 +1,279 @@
+"""Outcome measures of chapters 4-6, computed the same way for every session, from the recording.
+
+Per trial (enable switch press to release):
+- force and torque per sensor, magnitude, mean and max (table 4.2); "all" is the sum of the
+  upper arm, forearm and handle magnitudes (the aggregate of section 4.3.1);
+- path length of the tip and the elbow, the sum of |dp| (table 4.3);
+- completion time, press to release (table 4.4);
+- interaction power per sensor P = f . v + tau . w, the sensors' velocities from the recorded
+  joint angles through the forward kinematics and differentiation (section 6.2.4), and positive
+  and negative energy kept apart (table 4.5);
+- profiles over 0-100 % of task completion (figures 4.3-4.6), 101 points;
+- kinematic measures beyond the dissertation: SPARC of the tip speed (Balasubramanian et al.
+  2015), peak speed, number of speed peaks, path-length ratio (tip path over twice the farthest
+  straight-line distance from the start: a reach and return), range of motion per joint.
+
+Kinematics and power are evaluated at 100 Hz (every 10th tick, wrenches averaged over each
+10-tick window): the motion's content is far below 50 Hz, and it keeps a session's analysis to
+seconds.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import signal
+
+from controller import kinematics as K
+from controller import model
+from controller.model import SENSOR_NAMES
+from controller.records import TICK_LAYOUT
+
+SENSOR_LABELS = {"upper_sensor": "Upper arm", "forearm_sensor": "Forearm", "handle_sensor": "Handle",
+                 "tip_sensor": "Tip"}
+DECIMATE = 10
+PROFILE_POINTS = 101
+
+
+# ---------------------------------------------------------------- smoothness
+def sparc(speed: np.ndarray, fs: float, padlevel: int = 4, fc: float = 10.0, amp_th: float = 0.05) -> float:
+    """Spectral arc length of a speed profile (Balasubramanian, Melendez-Calderon, Roby-Brami and
+    Burdet 2015, J NeuroEng Rehabil 12:112), with their defaults: zero padding 4, cut-off 10 Hz,
+    amplitude threshold 0.05. More negative is less smooth; a single minimum-jerk reach is
+    about -1.6."""
+    speed = np.asarray(speed, dtype=float)
+    if speed.size < 4 or not np.any(speed):
+        return float("nan")
+    nfft = int(2 ** (math.ceil(math.log2(len(speed))) + padlevel))
+    freq = np.arange(0, fs, fs / nfft)
+    mag = np.abs(np.fft.fft(speed, nfft))
+    mag = mag / mag.max()
+    sel = freq <= fc
+    f_sel, m_sel = freq[sel], mag[sel]
+    above = np.nonzero(m_sel >= amp_th)[0]
+    f_sel, m_sel = f_sel[above[0]:above[-1] + 1], m_sel[above[0]:above[-1] + 1]
+    if len(f_sel) < 2:
+        return 0.0
+    return float(-np.sum(np.sqrt((np.diff(f_sel) / (f_sel[-1] - f_sel[0])) ** 2 + np.diff(m_sel) ** 2)))
+
+
+# ---------------------------------------------------------------- one trial
+@dataclass
+class TrialMetrics:
+    mode: str
+    target: str
+    repetition: int
+    status: str  # complete, no_release, no_press, aborted
+    t_press_s: float
+    t_release_s: float | None
+    duration_s: float | None
+    force_mean_n: dict = field(default_factory=dict)
+    force_max_n: dict = field(default_factory=dict)
+    torque_mean_nm: dict = field(default_factory=dict)
+    torque_max_nm: dict = field(default_factory=dict)
+    path_tip_m: float = 0.0
+    path_elbow_m: float = 0.0
+    energy_pos_j: dict = field(default_factory=dict)
+    energy_neg_j: dict = field(default_factory=dict)
+    sparc: float = float("nan")
+    peak_speed_mps: float = 0.0
+    speed_peaks: int = 0
+    path_ratio: float = float("nan")
+    rom_deg: list = field(default_factory=list)
+    profiles: dict = field(default_factory=dict)  # name -> list of PROFILE_POINTS values
+
+    def scalars(self) -> dict:
+        """The per-trial numbers, flat, for tables and statistics."""
+        out = {"duration_s": self.duration_s, "path_tip_m": self.path_tip_m, "path_elbow_m": self.path_elbow_m,
+               "energy_pos_j": self.energy_pos_j.get("total"), "energy_neg_j": self.energy_neg_j.get("total"),
+               "energy_total_j": (self.energy_pos_j.get("total", 0.0) + self.energy_neg_j.get("total", 0.0)),
+               "sparc": self.sparc, "peak_speed_mps": self.peak_speed_mps, "speed_peaks": float(self.speed_peaks),
+               "path_ratio": self.path_ratio}
+        for k in list(SENSOR_LABELS) + ["all"]:
+            out[f"force_mean_n.{k}"] = self.force_mean_n.get(k)
+            out[f"force_max_n.{k}"] = self.force_max_n.get(k)
+            out[f"torque_mean_nm.{k}"] = self.torque_mean_nm.get(k)
+            out[f"torque_max_nm.{k}"] = self.torque_max_nm.get(k)
+        return out
+
+
+def sensor_kinematics(arm: model.Arm, q: np.ndarray):
+    """Positions (n, 4, 3) and rotations (n, 4, 3, 3) of the four sensors, tool and elbow (n, 3)."""
+    n = len(q)
+    pos, rot = np.empty((n, 4, 3)), np.empty((n, 4, 3, 3))
+    tool, elbow = np.empty((n, 3)), np.empty((n, 3))
+    for i in range(n):
+        fk = K.forward(arm, q[i])
+        for k, name in enumerate(SENSOR_NAMES):
+            pose = fk.frames[name]
+            pos[i, k], rot[i, k] = pose[:3, 3], pose[:3, :3]
+        tool[i], elbow[i] = fk.tool[:3, 3], fk.elbow
+    return pos, rot, tool, elbow
+
+
+def interaction_power(t: np.ndarray, pos: np.ndarray, rot: np.ndarray, wrench_sensor: np.ndarray) -> np.ndarray:
+    """P (n, 4) = f . v + tau . w per sensor; wrenches in the sensor frames (n, 4, 6), velocities
+    by differentiating the sensors' poses (central differences)."""
+    vel = np.gradient(pos, t, axis=0)
+    # angular velocity from the rotation's derivative: [w]x = dR/dt R^T
+    drot = np.gradient(rot, t, axis=0)
+    wx = drot @ np.swapaxes(rot, -1, -2)
+    omega = 0.5 * np.stack([wx[..., 2, 1] - wx[..., 1, 2], wx[..., 0, 2] - wx[..., 2, 0], wx[..., 1, 0] - wx[..., 0, 1]], -1)
+    f_world = np.einsum("nkij,nkj->nki", rot, wrench_sensor[..., :3])
+    tau_world = np.einsum("nkij,nkj->nki", rot, wrench_sensor[..., 3:])
+    return np.sum(f_world * vel, axis=-1) + np.sum(tau_world * omega, axis=-1)
+
+
+def _profile(x: np.ndarray) -> list:
+    s = np.linspace(0.0, 1.0, len(x))
+    return np.interp(np.linspace(0.0, 1.0, PROFILE_POINTS), s, x).tolist()
+
+
+def trial_metrics(arm: model.Arm, t: np.ndarray, q: np.ndarray, wrench_sensor: np.ndarray,
+                  labels: dict | None = None) -> TrialMetrics:
+    """Metrics of one trial from its tick arrays: times (n,), joint angles (n, 7) and the four
+    wrenches in their sensor frames (n, 4, 6)."""
+    labels = labels or {}
+    m = TrialMetrics(mode=labels.get("mode", "?"), target=str(labels.get("target", "?")),
+                     repetition=int(labels.get("repetition", -1)), status=labels.get("status", "complete"),
+                     t_press_s=float(t[0]), t_release_s=labels.get("t_release_s"),
+                     duration_s=labels.get("duration_s"))
+    fmag = np.linalg.norm(wrench_sensor[..., :3], axis=-1)
+    tmag = np.linalg.norm(wrench_sensor[..., 3:], axis=-1)
+    for k, name in enumerate(SENSOR_LABELS):
+        m.force_mean_n[name], m.force_max_n[name] = float(fmag[:, k].mean()), float(fmag[:, k].max())
+        m.torque_mean_nm[name], m.torque_max_nm[name] = float(tmag[:, k].mean()), float(tmag[:, k].max())
+        m.profiles[f"force.{name}"] = _profile(fmag[:, k])
+        m.profiles[f"torque.{name}"] = _profile(tmag[:, k])
+    allf, allt = fmag[:, :3].sum(axis=1), tmag[:, :3].sum(axis=1)
+    m.force_mean_n["all"], m.force_max_n["all"] = float(allf.mean()), float(allf.max())
+    m.torque_mean_nm["all"], m.torque_max_nm["all"] = float(allt.mean()), float(allt.max())
+    m.profiles["force.all"], m.profiles["torque.all"] = _profile(allf), _profile(allt)
+    # kinematics at 100 Hz
+    idx = np.arange(0, len(t), DECIMATE)
+    if len(idx) < 3:
+        return m
+    n = len(idx)
+    w = wrench_sensor[: n * DECIMATE].reshape(n, DECIMATE, 4, 6).mean(axis=1) if len(t) >= n * DECIMATE \
+        else wrench_sensor[idx]
+    ts, qs = t[idx], q[idx]
+    pos, rot, tool, elbow = sensor_kinematics(arm, qs)
+    m.path_tip_m = float(np.sum(np.linalg.norm(np.diff(tool, axis=0), axis=1)))
+    m.path_elbow_m = float(np.sum(np.linalg.norm(np.diff(elbow, axis=0), axis=1)))
+    power = interaction_power(ts, pos, rot, w)
+    dt = np.gradient(ts)
+    for k, name in enumerate(SENSOR_LABELS):
+        m.energy_pos_j[name] = float(np.sum(np.clip(power[:, k], 0, None) * dt))
+        m.energy_neg_j[name] = float(np.sum(np.clip(power[:, k], None, 0) * dt))
+        m.profiles[f"power.{name}"] = _profile(power[:, k])
+    total = power.sum(axis=1)
+    m.energy_pos_j["total"] = float(np.sum(np.clip(total, 0, None) * dt))
+    m.energy_neg_j["total"] = float(np.sum(np.clip(total, None, 0) * dt))
+    m.profiles["power.total"] = _profile(total)
+    speed = np.linalg.norm(np.gradient(tool, ts, axis=0), axis=1)
+    fs = 1.0 / float(np.median(np.diff(ts)))
+    m.peak_speed_mps = float(speed.max())
+    m.sparc = sparc(speed, fs)
+    if speed.max() > 1e-6:
+        peaks, _ = signal.find_peaks(speed, prominence=0.05 * speed.max())
+        m.speed_peaks = int(len(peaks))
+    reach = float(np.max(np.linalg.norm(tool - tool[0], axis=1)))
+    m.path_ratio = m.path_tip_m / (2.0 * reach) if reach > 1e-3 else float("nan")
+    m.rom_deg = np.degrees(qs.max(axis=0) - qs.min(axis=0)).tolist()
+    m.profiles["speed.tip"] = _profile(speed)
+    return m
+
+
+# ---------------------------------------------------------------- a session
+@dataclass
+class SessionAnalysis:
+    session: dict
+    trials: list  # of TrialMetrics
+    issues: list  # human-readable data-quality findings
+    unavailable_modes: list
+    protocol: dict | None
+
+    def modes(self) -> list[str]:
+        seen = []
+        for t in self.trials:
+            if t.mode not in seen:
+                seen.append(t.mode)
+        return seen
+
+
+def analyse(rec) -> SessionAnalysis:
+    """Segment a recording (``server.recording.RecordingData``) into trials and measure each."""
+    sl = TICK_LAYOUT.slices
+    session = _session_meta(rec)
+    arm = model.arm(session.get("side", "right"))
+    issues = []
+    if not rec.complete:
+        end = float(rec.ticks[-1, sl["t_s"]]) if len(rec.ticks) else 0.0
+        issues.append(f"the recording was cut short (its last tick is at {end:.2f} s); trials after that are missing")
+    if len(rec.ticks) == 0:
+        issues.append("the tick stream is missing: no joint, force or switch data")
+        return SessionAnalysis(session, [], issues, [], None)
+    if len(rec.emg) == 0:
+        issues.append("the EMG stream is missing or empty")
+    seq = rec.ticks[:, sl["seq"]]
+    gaps = int(np.sum(np.diff(seq) > 1))
+    if gaps:
+        issues.append(f"{gaps} gaps in the device's sample sequence (samples the loop never saw)")
+    if not rec.events:
+        issues.append("the event stream is missing: trials are labelled by the enable switch alone")
+    t = rec.ticks[:, sl["t_s"]]
+    enable = rec.ticks[:, sl["enable"]] > 0.5
+    q = rec.ticks[:, sl["q_rad"]]
+    wrench = rec.ticks[:, sl["wrench"]].reshape(-1, 4, 6)
+    events = sorted(rec.events, key=lambda e: e.get("t_s", 0.0))
+    starts = [e for e in events if e.get("kind") == "trial_start"]
+    mode_events = [e for e in events if e.get("kind") == "mode"]
+    protocol = next((e for e in events if e.get("kind") == "protocol_start"), None)
+    unavailable = [e["mode"] for e in events if e.get("kind") == "mode_unavailable"]
+    edges = np.diff(enable.astype(int))
+    presses, releases = list(np.nonzero(edges == 1)[0] + 1), list(np.nonzero(edges == -1)[0] + 1)
+    if enable[0]:
+        presses.insert(0, 0)
+    trials = []
+    for p in presses:
+        rel = next((r for r in releases if r > p), None)
+        tp = float(t[p])
+        start = max((e for e in starts if e["t_s"] <= tp + 1e-9), key=lambda e: e["t_s"], default=None)
+        mode = start["mode"] if start else max((e for e in mode_events if e["t_s"] <= tp),
+                                                key=lambda e: e["t_s"], default={"mode": "manual"})["mode"]
+        labels = {"mode": mode, "target": start["target"] if start else "?",
+                  "repetition": start["repetition"] if start else -1}
+        end = rel if rel is not None else len(t)
+        if rel is None:
+            labels["status"] = "no_release"
+            issues.append(f"trial at {tp:.2f} s (target {labels['target']}, {mode}): the enable switch was never "
+                          "released; its completion time is undefined and it is left out of the time statistics")
+        else:
+            labels.update(status="complete", t_release_s=float(t[rel]), duration_s=float(t[rel] - tp))
+            faults = int(np.max(rec.ticks[p:rel, sl["faults"]])) if rel > p else 0
+            if faults:
+                labels["status"] = "fault"
+                issues.append(f"trial at {tp:.2f} s (target {labels['target']}, {mode}): a safety fault stopped the "
+                              "device during it; it is left out of the statistics")
+        trials.append(trial_metrics(arm, t[p:end], q[p:end], wrench[p:end], labels))
+        if start:
+            starts.remove(start)
+    for e in events:
+        if e.get("kind") == "trial_end" and e.get("status") == "no_press":
+            issues.append(f"trial of target {e.get('target')} ({e.get('mode')}) at {e['t_s']:.2f} s: the enable "
+                          "switch was never pressed")
+    return SessionAnalysis(session, trials, issues, unavailable, protocol)
+
+
+def _session_meta(rec) -> dict:
+    import json
+
+    meta = dict(rec.metadata.get("session", {}))
+    for k, v in list(meta.items()):
+        try:
+            meta[k] = json.loads(v)
+        except (TypeError, ValueError):
+            pass
+    return meta

@@ -1,0 +1,296 @@
+"""Reports a therapist reads at a glance: per session and per patient over time.
+
+``summarise`` turns a ``SessionAnalysis`` into numbers (per mode mean, 95 % CI and max of every
+measure, ANOVA and Tukey comparisons between modes, data-quality issues): the CLI prints exactly
+this as JSON and the report shows exactly this. ``write_session_report`` writes a self-contained
+HTML file (plots as inline SVG), a PDF (same plots and tables, matplotlib) and the tables as CSV.
+``write_progress_report`` does the same across a patient's sessions.
+"""
+
+from __future__ import annotations
+
+import csv
+import html
+import io
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.backends.backend_pdf import PdfPages  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from protocols import stats  # noqa: E402
+from protocols.metrics import PROFILE_POINTS, SENSOR_LABELS, SessionAnalysis  # noqa: E402
+
+COLORS = ["#222222", "#c0392b", "#27ae60", "#2471a3", "#8e44ad", "#d68910"]
+TABLES = {
+    "Force and torque (table 4.2)": [(f"force_mean_n.{k}", f"{v} force (N)") for k, v in
+                                     list(SENSOR_LABELS.items()) + [("all", "All")]] +
+                                    [(f"torque_mean_nm.{k}", f"{v} torque (N m)") for k, v in
+                                     list(SENSOR_LABELS.items()) + [("all", "All")]],
+    "Path length (table 4.3)": [("path_tip_m", "Tip (m)"), ("path_elbow_m", "Elbow (m)")],
+    "Completion time (table 4.4)": [("duration_s", "Completion time (s)")],
+    "Interaction energy (table 4.5)": [("energy_total_j", "Overall (J)"), ("energy_neg_j", "Negative (J)"),
+                                       ("energy_pos_j", "Positive (J)")],
+    "Movement quality": [("sparc", "SPARC (tip speed)"), ("peak_speed_mps", "Peak tip speed (m/s)"),
+                         ("speed_peaks", "Speed peaks"), ("path_ratio", "Path-length ratio")],
+}
+COMPARED = ["duration_s", "force_mean_n.all", "energy_pos_j", "energy_neg_j", "path_tip_m", "path_elbow_m", "sparc"]
+
+
+def summarise(a: SessionAnalysis) -> dict:
+    modes = a.modes()
+    per_mode = {}
+    for mode in modes:
+        trials = [t for t in a.trials if t.mode == mode]
+        complete = [t for t in trials if t.status == "complete"]
+        rows = [t.scalars() for t in complete]
+        keys = rows[0].keys() if rows else []
+        per_mode[mode] = {"trials": len(trials), "complete": len(complete),
+                          "metrics": {k: stats.mean_ci([r[k] for r in rows]) for k in keys}}
+    comparisons = {}
+    complete = [t for t in a.trials if t.status == "complete"]
+    if len({t.mode for t in complete}) >= 2:
+        for key in COMPARED:
+            vals = [t.scalars()[key] for t in complete]
+            factors = {"mode": [t.mode for t in complete]}
+            if len({t.target for t in complete}) > 1:
+                factors["target"] = [t.target for t in complete]
+            comparisons[key] = {"anova": stats.anova(vals, factors),
+                                "tukey": stats.tukey({m: [t.scalars()[key] for t in complete if t.mode == m]
+                                                      for m in modes})}
+    return {"session": a.session, "protocol": (a.protocol or {}).get("protocol"),
+            "seed": (a.protocol or {}).get("seed"), "modes": per_mode, "unavailable_modes": a.unavailable_modes,
+            "comparisons": comparisons, "issues": a.issues, "trials": len(a.trials)}
+
+
+# ---------------------------------------------------------------- figures
+def _profiles_figure(a: SessionAnalysis, kind: str, title: str, unit: str):
+    names = [f"{kind}.{k}" for k in SENSOR_LABELS] + ([f"{kind}.all"] if kind != "power" else [f"{kind}.total"])
+    fig, axes = plt.subplots(1, len(names), figsize=(3.0 * len(names), 2.6), sharex=True)
+    x = np.linspace(0, 100, PROFILE_POINTS)
+    for ax, name in zip(axes, names):
+        for c, mode in enumerate(a.modes()):
+            curves = [t.profiles[name] for t in a.trials if t.mode == mode and t.status == "complete" and name in t.profiles]
+            if curves:
+                ax.plot(x, np.mean(curves, axis=0), color=COLORS[c % len(COLORS)], label=mode, lw=1.4)
+        label = name.split(".", 1)[1]
+        ax.set_title(SENSOR_LABELS.get(label, label.capitalize()), fontsize=9)
+        ax.set_xlabel("task completion (%)", fontsize=8)
+        ax.tick_params(labelsize=7)
+    axes[0].set_ylabel(unit, fontsize=8)
+    axes[-1].legend(fontsize=7)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def _distributions_figure(a: SessionAnalysis):
+    keys = [("energy_total_j", "Total energy (J)"), ("energy_neg_j", "Negative energy (J)"),
+            ("energy_pos_j", "Positive energy (J)"), ("duration_s", "Completion time (s)")]
+    fig, axes = plt.subplots(1, 4, figsize=(12, 2.6))
+    for ax, (key, label) in zip(axes, keys):
+        data, names = [], []
+        for mode in a.modes():
+            vals = [t.scalars()[key] for t in a.trials if t.mode == mode and t.status == "complete"]
+            vals = [v for v in vals if v is not None and math.isfinite(v)]
+            if vals:
+                data.append(vals)
+                names.append(mode)
+        if data:
+            ax.boxplot(data, labels=names)
+        ax.set_title(label, fontsize=9)
+        ax.tick_params(labelsize=7)
+    fig.suptitle("Distribution of interaction energy and completion time (figure 4.5)", fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def figures(a: SessionAnalysis) -> list:
+    return [("force", _profiles_figure(a, "force", "Average interaction force (figure 4.3)", "N")),
+            ("torque", _profiles_figure(a, "torque", "Average interaction torque (figure 4.4)", "N m")),
+            ("power", _profiles_figure(a, "power", "Average interaction power (figure 4.6)", "W")),
+            ("distributions", _distributions_figure(a))]
+
+
+def _svg(fig) -> str:
+    buf = io.StringIO()
+    fig.savefig(buf, format="svg")
+    text = buf.getvalue()
+    return text[text.index("<svg"):]
+
+
+# ---------------------------------------------------------------- tables
+def table_rows(summary: dict) -> list[dict]:
+    """Every table cell as a row: table, measure, mode, n, mean, ci95, max."""
+    rows = []
+    for table, measures in TABLES.items():
+        for key, label in measures:
+            for mode, m in summary["modes"].items():
+                s = m["metrics"].get(key, {"n": 0, "mean": None, "ci95": None, "max": None})
+                rows.append({"table": table, "measure": label, "key": key, "mode": mode, "n": s["n"],
+                             "mean": s["mean"], "ci95": s["ci95"], "max": s["max"]})
+    return rows
+
+
+def _fmt(x, digits=3) -> str:
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "-"
+    return f"{x:.{digits}g}" if abs(x) < 1000 else f"{x:.0f}"
+
+
+def _html_tables(summary: dict) -> str:
+    modes = list(summary["modes"])
+    parts = []
+    for table, measures in TABLES.items():
+        head = "".join(f"<th colspan=3>{html.escape(m)}</th>" for m in modes)
+        sub = "".join("<th>mean</th><th>95% CI</th><th>max</th>" for _ in modes)
+        body = []
+        for key, label in measures:
+            cells = []
+            for mode in modes:
+                s = summary["modes"][mode]["metrics"].get(key, {})
+                cells.append(f"<td data-key='{key}' data-mode='{html.escape(mode)}'>{_fmt(s.get('mean'))}</td>"
+                             f"<td>&plusmn;{_fmt(s.get('ci95'))}</td><td>{_fmt(s.get('max'))}</td>")
+            body.append(f"<tr><th>{html.escape(label)}</th>{''.join(cells)}</tr>")
+        parts.append(f"<h3>{html.escape(table)}</h3><table class='metrics'><tr><th></th>{head}</tr>"
+                     f"<tr><th></th>{sub}</tr>{''.join(body)}</table>")
+    return "\n".join(parts)
+
+
+def _html_comparisons(summary: dict) -> str:
+    if not summary["comparisons"]:
+        return "<p>Only one mode has completed trials: no comparison between modes.</p>"
+    rows = []
+    for key, c in summary["comparisons"].items():
+        a = c["anova"].get("mode", {})
+        pairs = "; ".join(f"{k}: p = {_fmt(v['p'])}{' *' if v['significant'] else ''}" for k, v in c["tukey"].items())
+        rows.append(f"<tr><th>{html.escape(key)}</th><td>F = {_fmt(a.get('F'))}, p = {_fmt(a.get('p'))}</td>"
+                    f"<td>{html.escape(pairs)}</td></tr>")
+    return ("<table class='metrics'><tr><th>measure</th><th>ANOVA, mode</th><th>Tukey HSD (* p &lt; 0.05)</th></tr>"
+            + "".join(rows) + "</table>")
+
+
+CSS = """body{font-family:system-ui,sans-serif;margin:24px;color:#222}table.metrics{border-collapse:collapse;
+margin:6px 0 18px}table.metrics td,table.metrics th{border:1px solid #ccc;padding:3px 7px;font-size:13px;
+text-align:right}.issues{background:#fff4e5;border:1px solid #e0a040;padding:8px 14px}.figure svg{max-width:100%;
+height:auto}h1{font-size:22px}"""
+
+
+def session_html(a: SessionAnalysis, summary: dict) -> str:
+    s = summary["session"]
+    figs = "".join(f"<div class='figure' id='fig-{name}'>{_svg(fig)}</div>" for name, fig in figures(a))
+    plt.close("all")
+    issues = "".join(f"<li>{html.escape(i)}</li>" for i in summary["issues"]) or "<li>none</li>"
+    unavailable = ", ".join(summary["unavailable_modes"]) or "none"
+    counts = ", ".join(f"{m}: {v['complete']} of {v['trials']} complete" for m, v in summary["modes"].items())
+    return f"""<!doctype html><html><head><meta charset="utf-8"><title>Session {html.escape(str(s.get('session_id')))}
+report</title><style>{CSS}</style></head><body>
+<h1>Session {html.escape(str(s.get('session_id')))}: patient {html.escape(str(s.get('patient_id')))}
+({html.escape(str(s.get('side')))} arm)</h1>
+<p>Protocol <b>{html.escape(str(summary['protocol']))}</b>, seed {html.escape(str(summary['seed']))}, started
+{html.escape(str(s.get('started')))} on the {html.escape(str(s.get('device')))} device. Trials: {html.escape(counts)}.
+Modes not available: {html.escape(unavailable)}.</p>
+<div class="issues"><b>Data quality</b><ul id="issues">{issues}</ul></div>
+<h2>Tables</h2>{_html_tables(summary)}
+<h2>Comparisons between modes</h2>{_html_comparisons(summary)}
+<h2>Profiles and distributions</h2>{figs}
+</body></html>"""
+
+
+def _pdf(a: SessionAnalysis, summary: dict, path: Path) -> None:
+    with PdfPages(path) as pdf:
+        fig = plt.figure(figsize=(8.27, 11.69))
+        s = summary["session"]
+        lines = [f"Session {s.get('session_id')}: patient {s.get('patient_id')} ({s.get('side')} arm)",
+                 f"Protocol {summary['protocol']}, seed {summary['seed']}",
+                 "Modes not available: " + (", ".join(summary["unavailable_modes"]) or "none"), "",
+                 "Data quality:"] + [f"  - {i}" for i in summary["issues"] or ["none"]]
+        fig.text(0.06, 0.95, "\n".join(lines), va="top", fontsize=9, family="monospace", wrap=True)
+        pdf.savefig(fig)
+        plt.close(fig)
+        for table, measures in TABLES.items():
+            fig, ax = plt.subplots(figsize=(11.69, 0.5 + 0.32 * (len(measures) + 2)))
+            ax.axis("off")
+            modes = list(summary["modes"])
+            cells = [[label] + [f"{_fmt(summary['modes'][m]['metrics'].get(k, {}).get('mean'))} "
+                                f"± {_fmt(summary['modes'][m]['metrics'].get(k, {}).get('ci95'))} "
+                                f"(max {_fmt(summary['modes'][m]['metrics'].get(k, {}).get('max'))})" for m in modes]
+                     for k, label in measures]
+            tbl = ax.table(cellText=cells, colLabels=["measure"] + modes, loc="center")
+            tbl.auto_set_font_size(False)
+            tbl.set_fontsize(7)
+            ax.set_title(table, fontsize=10)
+            pdf.savefig(fig)
+            plt.close(fig)
+        for _, fig in figures(a):
+            pdf.savefig(fig)
+            plt.close(fig)
+
+
+def write_session_report(a: SessionAnalysis, out: str | Path) -> dict:
+    """Write ``out`` (.html), the PDF and the CSV tables beside it; returns the summary and paths."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    summary = summarise(a)
+    out.write_text(session_html(a, summary), encoding="utf-8")
+    pdf_path, csv_path = out.with_suffix(".pdf"), out.with_suffix(".csv")
+    _pdf(a, summary, pdf_path)
+    with open(csv_path, "w", newline="", encoding="utf-8") as f:
+        w = csv.DictWriter(f, fieldnames=["table", "measure", "key", "mode", "n", "mean", "ci95", "max"])
+        w.writeheader()
+        w.writerows(table_rows(summary))
+    return {"summary": summary, "html": str(out), "pdf": str(pdf_path), "csv": str(csv_path)}
+
+
+# ---------------------------------------------------------------- progress over sessions
+PROGRESS = [("duration_s", "Completion time (s)"), ("force_mean_n.all", "Mean force, all (N)"),
+            ("energy_pos_j", "Positive energy (J)"), ("path_tip_m", "Tip path (m)"), ("sparc", "SPARC")]
+
+
+def write_progress_report(patient_id: str, sessions: list[dict], out: str | Path) -> dict:
+    """Per-patient progress: ``sessions`` is a list of ``summarise`` outputs, oldest first."""
+    out = Path(out)
+    rows = []
+    for s in sessions:
+        for mode, m in s["modes"].items():
+            row = {"session_id": s["session"].get("session_id"), "started": s["session"].get("started"), "mode": mode}
+            for key, _ in PROGRESS:
+                v = m["metrics"].get(key, {})
+                row[key], row[key + ".ci95"] = v.get("mean"), v.get("ci95")
+            rows.append(row)
+    fig, axes = plt.subplots(1, len(PROGRESS), figsize=(3.2 * len(PROGRESS), 2.6))
+    modes = sorted({r["mode"] for r in rows})
+    for ax, (key, label) in zip(axes, PROGRESS):
+        for c, mode in enumerate(modes):
+            pts = [(i, r[key], r[key + ".ci95"]) for i, r in enumerate(rows) if r["mode"] == mode and r[key] is not None]
+            if pts:
+                ax.errorbar([p[0] for p in pts], [p[1] for p in pts], yerr=[p[2] or 0 for p in pts], marker="o",
+                            color=COLORS[c % len(COLORS)], label=mode, capsize=3)
+        ax.set_title(label, fontsize=9)
+        ax.set_xlabel("session", fontsize=8)
+    axes[-1].legend(fontsize=7)
+    fig.tight_layout()
+    svg = _svg(fig)
+    pdf_path, csv_path = out.with_suffix(".pdf"), out.with_suffix(".csv")
+    fig.savefig(pdf_path)
+    plt.close(fig)
+    head = "".join(f"<th>{html.escape(label)}</th>" for _, label in PROGRESS)
+    body = "".join("<tr>" + f"<td>{r['session_id']}</td><td>{html.escape(str(r['started']))}</td>"
+                   f"<td>{html.escape(r['mode'])}</td>" +
+                   "".join(f"<td>{_fmt(r[k])} &plusmn; {_fmt(r[k + '.ci95'])}</td>" for k, _ in PROGRESS) + "</tr>"
+                   for r in rows)
+    out.write_text(f"""<!doctype html><html><head><meta charset="utf-8"><title>Progress of {html.escape(patient_id)}
+</title><style>{CSS}</style></head><body><h1>Progress of patient {html.escape(patient_id)}</h1>
+<p>{len(sessions)} sessions.</p><table class="metrics"><tr><th>session</th><th>started</th><th>mode</th>{head}</tr>
+{body}</table><div class="figure">{svg}</div></body></html>""", encoding="utf-8")
+    with open(csv_path, "w", newline="", encoding="utf-8") as f:
+        if rows:
+            w = csv.DictWriter(f, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(rows)
+    return {"html": str(out), "pdf": str(pdf_path), "csv": str(csv_path), "rows": rows}

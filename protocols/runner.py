@@ -1,0 +1,153 @@
+"""Runs a protocol on the clinic server: modes in turn, repetitions, targets in a seeded order.
+
+The runner tells the patient what to do (the instruction is an event the UI shows; on the mock
+the virtual patient also hears it), then segments each trial by the enable switch: the trial
+starts when it is pressed and ends when it is released (the completion time, chapter 4). Every
+step is an event in the recording (protocol_start, mode, trial_start, press, release,
+trial_end, protocol_end), so the metrics need the recording alone. A mode the server does not
+have is reported as unavailable, never faked. ``pause``, ``resume`` and ``abort`` act between
+trials (a trial in progress is finished or, on abort, ended and marked aborted).
+"""
+
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+
+from controller import modes as M
+from protocols.spec import Protocol
+from protocols.targets import Move
+
+PRESS_TIMEOUT_S = 15.0
+RELEASE_TIMEOUT_S = 60.0
+
+
+class ProtocolRunner:
+    """``auto_reset``: for headless runs with no therapist: after a fault, once the patient has
+    released the enable switch, reset the faults (recorded) and go on with the next trial. With
+    a therapist (the UI) the runner pauses on a fault instead and waits for them."""
+
+    def __init__(self, server, protocol: Protocol, seed: int, device_height_m: float, side: str,
+                 auto_reset: bool = False):
+        self.server = server
+        self.protocol = protocol
+        self.seed = int(seed)
+        self.rng = np.random.default_rng(self.seed)
+        self.height = device_height_m
+        self.side = side
+        self.state = "idle"
+        self.trial: dict | None = None
+        self.done_trials = 0
+        self.unavailable: list[str] = []
+        self._resume = asyncio.Event()
+        self._resume.set()
+        self._abort = False
+        self.auto_reset = auto_reset
+        self.faults_seen = 0
+
+    # ------------------------------------------------------------------ control
+    def pause(self) -> None:
+        if self.state == "running":
+            self.state = "paused"
+            self._resume.clear()
+            self.server.event("protocol_pause")
+
+    def resume(self) -> None:
+        if self.state == "paused":
+            self.state = "running"
+            self._resume.set()
+            self.server.event("protocol_resume")
+
+    def abort(self) -> None:
+        self._abort = True
+        self._resume.set()
+
+    async def _gate(self) -> bool:
+        """Between trials: wait while paused; False when aborted."""
+        while not self._resume.is_set():
+            if self.server.config.realtime:
+                await asyncio.sleep(0.05)
+            else:
+                await self.server.run_for(0.05)
+        return not self._abort
+
+    # ------------------------------------------------------------------ the run
+    def moves(self, target_name: str) -> list:
+        """What the (virtual) patient does for one trial."""
+        t = self.protocol.target(target_name)
+        if self.protocol.kind == "peg":
+            pre = t.pose(self.height, self.side, self.protocol.standoff_m)
+            deep = t.pose(self.height, self.side, -self.protocol.insert_depth_m)
+            return [Move(pre, dwell_s=0.2), Move(deep, duration_s=0.8, dwell_s=0.3), Move(pre, duration_s=0.6),
+                    Move(None)]
+        return [Move(t.pose(self.height, self.side), dwell_s=0.3), Move(None)]
+
+    async def run(self) -> dict:
+        p, srv = self.protocol, self.server
+        self.state = "running"
+        srv.event("protocol_start", protocol=p.name, seed=self.seed, modes=list(p.modes), repetitions=p.repetitions,
+                  targets=[t.name for t in p.targets], protocol_kind=p.kind, instructions=list(p.instructions))
+        mock = srv.config.device == "mock"
+        status = "complete"
+        for mode in p.modes:
+            if mode not in M.REGISTRY:
+                self.unavailable.append(mode)
+                srv.event("mode_unavailable", mode=mode, reason="not built in this version")
+                continue
+            srv.set_mode(mode)
+            await srv.run_for(0.5)
+            for rep in range(p.repetitions):
+                for index, name in enumerate(p.order(self.rng)):
+                    if not await self._gate():
+                        status = "aborted"
+                        break
+                    await self._trial(mode, rep, index, name, mock)
+                    await srv.run_for(p.rest_between_s)
+                if status == "aborted":
+                    break
+            if status == "aborted":
+                break
+        self.state = status if status == "aborted" else "done"
+        srv.event("protocol_end", protocol=p.name, status=status, trials=self.done_trials,
+                  unavailable=self.unavailable)
+        return {"status": status, "trials": self.done_trials, "unavailable": self.unavailable, "seed": self.seed}
+
+    async def _trial(self, mode: str, rep: int, index: int, name: str, mock: bool) -> None:
+        srv = self.server
+        instruction = f"Target {name}: press and hold the enable button, " + (
+            "put the peg into the hole," if self.protocol.kind == "peg" else "touch the target,") + \
+            " return your arm to the start, then release the button."
+        self.trial = {"mode": mode, "repetition": rep, "index": index, "target": name, "instruction": instruction}
+        srv.event("trial_start", **self.trial)
+        if mock:
+            srv.device_call("perform", self.moves(name))
+        await self._clear_faults()
+        pressed = await srv.run_until(lambda s: s.get("enable") == 1.0, PRESS_TIMEOUT_S)
+        if not pressed:
+            srv.event("trial_end", target=name, mode=mode, repetition=rep, status="no_press")
+            self.done_trials += 1
+            return
+        srv.event("press", target=name)
+        released = await srv.run_until(lambda s: s.get("enable") == 0.0 or self._abort, RELEASE_TIMEOUT_S)
+        ok = released and not self._abort
+        if ok:
+            srv.event("release", target=name)
+        faulted = bool(srv.snapshot().get("faults"))
+        srv.event("trial_end", target=name, mode=mode, repetition=rep,
+                  status="fault" if faulted else "complete" if ok else ("aborted" if self._abort else "no_release"))
+        self.done_trials += 1
+        self.trial = None
+        if faulted:
+            self.faults_seen += 1
+            if not self.auto_reset:
+                self.pause()  # the therapist looks, resets, resumes
+
+    async def _clear_faults(self) -> None:
+        srv = self.server
+        if not srv.snapshot().get("faults") or not self.auto_reset:
+            return
+        await srv.run_until(lambda s: s.get("enable") == 0.0, RELEASE_TIMEOUT_S)
+        srv.event("auto_reset", faults=srv.snapshot().get("faults"))
+        srv.reset()
+        await srv.run_for(0.1)

@@ -1,0 +1,74 @@
+"""Headless protocol sessions and reports (the CLI's ``protocol run`` and ``report``).
+
+``run_protocol`` runs a whole protocol on the mock device on simulated time: it makes sure the
+virtual patient has a record in the store, opens a session (and its recording), runs the
+protocol, closes the session and returns the analysis of its recording, the same numbers the
+report shows.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from controller.errors import InputError
+from protocols import metrics, report
+from protocols.runner import ProtocolRunner
+from protocols.spec import load as load_protocol
+from server import recording
+from server.app import ClinicServer, ServerConfig
+from server.devices.mock import config as patient_config
+
+
+async def run_protocol(name: str, patient: str, seed: int, data_dir: str | Path, device: str = "mock") -> dict:
+    if device != "mock":
+        raise InputError("--device", f"is {device!r}", "'mock' (a headless run needs the simulated patient)")
+    protocol = load_protocol(name)
+    cfg = patient_config.load(patient)
+    t0 = time.perf_counter()
+    server = ClinicServer(ServerConfig(realtime=False, data_dir=Path(data_dir), device_options={"patient": cfg.source}))
+    await server.start()
+    try:
+        ids = {p.id for p in server.patients()}
+        if cfg.id not in ids:
+            server.add_patient(patient_id=cfg.id, side=cfg.side, height_m=cfg.height_m, mass_kg=cfg.mass_kg,
+                               upper_arm_m=cfg.upper_arm_m, forearm_m=cfg.forearm_m,
+                               device_height_m=cfg.device_height_m, notes=f"virtual patient {patient}")
+        session_id = server.select_patient(cfg.id)
+        path = server.recorder.path
+        runner = ProtocolRunner(server, protocol, seed, cfg.device_height_m, cfg.side, auto_reset=True)
+        result = await runner.run()
+        server.end_session()
+    finally:
+        await server.stop()
+    analysis = metrics.analyse(recording.read(path))
+    summary = report.summarise(analysis)
+    summary["run"] = dict(result, wall_s=time.perf_counter() - t0, session_id=session_id, recording=str(path))
+    return summary
+
+
+def write_report(session_id: int, out: str | Path, data_dir: str | Path) -> dict:
+    """Analyse one stored session's recording and write its report (HTML, PDF, CSV)."""
+    from server.store import Store
+
+    store = Store(Path(data_dir) / "clinic.db")
+    s = store.session(int(session_id))
+    analysis = metrics.analyse(recording.read(s["recording_path"]))
+    result = report.write_session_report(analysis, out)
+    store.add_report(s["patient_id"], s["id"], "session", result["html"], {"pdf": result["pdf"], "csv": result["csv"]})
+    store.close()
+    return result
+
+
+def write_progress(patient_id: str, out: str | Path, data_dir: str | Path) -> dict:
+    from server.store import Store
+
+    store = Store(Path(data_dir) / "clinic.db")
+    summaries = []
+    for s in store.sessions(patient_id):
+        if Path(s["recording_path"]).is_file():
+            summaries.append(report.summarise(metrics.analyse(recording.read(s["recording_path"]))))
+    result = report.write_progress_report(patient_id, summaries, out)
+    store.add_report(patient_id, None, "progress", result["html"], {"pdf": result["pdf"], "sessions": len(summaries)})
+    store.close()
+    return result
