@@ -35,6 +35,7 @@ SENSOR_LABELS = {"upper_sensor": "Upper arm", "forearm_sensor": "Forearm", "hand
                  "tip_sensor": "Tip"}
 DECIMATE = 10
 PROFILE_POINTS = 101
+STILL_MPS = 1e-3
 
 
 # ---------------------------------------------------------------- smoothness
@@ -126,6 +127,12 @@ def interaction_power(t: np.ndarray, pos: np.ndarray, rot: np.ndarray, wrench_se
     return np.sum(f_world * vel, axis=-1) + np.sum(tau_world * omega, axis=-1)
 
 
+def split_energy(t: np.ndarray, power_w: np.ndarray) -> tuple[float, float]:
+    """Positive and negative interaction energy (J), kept apart (table 4.5): the trapezoidal
+    integrals of max(P, 0) and min(P, 0)."""
+    return (float(np.trapezoid(np.clip(power_w, 0, None), t)), float(np.trapezoid(np.clip(power_w, None, 0), t)))
+
+
 def _profile(x: np.ndarray) -> list:
     s = np.linspace(0.0, 1.0, len(x))
     return np.interp(np.linspace(0.0, 1.0, PROFILE_POINTS), s, x).tolist()
@@ -163,19 +170,17 @@ def trial_metrics(arm: model.Arm, t: np.ndarray, q: np.ndarray, wrench_sensor: n
     m.path_tip_m = float(np.sum(np.linalg.norm(np.diff(tool, axis=0), axis=1)))
     m.path_elbow_m = float(np.sum(np.linalg.norm(np.diff(elbow, axis=0), axis=1)))
     power = interaction_power(ts, pos, rot, w)
-    dt = np.gradient(ts)
     for k, name in enumerate(SENSOR_LABELS):
-        m.energy_pos_j[name] = float(np.sum(np.clip(power[:, k], 0, None) * dt))
-        m.energy_neg_j[name] = float(np.sum(np.clip(power[:, k], None, 0) * dt))
+        m.energy_pos_j[name], m.energy_neg_j[name] = split_energy(ts, power[:, k])
         m.profiles[f"power.{name}"] = _profile(power[:, k])
     total = power.sum(axis=1)
-    m.energy_pos_j["total"] = float(np.sum(np.clip(total, 0, None) * dt))
-    m.energy_neg_j["total"] = float(np.sum(np.clip(total, None, 0) * dt))
+    m.energy_pos_j["total"], m.energy_neg_j["total"] = split_energy(ts, total)
     m.profiles["power.total"] = _profile(total)
     speed = np.linalg.norm(np.gradient(tool, ts, axis=0), axis=1)
     fs = 1.0 / float(np.median(np.diff(ts)))
     m.peak_speed_mps = float(speed.max())
-    m.sparc = sparc(speed, fs)
+    # a still arm has no movement to be smooth or not (below 1 mm/s is sensor and encoder noise)
+    m.sparc = sparc(speed, fs) if m.peak_speed_mps >= STILL_MPS else float("nan")
     if speed.max() > 1e-6:
         peaks, _ = signal.find_peaks(speed, prominence=0.05 * speed.max())
         m.speed_peaks = int(len(peaks))

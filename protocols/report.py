@@ -102,7 +102,7 @@ def _distributions_figure(a: SessionAnalysis):
                 data.append(vals)
                 names.append(mode)
         if data:
-            ax.boxplot(data, labels=names)
+            ax.boxplot(data, tick_labels=names)
         ax.set_title(label, fontsize=9)
         ax.tick_params(labelsize=7)
     fig.suptitle("Distribution of interaction energy and completion time (figure 4.5)", fontsize=10)

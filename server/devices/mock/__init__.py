@@ -24,7 +24,7 @@ from server.clock import SimClock, WallClock
 from server.devices.base import DriveState, Sample
 from server.devices.mock import config as patient_config
 from server.devices.mock.emg import EmgSynth
-from server.devices.mock.patient import REST_Q_RAD, Move, VirtualPatient
+from server.devices.mock.patient import GIVE_UP_AFTER_S, REST_Q_RAD, Move, VirtualPatient
 from server.devices.mock.physics import STRAPS, DeviceParams, Outputs, Plate, World
 
 MOTOR_TORQUE_LIMIT_NM = np.array([2.5, 2.5, 1.5, 1.0, 0.15, 0.1, 0.1])
@@ -92,6 +92,7 @@ class MockDevice:
         self._last_outputs: Outputs | None = None
         self.closed = False
         self.steps = 0
+        self._braked_s = 0.0
 
     # ------------------------------------------------------------------ Device protocol
     def read(self) -> Sample:
@@ -131,7 +132,14 @@ class MockDevice:
         w = self.world
         tau_joint = self._joint_torque_from_motors()
         if self.patient is not None:
-            self.tau_patient = self.patient.step(self.t, DT_S, w.qh.copy(), w.vh.copy())
+            pt = self.patient
+            if pt.enable and w.brakes and pt.segments:
+                self._braked_s += DT_S
+                if self._braked_s >= GIVE_UP_AFTER_S:
+                    pt.give_up(self.t)
+            else:
+                self._braked_s = 0.0
+            self.tau_patient = pt.step(self.t, DT_S, w.qh.copy(), w.vh.copy())
             k = int(round(self.emg.rate_hz * DT_S))
             self._emg_chunks.append(self.emg.samples(self.patient.activation, k))
         out = Outputs()

@@ -66,10 +66,16 @@ PASSIVE_DAMPING = np.array([0.5, 0.5, 0.3, 0.3, 0.05, 0.05, 0.05])
 RESIDUAL_FRACTION = np.array([0.3, 0.3, 0.8, 0.2])
 VISUAL_GAIN_PER_S = 0.5  # how fast the patient corrects its aim from where it sees the peg
 MAX_AIM_CORRECTION_RAD = 0.25
+SETTLED_RADPS = 0.3
 KI = np.array([40.0, 40.0, 27.0, 27.0, 3.0, 3.0, 3.0])
 INTEGRAL_LEAK_PER_S = 0.05
 SWIVEL_OFFSET_RAD = math.radians(4.0)
 PLAN_MARGIN_RAD = math.radians(10.0)
+# A self-paced reach keeps every joint's peak speed below this (minimum jerk peaks at 1.875
+# times the mean speed): the device's velocity limit is 2.5 rad/s and a patient lagging a heavy
+# device catches up faster than it planned.
+PEAK_JOINT_SPEED_RADPS = 2.0
+GIVE_UP_AFTER_S = 0.3  # the device braked mid-trial for this long: the patient lets go
 
 
 def minimum_jerk(s: float) -> tuple[float, float, float]:
@@ -212,7 +218,18 @@ class VirtualPatient:
 
     def _duration(self, a: np.ndarray, b: np.ndarray) -> float:
         """Self-paced duration: longer for larger joint excursions (shoulder and elbow)."""
-        return (0.5 + 1.0 * float(np.linalg.norm(b[:4] - a[:4]))) / self.cfg.reach_speed
+        paced = 0.5 + 1.0 * float(np.linalg.norm(b[:4] - a[:4]))
+        capped = 1.875 * float(np.max(np.abs(b - a))) / PEAK_JOINT_SPEED_RADPS
+        return max(paced, capped) / self.cfg.reach_speed
+
+    def give_up(self, t: float) -> None:
+        """The device stopped (braked by a fault) while the patient held the switch: as instructed,
+        it stops pushing, lets go of the switch after its reaction time and relaxes."""
+        self.segments = []
+        self.press_at_s = math.inf
+        self.release_at_s = t + self.cfg.reaction_s
+        self.script_end_s = self.release_at_s
+        self.error_integral[:] = 0.0
 
     def _ik(self, tool_pose: np.ndarray, fallback: np.ndarray) -> np.ndarray:
         """The patient's own joint angles for a tool pose, elbow by its swivel habit."""
@@ -240,13 +257,16 @@ class VirtualPatient:
         i = self.segments.index(seg)
         return self.segments[i - 1].aim if i > 0 else np.zeros(7)
 
-    def _correct_aim(self, t: float, q: np.ndarray) -> None:
-        """Visual feedback: in the second half of a move to a target and while dwelling there,
-        nudge the aimed posture so the device's peg (which the patient sees) meets the target."""
+    def _correct_aim(self, t: float, q: np.ndarray, qd: np.ndarray) -> None:
+        """Visual feedback: while dwelling at a target with the arm settled, nudge the aimed
+        posture so the device's peg (which the patient sees) meets the target."""
         if self.seen_tool_m is None:
             return
         for seg in self.segments:
-            if seg.tool_pose is not None and seg.t0 + 0.5 * seg.duration <= t <= seg.t0 + seg.duration + seg.dwell:
+            # only once the planned move is over and the arm has (nearly) stopped: correcting
+            # for the lag of a moving arm would overshoot
+            if seg.tool_pose is not None and seg.t0 + seg.duration <= t <= seg.t0 + seg.duration + seg.dwell \
+                    and float(np.max(np.abs(qd[:4]))) < SETTLED_RADPS:
                 err = seg.tool_pose[:3, 3] - self.seen_tool_m
                 jac = K.jacobian(self.arm, q, "tool")[:3, :4]  # aim with the shoulder and elbow
                 step = np.zeros(7)
@@ -265,7 +285,7 @@ class VirtualPatient:
             self.segments = []
         d, h = self.cfg.emd_s, CONTROL_PERIOD_S
         if self.segments:
-            self._correct_aim(t, q)
+            self._correct_aim(t, q, qd)
             q0, q1, q2 = (self._plan(t + d + k * h) for k in (-1, 0, 1))
             self.hold_q = q1
         else:  # idle: the patient relaxes into the device and keeps its arm where it is
@@ -280,7 +300,8 @@ class VirtualPatient:
         err = q1 - q_pred
         self.error_integral += (err - INTEGRAL_LEAK_PER_S * self.error_integral) * h
         # anti-windup: the integral can only ask for what the patient's strength allows
-        self.error_integral = np.clip(self.error_integral, -self.max_torque / KI, self.max_torque / KI)
+        limit = self.max_torque / KI
+        self.error_integral = np.clip(self.error_integral, -limit, limit)
         tau = tau_id + KP * err + KD * (v_plan - qd) + KI * self.error_integral
         tau = np.clip(tau, -self.max_torque, self.max_torque)
         u, unmet = self.muscles.activations_for(tau[:4], q, qd, self.u_max, self.excitation)

@@ -1,0 +1,149 @@
+"""A protocol run headless on the mock device through the CLI, its report rendered in a real
+headless Chromium and its PDF turned into PNG pages by pdftoppm: every plot and table present
+and the numbers equal to the run's JSON. Same seed, same result."""
+
+import csv
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from protocols import report as R
+from protocols.spec import load
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+# Two of chapter 4's targets, one repetition, two built modes and one not built yet.
+SMALL = """
+name = "peg-small"
+title = "Peg in hole, two targets"
+kind = "peg"
+repetitions = 1
+modes = ["manual", "gravity", "joint-admittance"]
+rest_between_s = 0.5
+instructions = ["Press and hold the button, put the peg in the hole, come back, release."]
+[targets.3]
+position_floor_m = [0.09, 0.597, 0.870]
+hole_yaw_deg = 20
+roll_deg = 90
+[targets.5]
+position_floor_m = [-0.325, 0.575, 0.870]
+hole_yaw_deg = 50
+roll_deg = 75
+"""
+
+
+def cli(*args, data):
+    cmd = [sys.executable, "-m", "server.cli", "--data", str(data)] + list(args)
+    return subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=dict(os.environ, PYTHONPATH=ROOT),
+                          timeout=600)
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("run")
+    spec = d / "peg-small.toml"
+    spec.write_text(SMALL)
+    r = cli("protocol", "run", str(spec), "--device", "mock", "--patient", "p01_mild", "--seed", "11", "--json",
+            data=d / "data")
+    assert r.returncode == 0, r.stderr
+    return {"dir": d, "spec": spec, "summary": json.loads(r.stdout.strip().splitlines()[-1]), "stdout": r.stdout}
+
+
+def test_the_run_reports_per_mode_means_and_unavailable_modes(run):
+    s = run["summary"]
+    assert s["protocol"] == "peg-small" and s["seed"] == 11
+    assert list(s["modes"]) == ["manual", "gravity"]
+    assert s["unavailable_modes"] == ["joint-admittance"]
+    for mode, m in s["modes"].items():
+        assert m["trials"] == 2 and m["complete"] == 2, (mode, s["issues"])
+        t = m["metrics"]["duration_s"]
+        assert t["n"] == 2 and 2.0 < t["mean"] < 20.0 and t["ci95"] > 0
+        assert m["metrics"]["path_tip_m"]["mean"] > 0.3  # out to the plate and back
+    assert "joint-admittance" in run["stdout"] and "unavailable" in run["stdout"]
+    assert s["comparisons"]["duration_s"]["anova"]["mode"]["df"] == 1
+
+
+def test_the_same_seed_gives_the_same_result(run, tmp_path):
+    r = cli("protocol", "run", str(run["spec"]), "--patient", "p01_mild", "--seed", "11", "--json", data=tmp_path)
+    assert r.returncode == 0, r.stderr
+    again = json.loads(r.stdout.strip().splitlines()[-1])
+    assert again["modes"] == run["summary"]["modes"]
+    assert again["comparisons"] == run["summary"]["comparisons"]
+
+
+def test_the_order_is_drawn_from_the_seed():
+    p = load("peg-in-hole")
+    a = [p.order(np.random.default_rng(3)) for _ in range(1)]
+    assert a == [p.order(np.random.default_rng(3))]
+    rng = np.random.default_rng(3)
+    orders = [tuple(p.order(rng)) for _ in range(4)]
+    assert all(sorted(o) == ["1", "2", "3", "4", "5", "6"] for o in orders) and len(set(orders)) > 1
+
+
+@pytest.fixture(scope="module")
+def written(run):
+    out = run["dir"] / "report" / "session.html"
+    r = cli("report", str(run["summary"]["run"]["session_id"]), "--out", str(out), "--json", data=run["dir"] / "data")
+    assert r.returncode == 0, r.stderr
+    return {"html": out, "pdf": out.with_suffix(".pdf"), "csv": out.with_suffix(".csv"),
+            "cli": json.loads(r.stdout.strip().splitlines()[-1])}
+
+
+def test_the_report_renders_in_chromium_with_every_plot_and_table(run, written, browser, artifacts_dir):
+    page = browser.new_page(viewport={"width": 1300, "height": 900})
+    page.goto(written["html"].as_uri())
+    for name in ("force", "torque", "power", "distributions"):
+        svg = page.locator(f"#fig-{name} svg")
+        assert svg.count() == 1
+        box = svg.bounding_box()
+        assert box["width"] > 300 and box["height"] > 100, name
+        assert page.locator(f"#fig-{name} svg path").count() > 20  # curves and axes, not an empty frame
+    headings = page.locator("h3").all_inner_texts()
+    assert headings == list(R.TABLES)
+    assert page.locator("table.metrics").count() == len(R.TABLES) + 1  # + the comparisons
+    assert "joint-admittance" in page.inner_text("body")
+    page.screenshot(path=os.path.join(artifacts_dir, "report-session.png"), full_page=True)
+    # every number in the tables is the run's JSON, formatted
+    s = run["summary"]
+    cells = page.locator("td[data-key]")
+    assert cells.count() == sum(len(v) for v in R.TABLES.values()) * len(s["modes"])
+    for i in range(cells.count()):
+        c = cells.nth(i)
+        key, mode = c.get_attribute("data-key"), c.get_attribute("data-mode")
+        assert c.inner_text() == R._fmt(s["modes"][mode]["metrics"][key]["mean"]), (key, mode)
+    page.close()
+
+
+def test_the_pdf_has_every_page_and_the_csv_the_tables(run, written, tmp_path):
+    pdf = written["pdf"]
+    r = subprocess.run(["pdftoppm", "-png", "-r", "40", str(pdf), str(tmp_path / "page")], capture_output=True)
+    assert r.returncode == 0, r.stderr
+    pages = sorted(tmp_path.glob("page-*.png"))
+    assert len(pages) == 1 + len(R.TABLES) + 4  # cover, tables, four figures
+    from matplotlib.image import imread
+
+    for p in pages:
+        img = imread(p)
+        assert img.std() > 0.01, f"{p.name} is blank"
+    text = subprocess.run(["pdftotext", str(pdf), "-"], capture_output=True, text=True).stdout
+    s = run["summary"]
+    t = s["modes"]["manual"]["metrics"]["duration_s"]
+    assert R._fmt(t["mean"]) in text and "joint-admittance" in text
+    rows = list(csv.DictReader(open(written["csv"])))
+    assert len(rows) == sum(len(v) for v in R.TABLES.values()) * len(s["modes"])
+    for row in rows:
+        want = s["modes"][row["mode"]]["metrics"][row["key"]]["mean"]
+        assert (row["mean"] == "" and want is None) or float(row["mean"]) == pytest.approx(want, rel=1e-12)
+
+
+def test_the_report_is_stored_for_the_patient(run, written):
+    from server.store import Store
+
+    st = Store(run["dir"] / "data" / "clinic.db")
+    reps = st.reports("MOCK-P01")
+    st.close()
+    assert any(r["path"] == str(written["html"]) for r in reps)
