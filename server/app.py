@@ -97,6 +97,8 @@ class ClinicServer:
         self._last_batch = time.monotonic()
         self.loop_error: str | None = None
         self.started = False
+        self.health = {"ticks": 0, "overruns": 0}
+        self.sim_speed: float | None = None  # set by ``drive``  # ticks seen and ticks started a period or more late
 
     # ------------------------------------------------------------------ life cycle
     async def start(self) -> None:
@@ -172,6 +174,9 @@ class ClinicServer:
             self.recorder.write(rows, emg, events)
         if len(rows):
             self.latest = rows[-1]
+            sl = TICK_LAYOUT.slices
+            self.health["ticks"] += len(rows)
+            self.health["overruns"] += int(np.sum(rows[:, sl["lateness_s"]] >= 1.0 / self.config.rate_hz))
             for hook in self.tick_hooks:
                 for row in rows:
                     hook(row)
@@ -197,11 +202,38 @@ class ClinicServer:
         return float(self.latest[TICK_LAYOUT.slices["t_s"]]) if self.latest is not None else 0.0
 
     # ------------------------------------------------------------------ simulated time
+    def drive(self, speed: float = 1.0, chunk_s: float = 0.02) -> None:
+        """Simulated time, served: a task advances the simulation by itself, paced to ``speed``
+        times the wall clock (0: as fast as the CPU allows), so a browser can watch and act on a
+        mock session. It can fall behind the wall clock (then it is slower than real time) but it
+        never overruns: time is simulated. ``run_for`` and ``run_until`` then wait for it."""
+        if self.config.realtime:
+            raise InputError("drive", "is for simulated time", "a server with realtime=False")
+        self.sim_speed = float(speed)
+        self._tasks.append(asyncio.create_task(self._drive(float(speed), chunk_s)))
+
+    async def _drive(self, speed: float, chunk_s: float) -> None:
+        wall0, sim0 = time.monotonic(), self._t()
+        while True:
+            self._sim_chunk(chunk_s)
+            if speed > 0:
+                ahead = (self._t() - sim0) / speed - (time.monotonic() - wall0)
+                if ahead < -1.0:  # fell behind by more than a second: do not try to catch up
+                    wall0, sim0 = time.monotonic(), self._t()
+                await asyncio.sleep(max(0.0, ahead))
+            else:
+                await asyncio.sleep(0)
+
     async def run_for(self, seconds: float, chunk_s: float = 0.05) -> None:
-        """Simulated time only: tick the loop for ``seconds`` (yielding to other tasks between
-        chunks)."""
+        """Simulated time: tick the loop for ``seconds`` (yielding to other tasks between
+        chunks); real time, or simulated time driven by ``drive``: wait that long."""
         if self.config.realtime:
             await asyncio.sleep(seconds)
+            return
+        if self.sim_speed is not None:
+            t_end = self._t() + seconds
+            while self._t() < t_end - 1e-9:
+                await asyncio.sleep(0.005)
             return
         remaining = seconds
         while remaining > 1e-9:
@@ -224,7 +256,10 @@ class ClinicServer:
                 return True
             if (self.config.realtime and time.monotonic() > wall_end) or (not self.config.realtime and self._t() >= t_end):
                 return False
-            await self.run_for(chunk_s) if not self.config.realtime else await asyncio.sleep(chunk_s)
+            if self.config.realtime or self.sim_speed is not None:
+                await asyncio.sleep(chunk_s if self.config.realtime else 0.005)
+            else:
+                await self.run_for(chunk_s)
 
     # ------------------------------------------------------------------ facade: patients and sessions
     def add_patient(self, **fields):
@@ -302,7 +337,7 @@ class ClinicServer:
         snap = decode_row(self.latest) if self.latest is not None else {}
         snap.update({"status": self.status, "session_id": self.session_id, "patient_id": self.patient_id,
                      "events": self.events[-20:], "loop_error": self.loop_error,
-                     "realtime": self.config.realtime})
+                     "realtime": self.config.realtime, "sim_speed": self.sim_speed})
         return snap
 
 

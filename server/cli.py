@@ -13,6 +13,9 @@ JSON object on the last line.
 from __future__ import annotations
 
 import argparse
+import getpass
+import secrets
+import signal
 import asyncio
 import json
 import os
@@ -169,27 +172,53 @@ def _cmd_serve(args) -> int:
         device, options = "can", {"config": args.device_config} if args.device_config else {}
     else:
         device, options = "mock", {"patient": args.patient_sim}
-    cfg = ServerConfig(device=device, device_options=options, realtime=True, rate_hz=args.rate, data_dir=Path(args.data))
+    simulated = args.sim_speed is not None
+    if simulated and not args.mock:
+        raise InputError("--sim-speed", "is for the mock device", "use it with --mock")
+    if simulated and not 0.0 <= args.sim_speed <= 100.0:
+        raise InputError("--sim-speed", f"is {args.sim_speed}", "0 (as fast as possible) .. 100")
+    cfg = ServerConfig(device=device, device_options=options, realtime=not simulated, rate_hz=args.rate,
+                       data_dir=Path(args.data))
+
+    from clinic_ui.app import ClinicUI, UiError, port_is_free
+
+    if not args.no_ui and not port_is_free(args.host, args.port):
+        raise UiError(f"port {args.port} on {args.host} is in use: stop what uses it or choose another with "
+                      "--port (the clinic never moves to another port on its own)")
 
     async def main():
         server = ClinicServer(cfg)
         await server.start()
+        if simulated:
+            server.drive(args.sim_speed)
         ui = None
         try:
-            try:
-                from clinic_ui.app import ClinicUI
-            except ImportError:
-                ClinicUI = None
-                print("the browser UI is not installed in this build: running without it", flush=True)
-            if not args.no_ui and ClinicUI is not None:
+            if not server.store.therapists():
+                if args.mock:
+                    password = secrets.token_urlsafe(12)
+                    server.store.add_therapist("demo", password, "admin")
+                    print(f"no therapist accounts yet: created 'demo' (admin) with password {password} for this "
+                          "mock clinic (add your own with: exo-clinic therapist add NAME)", flush=True)
+                else:
+                    print("warning: no therapist accounts; only the e-stop works until one is added with "
+                          "'exo-clinic therapist add NAME --role admin'", flush=True)
+            if not args.no_ui:
                 ui = ClinicUI(server, host=args.host, port=args.port)
                 ui.start()
                 print(f"clinic UI on http://{args.host}:{args.port}  (Ctrl-C to stop)", flush=True)
             else:
                 print(f"clinic server running on the {device} device without a UI; data in {args.data} "
                       "(Ctrl-C to stop)", flush=True)
-            while True:
-                await asyncio.sleep(1.0)
+            stop = asyncio.Event()
+            try:  # systemd and `timeout` send SIGTERM: stop as cleanly as on Ctrl-C
+                asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, stop.set)
+            except (NotImplementedError, RuntimeError):
+                pass
+            while not stop.is_set():
+                try:
+                    await asyncio.wait_for(stop.wait(), 1.0)
+                except asyncio.TimeoutError:
+                    pass
                 snap = server.snapshot()
                 if args.verbose and snap:
                     print(f"t {snap.get('t_s', 0):9.2f} s  mode {snap['status'].get('mode')}  "
@@ -206,6 +235,33 @@ def _cmd_serve(args) -> int:
     return EXIT_OK
 
 
+# ---------------------------------------------------------------- therapists
+def _cmd_therapist_add(args) -> int:
+    if args.password_stdin:
+        password = sys.stdin.readline().rstrip("\n")
+    else:
+        password = getpass.getpass("password (10 characters or more): ")
+        if getpass.getpass("again: ") != password:
+            raise InputError("password", "was not typed the same twice", "the same password twice")
+    st = _store(args)
+    try:
+        st.add_therapist(args.username, password, args.role)
+    finally:
+        st.close()
+    _print({"username": args.username, "role": args.role}, args.json, f"added {args.username} ({args.role})")
+    return EXIT_OK
+
+
+def _cmd_therapist_list(args) -> int:
+    st = _store(args)
+    try:
+        names = st.therapists()
+    finally:
+        st.close()
+    _print({"therapists": names}, args.json, "\n".join(names) or "no therapist accounts")
+    return EXIT_OK
+
+
 # ---------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="exo-clinic", description="EXO-UL7 clinic platform")
@@ -219,9 +275,24 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--rate", type=float, default=1000.0, help="loop rate, Hz (default 1000)")
     s.add_argument("--host", default="127.0.0.1", help="UI address (default 127.0.0.1: this machine only)")
     s.add_argument("--port", type=int, default=8080, help="UI port (default 8080; a busy port is an error)")
+    s.add_argument("--sim-speed", type=float, metavar="S",
+                   help="mock only: run on simulated time at S x real time (0 = as fast as the CPU allows) in "
+                        "this process instead of the 1 kHz real-time loop process (small machines, demos, tests)")
     s.add_argument("--no-ui", action="store_true", help="run without the browser UI")
     s.add_argument("--verbose", action="store_true", help="print the loop's state every second")
     s.set_defaults(func=_cmd_serve)
+
+    th = sub.add_parser("therapist", help="therapist accounts (sign-in to the UI)").add_subparsers(dest="action",
+                                                                                               required=True)
+    ta = th.add_parser("add", help="add an account (the password is asked for, or read from stdin)")
+    ta.add_argument("username")
+    ta.add_argument("--role", choices=["therapist", "admin"], default="therapist")
+    ta.add_argument("--password-stdin", action="store_true", help="read the password from the first line of stdin")
+    ta.add_argument("--json", action="store_true")
+    ta.set_defaults(func=_cmd_therapist_add)
+    tl = th.add_parser("list", help="list accounts")
+    tl.add_argument("--json", action="store_true")
+    tl.set_defaults(func=_cmd_therapist_list)
 
     pat = sub.add_parser("patient", help="patients in the store").add_subparsers(dest="action", required=True)
     a = pat.add_parser("add", help="add a patient (pseudonymous id)")

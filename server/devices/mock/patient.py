@@ -207,7 +207,8 @@ class VirtualPatient:
         for mv in moves:
             q_to = REST_Q_RAD.copy() if mv.tool_pose is None else self._ik(np.asarray(mv.tool_pose, float), q_from)
             q_to = np.clip(q_to, lo, np.maximum(hi, lo))
-            dur = mv.duration_s or self._duration(q_from, q_to)
+            # a scripted duration is kept unless it would make a joint faster than the patient's peak
+            dur = max(mv.duration_s, self._peak_limited(q_from, q_to)) if mv.duration_s else self._duration(q_from, q_to)
             self.segments.append(_Segment(t, dur, q_from, q_to, None if mv.tool_pose is None else
                                           np.asarray(mv.tool_pose, float), mv.dwell_s))
             q_from = q_to
@@ -218,9 +219,12 @@ class VirtualPatient:
 
     def _duration(self, a: np.ndarray, b: np.ndarray) -> float:
         """Self-paced duration: longer for larger joint excursions (shoulder and elbow)."""
-        paced = 0.5 + 1.0 * float(np.linalg.norm(b[:4] - a[:4]))
-        capped = 1.875 * float(np.max(np.abs(b - a))) / PEAK_JOINT_SPEED_RADPS
-        return max(paced, capped) / self.cfg.reach_speed
+        paced = (0.5 + 1.0 * float(np.linalg.norm(b[:4] - a[:4]))) / self.cfg.reach_speed
+        return max(paced, self._peak_limited(a, b))
+
+    def _peak_limited(self, a: np.ndarray, b: np.ndarray) -> float:
+        """The shortest minimum-jerk duration that keeps every joint below the peak speed."""
+        return 1.875 * float(np.max(np.abs(b - a))) / (PEAK_JOINT_SPEED_RADPS * self.cfg.reach_speed)
 
     def give_up(self, t: float) -> None:
         """The device stopped (braked by a fault) while the patient held the switch: as instructed,

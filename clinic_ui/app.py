@@ -1,0 +1,586 @@
+"""The therapist's browser UI: a viser application, pages and widgets only. Every action goes
+through the clinic server's facade (``server.app.ClinicServer``), marshalled onto the server's
+asyncio loop; the UI reads only snapshots, throttled to about 30 Hz by its own updater thread,
+so it never touches or slows the hardware loop (which runs in its own process).
+
+Access control (viser has none): bound to 127.0.0.1 by default; a port in use is refused, never
+silently replaced; the share-tunnel request is refused server-side; every client starts signed
+out and sees only the status bar and the e-stop; controls are built per client after sign-in
+and every callback checks again (``clinic_ui.access``), so an unauthenticated client's events
+are ignored even if it forges them.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import html
+import socket
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from clinic_ui.access import Access, Client
+from clinic_ui import electrodes
+from controller import modes as M
+from controller.errors import ExoError, InputError
+from server.store import PATIENT_RANGES
+
+UPDATE_HZ = 30.0
+MUSCLES = ("biceps", "triceps", "pectoralis sternal", "pectoralis clavicular", "deltoid clavicular",
+           "deltoid acromial", "deltoid scapular")
+
+
+class UiError(ExoError):
+    """The UI cannot start."""
+
+
+def port_is_free(host: str, port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        # as the web server itself binds: connections of a previous run in TIME_WAIT do not count
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError:
+            return False
+    return True
+
+
+def _step(lo: float, hi: float) -> float:
+    """An input step of about a hundredth of the range (viser rounds typed values to its step)."""
+    import math
+
+    span = float(hi) - float(lo)
+    return 10.0 ** math.floor(math.log10(span / 100.0)) if span > 0 else 0.01
+
+
+def _range_label(label: str, lo, hi, unit: str) -> str:
+    return f"{label} [{lo:g} .. {hi:g}{unit}]"
+
+
+class ClinicUI:
+    def __init__(self, server, host: str = "127.0.0.1", port: int = 8080):
+        self.server = server
+        self.host, self.port = host, int(port)
+        self.access = Access()
+        self.viser = None
+        self.scene = None
+        self.loop: asyncio.AbstractEventLoop | None = None
+        self._snap: dict = {}
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.runner = None  # the protocol runner in progress, if any
+        self.run_future = None
+        self.last_result: dict | None = None
+        self.reports_dir = Path(server.config.data_dir) / "reports"
+        self.updates = 0  # updater frames, for the benchmark
+        self._health = {"t_wall": None, "seq": None, "rate_hz": 0.0}
+
+    # ------------------------------------------------------------------ life cycle
+    def start(self) -> None:
+        """Start the web server; call from inside the server's running asyncio loop."""
+        import viser
+
+        if not port_is_free(self.host, self.port):
+            raise UiError(f"port {self.port} on {self.host} is in use: stop what uses it or choose another "
+                          "with --port (the clinic never moves to another port on its own)")
+        self.loop = asyncio.get_running_loop()
+        ui = self
+
+        class ClinicViser(viser.ViserServer):
+            def request_share_url(self, verbose: bool = True):  # noqa: D401 - refused, server-side
+                ui.server.event("ui_refused", action="share_url", reason="public share tunnels are disabled")
+                return None
+
+        self.viser = ClinicViser(host=self.host, port=self.port, label="EXO-UL7 clinic", verbose=False)
+        if self.viser.get_port() != self.port:  # lost a race for the port
+            self.viser.stop()
+            raise UiError(f"port {self.port} on {self.host} is in use")
+        self.viser.gui.configure_theme(control_width="large", show_share_button=False)
+        from clinic_ui.scene import ArmScene
+
+        self.scene = ArmScene(self.viser, self.server.arm)
+        self.viser.on_client_connect(self._on_connect)
+        self.viser.on_client_disconnect(self._on_disconnect)
+        self.server.listeners.append(self._on_snapshot)
+        self._thread = threading.Thread(target=self._updater, name="ui-updater", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._on_snapshot in self.server.listeners:
+            self.server.listeners.remove(self._on_snapshot)
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        if self.viser is not None:
+            self.viser.stop()
+
+    # ------------------------------------------------------------------ plumbing
+    def _on_snapshot(self, snap: dict) -> None:
+        self._snap = snap  # on the server's loop: keep it, nothing more
+
+    def _call(self, fn, *args, timeout: float = 30.0, **kwargs):
+        """Run a facade call on the server's loop and return its result (exceptions re-raised)."""
+
+        async def run():
+            return fn(*args, **kwargs)
+
+        return asyncio.run_coroutine_threadsafe(run(), self.loop).result(timeout)
+
+    def _say(self, c: Client, text: str, error: bool = False) -> None:
+        h = c.handles.get("message")
+        if h is not None:
+            h.content = ("**Refused:** " if error else "") + text
+
+    def _guarded(self, c: Client, action: str, fn, view_only: bool = False):
+        """A callback that runs only for a signed-in (and, unless ``view_only``, controlling)
+        client; refusals are recorded, bad input is shown with its allowed range."""
+
+        def cb(event):
+            cid = event.client_id if event is not None else None
+            allowed = (self.access.may_view if view_only else self.access.may_control)(cid, action)
+            if not allowed or cid != c.client_id:
+                self._call(self.server.event, "ui_ignored", action=action, client=cid)
+                if c.signed_in:
+                    self._say(c, f"{action}: only the controlling client may do this "
+                                 f"({self.access.controller_name() or 'nobody'} controls the device)", error=True)
+                return
+            try:
+                fn(event)
+            except InputError as e:
+                self._say(c, html.escape(str(e)), error=True)
+            except ExoError as e:
+                self._say(c, html.escape(str(e)), error=True)
+
+        return cb
+
+    # ------------------------------------------------------------------ clients
+    def _on_connect(self, client) -> None:
+        c = self.access.connect(client.client_id)
+        g = client.gui
+        c.handles["client"] = client
+        c.handles["status"] = g.add_markdown("connecting ...", order=0)
+        estop = g.add_button("E-STOP", color="red", icon=None, order=1, hint="Stops the device: zero torque, brakes on")
+        estop.on_click(lambda event: self._estop(event))
+        c.handles["message"] = g.add_markdown("", order=2)
+        client.camera.position = (1.3, -1.1, 0.5)
+        client.camera.look_at = (0.0, 0.35, -0.35)
+        self._build_sign_in(c)
+
+    def _on_disconnect(self, client) -> None:
+        was_controller = self.access.disconnect(client.client_id)
+        if was_controller:
+            try:
+                self._call(self.server.client_lost)
+            except Exception:  # the server may be stopping
+                pass
+
+    def _estop(self, event) -> None:
+        """Anyone may press it, signed in or not, as on the device."""
+        self._call(self.server.estop, f"ui client {event.client_id}")
+
+    def _clear_pages(self, c: Client) -> None:
+        for key in list(c.handles):
+            if key in ("client", "status", "message"):
+                continue
+            try:
+                c.handles[key].remove()
+            except Exception:
+                pass
+            del c.handles[key]
+
+    # ------------------------------------------------------------------ sign in
+    def _build_sign_in(self, c: Client) -> None:
+        g = c.handles["client"].gui
+        folder = g.add_folder("Sign in", order=3)
+        with folder:
+            user = g.add_text("Username", "")
+            pw = g.add_text("Password", "")
+            button = g.add_button("Sign in")
+        c.handles.update(signin=folder, user=user, pw=pw)
+
+        def sign_in(event):
+            name, password = user.value.strip(), pw.value
+            pw.value = ""
+            try:
+                role = self._call(self.server.store.verify_therapist, name, password)
+            except InputError as e:
+                self._say(c, html.escape(str(e)), error=True)
+                return
+            if role is None:
+                self._say(c, "wrong username or password", error=True)
+                self._call(self.server.event, "sign_in_failed", user=name)
+                return
+            controls = self.access.sign_in(c.client_id, name, role)
+            self._call(self.server.event, "sign_in", user=name, role=role, controls=controls)
+            self._clear_pages(c)
+            self._build_pages(c)
+            self._say(c, f"signed in as {html.escape(name)} ({role}); "
+                         + ("you control the device" if controls else
+                            f"watching: {html.escape(self.access.controller_name() or '')} controls the device"))
+
+        button.on_click(sign_in)
+
+    # ------------------------------------------------------------------ pages
+    def _build_pages(self, c: Client) -> None:
+        g = c.handles["client"].gui
+        bar = g.add_folder("Session", order=3)
+        with bar:
+            take = g.add_button("Take control")
+            give = g.add_button("Release control")
+            out = g.add_button("Sign out")
+        c.handles["session"] = bar
+
+        def take_control(event):
+            if not self.access.take_control(event.client_id):
+                self._call(self.server.event, "ui_ignored", action="take_control", client=event.client_id)
+                self._say(c, f"{html.escape(self.access.controller_name() or '')} controls the device; "
+                             "they must release control first", error=True)
+                return
+            self._say(c, "you control the device")
+
+        def release(event):
+            self.access.release_control(event.client_id)
+            self._say(c, "you released control; another signed-in client may take it")
+
+        def sign_out(event):
+            was = self.access.controller == event.client_id
+            self.access.sign_out(event.client_id)
+            if was:
+                self._call(self.server.client_lost)
+            self._clear_pages(c)
+            self._build_sign_in(c)
+            self._say(c, "signed out")
+
+        take.on_click(take_control)
+        give.on_click(release)
+        out.on_click(sign_out)
+        tabs = g.add_tab_group(order=4)
+        c.handles["tabs"] = tabs
+        with tabs.add_tab("Patient"):
+            self._patient_page(c, g)
+        with tabs.add_tab("Device"):
+            self._device_page(c, g)
+        with tabs.add_tab("Mode"):
+            self._mode_page(c, g)
+        with tabs.add_tab("Protocol"):
+            self._protocol_page(c, g)
+        with tabs.add_tab("Fits"):
+            self._fits_page(c, g)
+        with tabs.add_tab("Reports"):
+            self._reports_page(c, g)
+
+    # ---------------------------------------------------------------- patient
+    def _patient_page(self, c: Client, g) -> None:
+        ids = [p.id for p in self._call(self.server.patients)]
+        pick = g.add_dropdown("Patient", tuple(ids) or ("(none yet)",))
+        start = g.add_button("Start session with this patient")
+        g.add_markdown("**New patient** (a pseudonymous id, never a name)")
+        pid = g.add_text("Patient id", "")
+        side = g.add_dropdown("Side", ("right", "left"))
+        nums = {}
+        defaults = {"height_m": 1.75, "mass_kg": 75.0, "upper_arm_m": 0.30, "forearm_m": 0.27, "device_height_m": 0.85}
+        labels = {"height_m": "Height", "mass_kg": "Mass", "upper_arm_m": "Upper arm", "forearm_m": "Forearm",
+                  "device_height_m": "Device height"}
+        for key, (lo, hi, unit) in PATIENT_RANGES.items():
+            nums[key] = g.add_number(_range_label(labels[key], lo, hi, unit), defaults[key], step=0.01,
+                                     hint=f"allowed {lo:g} .. {hi:g}{unit}")
+        add = g.add_button("Add patient")
+        c.handles.update(patient_pick=pick)
+
+        def do_start(event):
+            if pick.value not in ids:
+                raise InputError("patient", "is not chosen", "a patient from the list, or add one")
+            sid = self._call(self.server.select_patient, pick.value)
+            self._say(c, f"session {sid} started for {html.escape(pick.value)}; recording")
+
+        def do_add(event):
+            p = self._call(self.server.add_patient, patient_id=pid.value.strip(), side=side.value,
+                           **{k: h.value for k, h in nums.items()})
+            ids.append(p.id)
+            pick.options = tuple(ids)
+            pick.value = p.id
+            self._say(c, f"patient {html.escape(p.id)} added")
+
+        start.on_click(self._guarded(c, "start_session", do_start))
+        add.on_click(self._guarded(c, "add_patient", do_add))
+
+    # ---------------------------------------------------------------- device check
+    def _device_page(self, c: Client, g) -> None:
+        c.handles["device_md"] = g.add_markdown("")
+        reset = g.add_button("Reset faults")
+        tare = g.add_button("Zero force sensors (arm relaxed, not touching)")
+        g.add_markdown("**EMG electrodes** (section 6.1.1, table 6.1): impedance of each pair, kOhm")
+        imp = [g.add_number(_range_label(m, 0, electrodes.MAX_ENTRY_KOHM, " kOhm"), 0.0, step=0.1,
+                            hint="below 10 kOhm to start (chapter 6)") for m in MUSCLES]
+        check = g.add_button("Check electrodes")
+        verdict = g.add_markdown("")
+
+        def do_reset(event):
+            self._call(self.server.reset)
+            self._say(c, "faults reset")
+
+        def do_tare(event):
+            self._call(self.server.tare)
+            self._say(c, "force sensors zeroed")
+
+        def do_check(event):
+            lines, ok_all = [], True
+            for m, h in zip(MUSCLES, imp):
+                label, ok = electrodes.rate(h.value, f"impedance of {m}")
+                ok_all &= ok
+                lines.append(f"- {m}: {h.value:g} kOhm, {label}{'' if ok else ' - prepare the skin again'}")
+            verdict.content = "\n".join(lines) + ("\n\n**All pairs below 10 kOhm.**" if ok_all else
+                                                  "\n\n**Not ready:** every pair must be below 10 kOhm.")
+            self._call(self.server.event, "electrode_check", impedance_kohm=[h.value for h in imp], ok=ok_all)
+
+        reset.on_click(self._guarded(c, "reset", do_reset))
+        tare.on_click(self._guarded(c, "tare", do_tare))
+        check.on_click(self._guarded(c, "electrode_check", do_check))
+
+    # ---------------------------------------------------------------- treatment mode
+    def _mode_page(self, c: Client, g) -> None:
+        modes = self._call(self.server.modes)
+        by_name = {m["name"]: m for m in modes}
+        pick = g.add_dropdown("Treatment mode", tuple(by_name))
+        desc = g.add_markdown("")
+        holder = {"inputs": {}, "folder": g.add_folder("Gains (within their safe bounds)")}
+        apply = g.add_button("Apply mode")
+        c.handles["mode_pick"] = pick
+
+        def show(_=None):
+            m = by_name[pick.value]
+            desc.content = f"**{html.escape(m['title'])}**: {html.escape(m['description'])}"
+            for h in holder["inputs"].values():
+                h.remove()
+            holder["inputs"] = {}
+            with holder["folder"]:
+                for p in m["params"]:
+                    unit = f" {p['unit']}" if p["unit"] else ""
+                    holder["inputs"][p["name"]] = g.add_number(
+                        _range_label(p["name"], p["lower"], p["upper"], unit), p["default"], step=_step(p["lower"], p["upper"]),
+                        hint=f"{p['description']} (allowed {p['lower']:g} .. {p['upper']:g}{unit})")
+            holder["folder"].visible = bool(m["params"])
+
+        def do_apply(event):
+            checked = self._call(self.server.set_mode, pick.value, **{k: h.value for k, h in holder["inputs"].items()})
+            self._say(c, f"mode {html.escape(pick.value)}" + (f" with {checked}" if checked else ""))
+
+        pick.on_update(lambda e: show())
+        show()
+        apply.on_click(self._guarded(c, "set_mode", do_apply))
+
+    # ---------------------------------------------------------------- protocols
+    def _protocol_page(self, c: Client, g) -> None:
+        from protocols.spec import builtin, load
+
+        names = builtin()
+        pick = g.add_dropdown("Protocol", tuple(names), initial_value="peg-in-hole-short" if "peg-in-hole-short" in
+                              names else names[0])
+        seed = g.add_number("Seed [0 .. 1000000]", 0, min=0, max=1_000_000, step=1, hint="recorded; same seed, same order")
+        info = g.add_markdown("")
+        start = g.add_button("Start protocol")
+        pause = g.add_button("Pause")
+        resume = g.add_button("Resume")
+        abort = g.add_button("Abort", color="orange")
+        c.handles["protocol_md"] = g.add_markdown("")
+        c.handles["protocol_bar"] = g.add_progress_bar(0.0)
+
+        def show(_=None):
+            p = load(pick.value)
+            info.content = (f"**{html.escape(p.title)}**: {p.trials()} trials; modes {', '.join(p.modes)}.\n\n"
+                            + "\n".join(f"> {html.escape(i)}" for i in p.instructions))
+
+        def do_start(event):
+            from protocols.runner import ProtocolRunner
+
+            if self.runner is not None and self.runner.state in ("running", "paused"):
+                raise InputError("protocol", "is already running", "abort it first")
+            srv = self.server
+            if srv.session_id is None:
+                raise InputError("patient", "has no session", "start a session on the Patient page first")
+            patient = self._call(srv.store.patient, srv.patient_id)
+            p = load(pick.value)
+            self.scene.show_targets([t.pose(patient.device_height_m, patient.side)[:3, 3] for t in p.targets])
+            seed_value = int(validate_seed(seed.value))
+            self.runner = ProtocolRunner(srv, p, seed_value, patient.device_height_m, patient.side)
+            self.run_future = asyncio.run_coroutine_threadsafe(self.runner.run(), self.loop)
+            self.run_future.add_done_callback(self._protocol_done)
+            self._say(c, f"protocol {html.escape(p.name)} started (seed {seed_value})")
+
+        def do_pause(event):
+            if self.runner:
+                self._call(self.runner.pause)
+
+        def do_resume(event):
+            if self.runner:
+                self._call(self.runner.resume)
+
+        def do_abort(event):
+            if self.runner:
+                self._call(self.runner.abort)
+
+        pick.on_update(lambda e: show())
+        show()
+        start.on_click(self._guarded(c, "start_protocol", do_start))
+        pause.on_click(self._guarded(c, "pause_protocol", do_pause))
+        resume.on_click(self._guarded(c, "resume_protocol", do_resume))
+        abort.on_click(self._guarded(c, "abort_protocol", do_abort))
+
+    def _protocol_done(self, fut) -> None:
+        try:
+            self.last_result = fut.result()
+        except Exception as e:  # recorded, shown; the device is the loop's business
+            self.last_result = {"status": "error", "error": str(e)}
+
+    # ---------------------------------------------------------------- fits
+    def _fits_page(self, c: Client, g) -> None:
+        g.add_markdown("**EMG parameters** and the **mouth point** are fitted by the EMG-driven muscle model, "
+                       "which is not built in this version: there is nothing to fit yet. Fits stored in the "
+                       "patient store are listed here when it is.")
+        c.handles["fits_md"] = g.add_markdown("")
+        refresh = g.add_button("List stored fits")
+
+        def do_list(event):
+            pid = self.server.patient_id
+            if pid is None:
+                raise InputError("patient", "has no session", "start a session on the Patient page first")
+            fits = self._call(self.server.store.fits, pid)
+            c.handles["fits_md"].content = "\n".join(f"- {f['kind']} v{f['version']}: score {f['score']}"
+                                                     for f in fits) or "no fits stored for this patient"
+
+        refresh.on_click(self._guarded(c, "list_fits", do_list, view_only=True))
+
+    # ---------------------------------------------------------------- reports
+    def _reports_page(self, c: Client, g) -> None:
+        make = g.add_button("End the session and write its report")
+        progress = g.add_button("Progress report across this patient's sessions")
+        listing = g.add_dropdown("Stored reports", ("(none)",))
+        show = g.add_button("Open report")
+        c.handles["report_html"] = g.add_html("")
+        paths: dict = {}
+
+        def refresh():
+            pid = self.server.patient_id or (c.handles["patient_pick"].value if "patient_pick" in c.handles else None)
+            reps = self._call(self.server.store.reports, pid) if pid else []
+            paths.clear()
+            for r in reps:
+                paths[f"#{r['id']} {r['kind']} (session {r['session_id']})"] = r["path"]
+            listing.options = tuple(paths) or ("(none)",)
+            if paths:
+                listing.value = list(paths)[-1]
+
+        def do_make(event):
+            from server.headless import write_report
+
+            sid = self.server.session_id
+            if sid is None:
+                raise InputError("session", "is not open", "start a session and run a protocol first")
+            if self.runner is not None and self.runner.state in ("running", "paused"):
+                raise InputError("protocol", "is still running", "wait for its end or abort it")
+            self._call(self.server.end_session)
+            out = self.reports_dir / f"session-{sid}.html"
+            self._say(c, f"writing the report of session {sid} ...")
+            write_report(sid, out, self.server.config.data_dir)
+            refresh()
+            open_report(None)
+            self._say(c, f"report of session {sid} written (HTML, PDF, CSV in {html.escape(str(out.parent))})")
+
+        def do_progress(event):
+            from server.headless import write_progress
+
+            pid = self.server.patient_id or c.handles["patient_pick"].value
+            out = self.reports_dir / f"progress-{pid}.html"
+            write_progress(pid, out, self.server.config.data_dir)
+            refresh()
+            open_report(None)
+
+        def open_report(event):
+            refresh() if event is not None and not paths else None
+            path = paths.get(listing.value)
+            if not path:
+                raise InputError("report", "is not chosen", "a stored report from the list")
+            text = Path(path).read_text(encoding="utf-8")
+            body = text[text.index("<body>") + 6:text.rindex("</body>")] if "<body>" in text else text
+            style = text[text.index("<style>"):text.index("</style>") + 8] if "<style>" in text else ""
+            # the report's page styles, scoped to the report so they do not restyle the UI
+            style = style.replace("body{", ".exo-report{").replace("}h1{", "}.exo-report h1{")
+            c.handles["report_html"].content = f"<div class='exo-report'>{style}{body}</div>"
+
+        make.on_click(self._guarded(c, "write_report", do_make))
+        progress.on_click(self._guarded(c, "progress_report", do_progress, view_only=True))
+        show.on_click(self._guarded(c, "open_report", open_report, view_only=True))
+        refresh()
+
+    # ------------------------------------------------------------------ 30 Hz updater
+    def _updater(self) -> None:
+        period = 1.0 / UPDATE_HZ
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            next_t += period
+            snap = self._snap
+            if snap:
+                try:
+                    self._update(snap)
+                except Exception:  # a drawing error must never take the UI down
+                    pass
+                self.updates += 1
+            time.sleep(max(0.0, next_t - time.monotonic()))
+
+    def _loop_health(self, snap: dict) -> dict:
+        h, now, seq = self._health, time.monotonic(), snap.get("seq")
+        if h["t_wall"] is not None and seq is not None and now - h["t_wall"] >= 1.0:
+            h["rate_hz"] = (seq - h["seq"]) / (now - h["t_wall"])
+            h["t_wall"], h["seq"] = now, seq
+        elif h["t_wall"] is None and seq is not None:
+            h["t_wall"], h["seq"] = now, seq
+        return h
+
+    def _update(self, snap: dict) -> None:
+        if "q_rad" in snap:
+            self.scene.update(snap["q_rad"], snap["wrench"])
+        status = snap.get("status", {})
+        faults = [f["code"] for f in status.get("faults", [])]
+        health = self._loop_health(snap)
+        stats = getattr(self.server, "health", {}) or {}
+        line = (f"**Mode** {status.get('mode', '?')} &nbsp;|&nbsp; **Faults** "
+                + (f"<span style='color:#c0392b'>{', '.join(faults)}</span>" if faults else "none")
+                + f" &nbsp;|&nbsp; **Enable** {'pressed' if snap.get('enable') else 'released'}"
+                + f" &nbsp;|&nbsp; **Brakes** {'on' if snap.get('brakes') else 'off'}"
+                + (f" &nbsp;|&nbsp; **Loop** {health['rate_hz']:.0f} Hz, {stats.get('overruns', 0)} overruns"
+                   if snap.get("realtime") else
+                   f" &nbsp;|&nbsp; **Simulated time** " + (f"x{snap['sim_speed']:g}" if snap.get("sim_speed") else
+                                                               "as fast as possible") + f", {health['rate_hz']:.0f} ticks/s")
+                + f" &nbsp;|&nbsp; **Patient** {snap.get('patient_id') or '-'} (session {snap.get('session_id') or '-'})")
+        if snap.get("loop_error"):
+            line += f"\n\n**Loop stopped:** {html.escape(str(snap['loop_error']))}"
+        r = self.runner
+        proto = ""
+        if r is not None:
+            built = [m for m in r.protocol.modes if m in M.REGISTRY]  # unavailable modes run no trials
+            total = r.protocol.trials() // len(r.protocol.modes) * len(built)
+            trial = r.trial or {}
+            proto = (f"**{r.protocol.name}**: {r.state}; trial {r.done_trials} of {total}"
+                     + (f"; now target {trial.get('target')} in {trial.get('mode')}: {html.escape(trial.get('instruction', ''))}"
+                        if trial else "") + (f"; unavailable: {', '.join(r.unavailable)}" if r.unavailable else ""))
+        for c in list(self.access.clients.values()):
+            h = c.handles
+            if "status" in h:
+                h["status"].content = line
+            if "protocol_md" in h and r is not None:
+                h["protocol_md"].content = proto
+                h["protocol_bar"].value = 100.0 * r.done_trials / max(1, total)
+            if "device_md" in h:
+                w = np.asarray(snap.get("wrench", np.zeros(24))).reshape(4, 6)
+                h["device_md"].content = (
+                    "**Faults:** " + ("; ".join(f"{f['code']} ({html.escape(f['message'])})" for f in status.get("faults", []))
+                                      or "none") + "\n\n**Force sensors (N):** " +
+                    ", ".join(f"{n} {np.linalg.norm(w[k, :3]):.1f}" for k, n in
+                              enumerate(("upper arm", "forearm", "handle", "tip"))))
+
+
+def validate_seed(value) -> int:
+    from controller import validate
+
+    return int(validate.scalar(value, "seed", 0, 1_000_000))

@@ -1,0 +1,290 @@
+"""The therapist's UI end to end in a real headless Chromium (Debian's package, driven by
+Playwright) against `exo-clinic serve --mock` on simulated time: sign in, add a patient, switch
+the treatment mode, run a short peg-in-hole protocol to its end, open its report, e-stop from a
+signed-out client; a second client cannot control; a forged button event from an
+unauthenticated websocket is ignored; the share tunnel and a busy port are refused. The tests
+run in file order and share one server. Screenshots of each page go to test-artifacts/."""
+
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import msgspec
+import pytest
+import zstandard
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+PASSWORDS = {"anna": "anna-password-1", "ben": "ben-password-22"}
+CAMERA = {"type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [1.0, 1.0, 1.0],
+          "image_height": 720, "image_width": 1280, "fov": 1.3, "near": 0.01, "far": 1000.0,
+          "look_at": [0.0, 0.0, 0.0], "up_direction": [0.0, 0.0, 1.0]}
+
+
+def cli(*args, data, stdin=None, timeout=60):
+    return subprocess.run([sys.executable, "-m", "server.cli", "--data", str(data), *args], input=stdin,
+                          capture_output=True, text=True, cwd=ROOT, env=dict(os.environ, PYTHONPATH=ROOT),
+                          timeout=timeout)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def clinic(tmp_path_factory):
+    data = tmp_path_factory.mktemp("clinic")
+    for user, role in (("anna", "admin"), ("ben", "therapist")):
+        r = cli("therapist", "add", user, "--role", role, "--password-stdin", data=data, stdin=PASSWORDS[user] + "\n")
+        assert r.returncode == 0, r.stderr
+    port = free_port()
+    log = open(data / "serve.log", "w")
+    proc = subprocess.Popen([sys.executable, "-m", "server.cli", "--data", str(data), "serve", "--mock",
+                             "--sim-speed", "0", "--port", str(port)], stdout=log, stderr=subprocess.STDOUT,
+                            cwd=ROOT, env=dict(os.environ, PYTHONPATH=ROOT))
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 60
+    while "clinic UI on" not in (data / "serve.log").read_text():
+        assert proc.poll() is None, (data / "serve.log").read_text()
+        assert time.monotonic() < deadline, "the clinic did not start in 60 s"
+        time.sleep(0.2)
+    yield {"url": url, "port": port, "data": data, "proc": proc, "pages": {}}
+    proc.send_signal(signal.SIGTERM)
+    try:
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        log.close()
+    assert proc.returncode == 0, (data / "serve.log").read_text()
+
+
+# ---------------------------------------------------------------- page helpers
+def field(page, label):
+    return page.locator(f'xpath=//label[normalize-space()="{label}"]/../../..//input').first
+
+
+def click(page, name):
+    page.get_by_role("button", name=name, exact=True).click()
+
+
+def choose(page, label, option):
+    field(page, label).click()
+    page.get_by_role("option", name=option, exact=True).click()
+
+
+def status(page) -> str:
+    text = page.get_by_text(re.compile(r"^Mode .*\|")).first.inner_text()
+    return " ".join(text.replace("\xa0", " ").split())
+
+
+def wait_status(page, text, timeout_s=20.0):
+    deadline = time.monotonic() + timeout_s
+    while text not in status(page):
+        assert time.monotonic() < deadline, f"status never showed {text!r}: {status(page)!r}"
+        page.wait_for_timeout(100)
+
+
+def open_page(browser, clinic, name):
+    page = browser.new_context(viewport={"width": 1280, "height": 900}).new_page()
+    page.goto(clinic["url"])
+    page.get_by_role("button", name="E-STOP").wait_for(timeout=30000)
+    clinic["pages"][name] = page
+    return page
+
+
+def sign_in(page, user):
+    field(page, "Username").fill(user)
+    field(page, "Password").fill(PASSWORDS[user])
+    page.wait_for_timeout(200)  # the text inputs reach the server
+    click(page, "Sign in")
+    page.get_by_text(f"signed in as {user}").wait_for(timeout=15000)
+
+
+def shot(page, artifacts_dir, name):
+    page.wait_for_timeout(300)
+    page.screenshot(path=os.path.join(artifacts_dir, f"ui-{name}.png"))
+
+
+# ---------------------------------------------------------------- the tests
+def test_a_signed_out_client_sees_only_the_estop_and_sign_in(browser, clinic, artifacts_dir):
+    page = open_page(browser, clinic, "anna")
+    buttons = set(page.get_by_role("button").all_inner_texts())
+    assert {"E-STOP", "Sign in"} <= buttons
+    assert not buttons & {"Apply mode", "Start protocol", "Add patient", "Reset faults"}
+    assert page.get_by_role("tab").count() == 0
+    field(page, "Username").fill("anna")
+    field(page, "Password").fill("not-her-password")
+    page.wait_for_timeout(200)
+    click(page, "Sign in")
+    page.get_by_text("wrong username or password").wait_for(timeout=10000)
+    assert page.get_by_role("tab").count() == 0
+    shot(page, artifacts_dir, "sign-in")
+
+
+def test_sign_in_add_a_patient_and_switch_the_mode(clinic, artifacts_dir):
+    page = clinic["pages"]["anna"]
+    sign_in(page, "anna")
+    page.get_by_text("you control the device").wait_for(timeout=5000)
+    assert page.get_by_role("tab").all_inner_texts() == ["Patient", "Device", "Mode", "Protocol", "Fits", "Reports"]
+    # out of range: refused, with the allowed range shown beside the field and in the message
+    assert field(page, "Height [1 .. 2.3 m]").count() == 1
+    field(page, "Patient id").fill("P-UI-1")
+    field(page, "Height [1 .. 2.3 m]").fill("7")
+    page.wait_for_timeout(300)
+    click(page, "Add patient")
+    page.get_by_text(re.compile(r"Refused:.*height_m.*1 \.\. 2\.3 m")).wait_for(timeout=10000)
+    field(page, "Height [1 .. 2.3 m]").fill("1.8")
+    page.wait_for_timeout(300)
+    click(page, "Add patient")
+    page.get_by_text("patient P-UI-1 added").wait_for(timeout=10000)
+    click(page, "Start session with this patient")
+    page.get_by_text(re.compile(r"session \d+ started for P-UI-1")).wait_for(timeout=10000)
+    wait_status(page, "Patient P-UI-1")
+    shot(page, artifacts_dir, "patient")
+    page.get_by_role("tab", name="Mode").click()
+    choose(page, "Treatment mode", "gravity")
+    gain = field(page, "gravity_support [0.5 .. 1]")
+    gain.fill("1.5")
+    page.wait_for_timeout(300)
+    click(page, "Apply mode")
+    page.get_by_text(re.compile(r"Refused:.*gravity_support.*0\.5 \.\. 1")).wait_for(timeout=10000)
+    gain.fill("1")
+    page.wait_for_timeout(300)
+    click(page, "Apply mode")
+    wait_status(page, "Mode gravity |")
+    shot(page, artifacts_dir, "mode")
+    page.get_by_role("tab", name="Device").click()
+    page.get_by_text("Force sensors (N)").wait_for(timeout=5000)
+    field(page, "biceps [0 .. 1000 kOhm]").fill("25")
+    page.wait_for_timeout(300)
+    click(page, "Check electrodes")
+    page.get_by_text(re.compile(r"biceps: 25 kOhm, acceptable for easy conditions")).wait_for(timeout=5000)
+    page.get_by_text("Not ready").wait_for(timeout=5000)
+    shot(page, artifacts_dir, "device")
+
+
+def test_a_short_peg_in_hole_protocol_runs_to_the_end_and_its_report_opens(clinic, artifacts_dir):
+    page = clinic["pages"]["anna"]
+    page.get_by_role("tab", name="Mode").click()
+    choose(page, "Treatment mode", "manual")
+    page.wait_for_timeout(300)
+    click(page, "Apply mode")
+    wait_status(page, "Mode manual |")
+    page.get_by_role("tab", name="Protocol").click()
+    assert field(page, "Protocol").input_value() == "peg-in-hole-short"
+    click(page, "Start protocol")
+    page.get_by_text(re.compile(r"peg-in-hole-short: running; trial \d of 2")).wait_for(timeout=15000)
+    page.get_by_text(re.compile(r"now target \d in manual")).wait_for(timeout=30000)
+    shot(page, artifacts_dir, "protocol")
+    page.get_by_text(re.compile(r"peg-in-hole-short: done; trial 2 of 2")).wait_for(timeout=240000)
+    page.get_by_text("unavailable: joint-admittance").wait_for(timeout=5000)
+    page.get_by_role("tab", name="Fits").click()
+    page.get_by_text("not built in this version").wait_for(timeout=5000)
+    shot(page, artifacts_dir, "fits")
+    page.get_by_role("tab", name="Reports").click()
+    click(page, "End the session and write its report")
+    report = page.locator(".exo-report")
+    report.locator("svg").first.wait_for(timeout=120000)
+    assert report.locator("h3").all_inner_texts()[:4] == ["Force and torque (table 4.2)", "Path length (table 4.3)",
+                                                          "Completion time (table 4.4)", "Interaction energy (table 4.5)"]
+    assert report.locator("div.figure svg").count() == 4
+    text = report.inner_text()
+    assert "manual: 2 of 2 complete" in text and "joint-admittance" in text
+    assert (clinic["data"] / "reports").is_dir() and list((clinic["data"] / "reports").glob("session-*.pdf"))
+    shot(page, artifacts_dir, "reports")
+
+
+def test_a_second_client_may_watch_but_not_control(browser, clinic, artifacts_dir):
+    page = open_page(browser, clinic, "ben")
+    sign_in(page, "ben")
+    page.get_by_text("watching: anna controls the device").wait_for(timeout=5000)
+    page.get_by_role("tab", name="Mode").click()
+    choose(page, "Treatment mode", "hold")
+    page.wait_for_timeout(300)
+    click(page, "Apply mode")
+    page.get_by_text(re.compile(r"Refused: set_mode: only the controlling client")).wait_for(timeout=10000)
+    click(page, "Take control")
+    page.get_by_text(re.compile(r"Refused: anna controls the device")).wait_for(timeout=10000)
+    page.wait_for_timeout(500)
+    assert "Mode manual |" in status(page) and "Mode manual |" in status(clinic["pages"]["anna"])
+    shot(page, artifacts_dir, "watcher")
+
+
+def _raw_client(clinic):
+    """A websocket client that never signs in (as any web page could open), past viser's
+    handshake; returns the connection and the text of what the server sent it."""
+    import viser
+    from websockets.sync.client import connect
+
+    ws = connect(f"ws://127.0.0.1:{clinic['port']}", subprotocols=["viser-v" + viser.__version__], max_size=None)
+    ws.send(msgspec.msgpack.encode(CAMERA))
+    return ws, _drain(ws, 3.0)
+
+
+def _drain(ws, seconds):
+    got, t_end = b"", time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        try:
+            chunk = ws.recv(timeout=0.3)
+        except TimeoutError:
+            continue
+        i = chunk.find(b"(\xb5/\xfd")  # zstd frame after viser's length header
+        got += zstandard.ZstdDecompressor().decompress(chunk[i:], max_output_size=1 << 26) if i >= 0 else chunk
+    return got
+
+
+def test_forged_button_events_from_an_unauthenticated_client_are_ignored(clinic):
+    anna = clinic["pages"]["anna"]
+    anna.get_by_role("tab", name="Mode").click()
+    apply_id = anna.get_by_role("button", name="Apply mode", exact=True).get_attribute("id")
+    take_id = anna.get_by_role("button", name="Take control", exact=True).get_attribute("id")
+    assert apply_id and take_id
+    ws, seen = _raw_client(clinic)
+    assert b"E-STOP" in seen and b"Sign in" in seen and b"Apply mode" not in seen and b"Treatment mode" not in seen
+    for uuid in (apply_id, take_id):
+        ws.send(msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": uuid, "updates": {"value": True}}))
+    # and the share tunnel, which viser would open for any client
+    ws.send(msgspec.msgpack.encode({"type": "ShareUrlRequest"}))
+    after = _drain(ws, 2.0)
+    ws.close()
+    assert b"ShareUrlUpdated" not in after and b"share.viser" not in after
+    assert "Mode manual |" in status(anna)  # (anna still controls: below she resets the e-stop and sets a mode)
+
+
+def test_estop_from_a_signed_out_client_stops_the_device_for_everyone(browser, clinic, artifacts_dir):
+    page = open_page(browser, clinic, "guest")
+    click(page, "E-STOP")
+    for name in ("guest", "anna", "ben"):
+        wait_status(clinic["pages"][name], "Faults estop")
+        assert "Brakes on" in status(clinic["pages"][name])
+    shot(page, artifacts_dir, "estop")
+    anna = clinic["pages"]["anna"]
+    anna.get_by_role("tab", name="Device").click()
+    click(anna, "Reset faults")
+    wait_status(anna, "Faults none")
+
+
+def test_the_controlling_client_leaving_puts_the_device_in_a_safe_hold(clinic):
+    anna, ben = clinic["pages"]["anna"], clinic["pages"]["ben"]
+    anna.get_by_role("tab", name="Patient").click()
+    click(anna, "Start session with this patient")
+    anna.get_by_role("tab", name="Mode").click()
+    choose(anna, "Treatment mode", "gravity")
+    anna.wait_for_timeout(300)
+    click(anna, "Apply mode")
+    wait_status(ben, "Mode gravity |")
+    anna.context.close()
+    wait_status(ben, "Mode hold |")
+    click(ben, "Take control")  # now nobody controls: the watcher may take over
+    ben.get_by_text("you control the device").wait_for(timeout=5000)
+
+
+def test_a_busy_port_is_refused_not_moved(clinic):
+    r = cli("serve", "--mock", "--sim-speed", "0", "--port", str(clinic["port"]), data=clinic["data"], timeout=60)
+    assert r.returncode == 1 and f"port {clinic['port']}" in r.stderr and "in use" in r.stderr
