@@ -54,13 +54,18 @@ async def run(seconds: float, rate: float, patient: bool, listeners: int) -> dic
     setup = server.runner.info.get("setup", {})
     await server.stop()
     setup = dict(setup, loop_stats=server.runner.stats)
+    return dict(tick_figures(path, rate), seconds=seconds, expected_ticks=int(seconds * rate), patient=patient,
+                ui_listeners=listeners, loop_process=setup)
+
+
+def tick_figures(path, rate: float) -> dict:
+    """The loop's figures from a session's recording."""
     d = recording.read(path)
     period = d.column("period_s")[1:]
     err = np.abs(period - 1.0 / rate)
     compute, io = d.column("compute_s"), d.column("io_s")
     return {
-        "seconds": seconds, "rate_hz": rate, "patient": patient, "ui_listeners": listeners,
-        "ticks": int(len(d.ticks)), "expected_ticks": int(seconds * rate),
+        "rate_hz": rate, "ticks": int(len(d.ticks)),
         "overruns": int(np.sum(period > 1.5e-3)),
         "period_error_p50_us": float(np.percentile(err, 50) * 1e6),
         "period_error_p99_us": float(np.percentile(err, 99) * 1e6),
@@ -70,7 +75,7 @@ async def run(seconds: float, rate: float, patient: bool, listeners: int) -> dic
         "device_io_p50_us": float(np.percentile(io, 50) * 1e6),
         "device_io_p99_us": float(np.percentile(io, 99) * 1e6),
         "faults": [ev["code"] for ev in d.events if ev.get("kind") == "fault"],
-        "loop_process": setup, "recording_complete": d.complete,
+        "recording_complete": d.complete,
     }
 
 

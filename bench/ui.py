@@ -1,0 +1,113 @@
+"""Does a browser client slow the hardware loop? The clinic server in real time on the mock
+device (patient p01, recording on, gravity mode) with its viser UI, run twice for the same
+time: once with no browser, once with a headless Chromium signed in and watching the live 3D
+arm (30 Hz updates). The loop's figures come from each session's recording.
+
+    python bench/ui.py --seconds 20 --json
+
+Prints one JSON object: the figures without and with the browser and their ratios. Target:
+with a browser, period error p99 and compute p99 within 10 % of without (issue 6). The browser
+runs pinned off the loop's CPU, as the server pins itself (in a clinic it usually runs on
+another computer, which costs the loop nothing but the websocket).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from loop import tick_figures  # noqa: E402
+
+from clinic_ui.app import ClinicUI  # noqa: E402
+from server.app import ClinicServer, ServerConfig  # noqa: E402
+
+PASSWORD = "bench-password-1"
+BROWSER = r"""
+import sys, time
+from playwright.sync_api import sync_playwright
+url, exe, seconds = sys.argv[1], sys.argv[2], float(sys.argv[3])
+def field(page, label):
+    return page.locator(f'xpath=//label[normalize-space()="{label}"]/../../..//input').first
+with sync_playwright() as p:
+    b = p.chromium.launch(executable_path=exe, headless=True, args=["--no-sandbox"])
+    page = b.new_page(viewport={"width": 1280, "height": 900})
+    page.goto(url)
+    page.get_by_role("button", name="Sign in").wait_for(timeout=60000)
+    field(page, "Username").fill("bench"); field(page, "Password").fill("%s")
+    page.wait_for_timeout(300)
+    page.get_by_role("button", name="Sign in").click()
+    page.get_by_text("signed in as bench").wait_for(timeout=30000)
+    print("ready", flush=True)
+    time.sleep(seconds)
+    b.close()
+""" % PASSWORD
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+async def session(seconds: float, with_browser: bool) -> dict:
+    data = tempfile.mkdtemp(prefix="exo-bench-ui-")
+    server = ClinicServer(ServerConfig(realtime=True, data_dir=data, device_options={"patient": "p01_mild"}))
+    await server.start()
+    server.store.add_therapist("bench", PASSWORD, "therapist")
+    server.add_patient(patient_id="BENCH", side="right", height_m=1.74, mass_kg=75, upper_arm_m=0.3, forearm_m=0.27,
+                       device_height_m=0.86)
+    port = free_port()
+    ui = ClinicUI(server, port=port)
+    ui.start()
+    browser = None
+    try:
+        if with_browser:
+            exe = shutil.which("chromium") or shutil.which("chromium-browser")
+            loop_cpu = server.runner.info["setup"].get("cpu")
+            cpus = sorted(set(range(os.cpu_count() or 1)) - ({loop_cpu} if loop_cpu is not None else set()))
+            browser = subprocess.Popen([sys.executable, "-c", BROWSER, f"http://127.0.0.1:{port}", exe,
+                                        str(seconds + 30)], stdout=subprocess.PIPE, text=True,
+                                       preexec_fn=(lambda: os.sched_setaffinity(0, cpus)) if cpus else None)
+            line = await asyncio.to_thread(browser.stdout.readline)
+            if "ready" not in line:
+                raise RuntimeError("the benchmark's browser did not sign in")
+        server.select_patient("BENCH")  # the measured session starts once the browser watches
+        server.set_mode("gravity")
+        frames0 = ui.updates
+        await asyncio.sleep(seconds)
+        frames = ui.updates - frames0
+        path = server.recorder.path
+    finally:
+        if browser is not None:
+            browser.kill()
+        ui.stop()
+        await server.stop()
+    return dict(tick_figures(path, 1000.0), ui_frames_per_s=frames / seconds, browser=with_browser)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seconds", type=float, default=20.0)
+    p.add_argument("--json", action="store_true")
+    a = p.parse_args()
+    without = asyncio.run(session(a.seconds, False))
+    with_ = asyncio.run(session(a.seconds, True))
+    keys = ("period_error_p99_us", "compute_p99_us", "device_io_p99_us", "compute_p50_us")
+    out = {"seconds": a.seconds, "without_browser": without, "with_browser": with_,
+           "ratio_with_to_without": {k: with_[k] / without[k] if without[k] else None for k in keys},
+           "target": "ratios <= 1.10 for period_error_p99_us and compute_p99_us"}
+    print(json.dumps(out) if a.json else json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,220 @@
+"""The CAN driver end to end against the mock device exposed as CAN nodes (CiA 402 drives as
+canopen LocalNodes, sensors and the I/O node as frame producers) on python-can's virtual bus.
+Set EXO_CAN_INTERFACE=socketcan and EXO_CAN_CHANNELS=vcan0,vcan1,vcan2 to run the same tests on
+vcan where a kernel has it."""
+
+import itertools
+import json
+import logging
+import os
+import signal
+import struct
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from controller.errors import DeviceFault
+from server.clock import SimClock
+from server.devices.base import DriveState
+from server.devices.can import DEFAULT_CHANNELS, DEFAULT_COUNTS_PER_RAD, DEFAULT_RATED_TORQUE_NM, CanDevice
+from server.devices.can import cia402
+from server.devices.can import layout as L
+from server.devices.can.emulator import EmulatedExo
+from server.devices.mock import MockDevice
+
+RATE_HZ = 500.0
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+ENCODER_ZERO = np.array([1000, -2000, 3000, 400, -500, 600, 70000])
+FRAMES_PER_CYCLE = 7 * 2 + 4 * 2 + 1  # TPDO1 + TPDO2 per drive, two frames per sensor, the switch
+_names = itertools.count()
+
+
+def channels():
+    """Fresh virtual channels per test (or the vcan interfaces named in the environment)."""
+    iface = os.environ.get("EXO_CAN_INTERFACE", "virtual")
+    if iface == "virtual":
+        n = next(_names)
+        return [dict(c, channel=f"{c['channel']}-{os.getpid()}-{n}") for c in DEFAULT_CHANNELS]
+    names = os.environ["EXO_CAN_CHANNELS"].split(",")
+    return [dict(c, interface=iface, channel=name) for c, name in zip(DEFAULT_CHANNELS, names)]
+
+
+@pytest.fixture
+def rig():
+    ch = channels()
+    mock = MockDevice(patient=None, clock=SimClock())
+    emu = EmulatedExo(mock, ch, RATE_HZ, DEFAULT_COUNTS_PER_RAD, DEFAULT_RATED_TORQUE_NM, ENCODER_ZERO)
+    dev = CanDevice(channels=ch, rate_hz=RATE_HZ, home_offset_counts=(-ENCODER_ZERO).tolist())
+    yield mock, emu, dev
+    dev.close()
+    emu.close()
+
+
+def cycle(dev, n=1, tau=None, settle_s=0.004):
+    """n loop ticks: write, let the emulated nodes answer, read."""
+    s = None
+    for _ in range(n):
+        f0 = dev.feedback_frames
+        dev.write(np.zeros(7) if tau is None else tau)
+        deadline = time.perf_counter() + settle_s
+        while time.perf_counter() < deadline and dev.feedback_frames - f0 < FRAMES_PER_CYCLE:
+            time.sleep(0.0002)
+            dev._drain()
+        s = dev.read()
+    return s
+
+
+def safe(dev, s):
+    assert dev.fault_reason is not None
+    assert dev.brakes_cmd and np.all(dev.torque_cmd == 0.0)
+    assert s.brakes_engaged
+
+
+# ---------------------------------------------------------------- pure parts
+def test_cia402_state_machine_walks_to_operation_enabled_and_back():
+    sm = cia402.DriveStateMachine()
+    seen = []
+    for _ in range(5):
+        seen.append(cia402.state_of(sm.statusword))
+        sm.command(cia402.controlword_towards(sm.statusword))
+    assert seen[:4] == [cia402.SWITCH_ON_DISABLED, cia402.READY_TO_SWITCH_ON, cia402.SWITCHED_ON,
+                        cia402.OPERATION_ENABLED]
+    assert DriveState.enabled(sm.statusword)
+    sm.command(cia402.QUICK_STOP)
+    assert cia402.state_of(sm.statusword) == cia402.QUICK_STOP_ACTIVE and not sm.enabled
+    sm.fault()
+    assert DriveState.faulted(sm.statusword)
+    sm.command(cia402.ENABLE_OPERATION)
+    assert sm.state == cia402.FAULT  # only a fault reset leaves FAULT
+    sm.command(cia402.FAULT_RESET)
+    assert sm.state == cia402.SWITCH_ON_DISABLED
+
+
+def test_bus_budget_one_classic_bus_does_not_fit_and_the_chosen_layouts_do():
+    """docs/can.md's table: worst-case stuffed frames; a bus should stay below 75 % worst-case load."""
+    b1k, b500 = L.budget(1000.0)["layouts"], L.budget(500.0)["layouts"]
+    assert b1k["one classic bus"][0].load > 3.0 and b500["one classic bus"][0].load > 1.0  # never fits
+    assert max(c.load for c in b1k["three classic buses"]) > 1.0  # 1 kHz: over the physical limit
+    assert max(c.load for c in b500["three classic buses"]) < 0.75  # the default: 500 Hz, three buses
+    assert max(c.load for c in b1k["six classic buses"]) < 0.75  # 1 kHz needs six
+    assert b500["one CAN FD bus"][0].load < 0.75 < b1k["one CAN FD bus"][0].load
+    assert L.frame_bits(8) == 47 + 64 + (34 + 64 - 1) // 4  # classic, worst-case stuffing
+    assert b500["three classic buses"][0].frames_per_tick == 1 + 4 * 3
+
+
+# ---------------------------------------------------------------- end to end
+def test_the_driver_configures_over_sdo_and_enables_every_drive(rig):
+    mock, emu, dev = rig
+    for d in emu.drives.values():
+        assert struct.unpack("<b", d.node.get_data(L.MODES_OF_OPERATION, 0)[:1])[0] == L.CST_MODE
+        assert d.u(0x1A00, 0, "<B") == 3 and d.u(0x1A00, 2) == L.map_entry(L.POSITION_ACTUAL, 0, 32)
+        assert d.node.nmt.state == "OPERATIONAL" and d.sm.enabled
+    s = cycle(dev, 3)
+    assert all(DriveState.enabled(w) for w in s.drive_status) and dev.fault_reason is None
+    # the home offsets took: the driver reads the mock's motor angles, not the raw encoders
+    truth = mock.read().angle_motor_rad
+    assert np.allclose(s.angle_motor_rad, truth, atol=2 / DEFAULT_COUNTS_PER_RAD)
+
+
+def test_a_10_s_torque_loop_at_500_hz_loses_no_frames(rig):
+    """5,000 cycles of 2 ms (10 s of device time at 500 Hz): a joint-space PD hold through the
+    drives' torque mode, each cycle's torques computed from that cycle's feedback. The device
+    steps on simulated time, one cycle per SYNC, so the test waits for every answer instead of
+    racing the wall clock: on this 2-core machine the emulated nodes and the driver, both Python
+    in one process, need about 2 ms of CPU per cycle together (docs/can.md)."""
+    mock, emu, dev = rig
+    s = cycle(dev, 3)
+    hold = s.angle_motor_rad.copy()
+    n = int(10 * RATE_HZ)
+    seq0, cycles0, frames0 = s.seq, dev.cycle, dev.feedback_frames
+    t0 = time.perf_counter()
+    for _ in range(n):
+        tau = np.clip(0.5 * (hold - s.angle_motor_rad) - 0.01 * s.velocity_motor_radps, -0.3, 0.3)
+        s = cycle(dev, 1, tau=tau, settle_s=0.05)
+        assert dev.fault_reason is None, dev.errors[:5]
+    wall = time.perf_counter() - t0
+    cycles = dev.cycle - cycles0
+    assert cycles == n and dev.feedback_frames - frames0 == n * FRAMES_PER_CYCLE  # not one lost
+    assert emu.steps == dev.cycle and s.seq - seq0 == n
+    assert mock.clock.now() == pytest.approx(dev.cycle / RATE_HZ)  # 10 s of device time
+    assert np.all(np.abs(s.angle_motor_rad - hold) < 0.05)  # the hold held
+    lat = dev.latency_summary()
+    print(f"\n10 s at 500 Hz: {n} cycles in {wall:.1f} s wall ({n / wall:.0f} cycles/s), "
+          f"{dev.feedback_frames - frames0} feedback frames, none lost; SYNC -> drive 1 TPDO1 "
+          f"p50 {lat['p50_us']:.0f} us, p99 {lat['p99_us']:.0f} us, max {lat['max_us']:.0f} us")
+    assert lat["n"] >= n - 20 and lat["p50_us"] < 2000.0  # answered within the period
+
+
+def test_a_drive_fault_and_its_emcy_bring_the_safe_state(rig, caplog):
+    mock, emu, dev = rig
+    cycle(dev, 3)
+    with caplog.at_level(logging.ERROR, logger="exo.can"):
+        emu.drive_fault(4)
+        s = cycle(dev, 3, tau=np.full(7, 0.2))
+    safe(dev, s)
+    assert DriveState.faulted(s.drive_status[3])
+    assert any("drive 4 EMCY 0x3210" in r.message for r in caplog.records)
+    assert all(d.target_permille == 0 for d in emu.drives.values())  # zero torque on the bus
+    assert emu.brakes and mock.world.brakes
+
+
+def test_feedback_stopping_for_three_cycles_brings_the_safe_state(rig, caplog):
+    mock, emu, dev = rig
+    cycle(dev, 3)
+    emu.silence(6)
+    with caplog.at_level(logging.ERROR, logger="exo.can"):
+        for _ in range(6):
+            s = cycle(dev, 1)
+    safe(dev, s)
+    assert DriveState.faulted(s.drive_status[5])
+    assert any("drive 6: no feedback for 4 cycles" in r.message for r in caplog.records)
+
+
+@pytest.mark.parametrize("channel,cob,data,expect", [
+    (0, L.TPDO1_BASE + 2, b"\x27\x00\x00", "TPDO1 has 3 bytes"),                      # short
+    (0, L.TPDO2_BASE + 1, b"\x00" * 7, "TPDO2 has 7 bytes"),                          # malformed length
+    (2, L.FORCE_BASE + 1, b"\x00\x00", "sensor 1 force frame malformed"),            # short sensor frame
+    (2, L.FORCE_BASE + 2, L.SENSOR.pack(1, 2, 3, 200, 0), "out of order"),           # sequence jump
+    (1, 0x1E5, b"\x00" * 8, "unknown CAN id 0x1e5"),                                   # unknown node
+    (0, L.TPDO1_BASE + 6, L.TPDO1.pack(0x27, 0, 0), "drive 6 answered on channel 0"),  # drive on the wrong bus
+    (2, L.TORQUE_BASE + 3, L.SENSOR.pack(L.NO_VALUE, 0, 0, 0, 0), "no value (NaN)"),  # NaN count
+    (2, L.FORCE_BASE + 0, L.SENSOR.pack(0, L.SATURATED, 0, 0, 0), "out of range"),    # saturated count
+    (1, L.EMCY_BASE + 7, L.EMCY.pack(0x8611, 0x20, b"\0" * 5), "drive 7 EMCY 0x8611"),  # following error
+])
+def test_bad_frames_are_logged_and_bring_the_safe_state_without_an_exception(rig, caplog, channel, cob, data, expect):
+    mock, emu, dev = rig
+    cycle(dev, 3)
+    assert dev.fault_reason is None
+    with caplog.at_level(logging.ERROR, logger="exo.can"):
+        emu.send(channel, cob, data)
+        s = cycle(dev, 2, tau=np.full(7, 0.2))
+    assert any(expect in r.message for r in caplog.records), [r.message for r in caplog.records]
+    safe(dev, s)
+    if "sensor" in expect or "NaN" in expect or "range" in expect or "order" in expect:
+        assert np.any(np.isnan(s.wrenches_in_sensor))
+    s = cycle(dev, 2)  # and the loop goes on reading
+    assert s.seq > 0
+
+
+def test_a_bad_torque_command_is_refused_into_the_safe_state(rig, caplog):
+    mock, emu, dev = rig
+    cycle(dev, 2)
+    with caplog.at_level(logging.ERROR, logger="exo.can"):
+        dev.write(np.array([0.1, np.nan, 0, 0, 0, 0, 0]))
+    assert "not 7 finite numbers" in caplog.text
+    safe(dev, cycle(dev, 1))
+
+
+def test_a_drive_that_never_enables_is_named():
+    ch = channels()
+    mock = MockDevice(patient=None, clock=SimClock())
+    emu = EmulatedExo(mock, ch, RATE_HZ, DEFAULT_COUNTS_PER_RAD, DEFAULT_RATED_TORQUE_NM, ENCODER_ZERO)
+    emu.drives[3].sm.command = lambda cw: None  # drive 3 ignores its controlword
+    try:
+        with pytest.raises(DeviceFault, match="drive 3: SWITCH ON DISABLED"):
+            CanDevice(channels=ch, rate_hz=RATE_HZ)
+    finally:
+        emu.close()
