@@ -40,13 +40,14 @@ def field(page, label):
     return page.locator(f'xpath=//label[normalize-space()="{label}"]/../../..//input').first
 with sync_playwright() as p:
     b = p.chromium.launch(executable_path=exe, headless=True, args=["--no-sandbox"])
-    page = b.new_page(viewport={"width": 1280, "height": 900})
+    page = b.new_page(viewport={"width": 1024, "height": 700})
+    page.set_default_timeout(180000)  # one core for the server, the mock and a software-rendering browser
     page.goto(url)
-    page.get_by_role("button", name="Sign in").wait_for(timeout=60000)
+    page.get_by_role("button", name="Sign in").wait_for()
     field(page, "Username").fill("bench"); field(page, "Password").fill("%s")
     page.wait_for_timeout(300)
     page.get_by_role("button", name="Sign in").click()
-    page.get_by_text("signed in as bench").wait_for(timeout=30000)
+    page.get_by_text("signed in as bench").wait_for()
     print("ready", flush=True)
     time.sleep(seconds)
     b.close()
@@ -63,12 +64,12 @@ async def session(seconds: float, with_browser: bool) -> dict:
     data = tempfile.mkdtemp(prefix="exo-bench-ui-")
     server = ClinicServer(ServerConfig(realtime=True, data_dir=data, device_options={"patient": "p01_mild"}))
     await server.start()
-    server.store.add_therapist("bench", PASSWORD, "therapist")
+    await asyncio.to_thread(server.store.add_therapist, "bench", PASSWORD, "therapist")
     server.add_patient(patient_id="BENCH", side="right", height_m=1.74, mass_kg=75, upper_arm_m=0.3, forearm_m=0.27,
                        device_height_m=0.86)
     port = free_port()
     ui = ClinicUI(server, port=port)
-    ui.start()
+    await ui.start()
     browser = None
     try:
         if with_browser:
@@ -76,11 +77,12 @@ async def session(seconds: float, with_browser: bool) -> dict:
             loop_cpu = server.runner.info["setup"].get("cpu")
             cpus = sorted(set(range(os.cpu_count() or 1)) - ({loop_cpu} if loop_cpu is not None else set()))
             browser = subprocess.Popen([sys.executable, "-c", BROWSER, f"http://127.0.0.1:{port}", exe,
-                                        str(seconds + 30)], stdout=subprocess.PIPE, text=True,
+                                        str(seconds + 30)], stdout=subprocess.PIPE, stderr=open(os.path.join(data, "browser.log"), "w"), text=True,
                                        preexec_fn=(lambda: os.sched_setaffinity(0, cpus)) if cpus else None)
             line = await asyncio.to_thread(browser.stdout.readline)
             if "ready" not in line:
-                raise RuntimeError("the benchmark's browser did not sign in")
+                raise RuntimeError("the benchmark's browser did not sign in: " + open(os.path.join(data, "browser.log")).read()[-2000:])
+        await asyncio.sleep(2.0)  # start-up over (the processes, the UI, the browser's first load)
         server.select_patient("BENCH")  # the measured session starts once the browser watches
         server.set_mode("gravity")
         frames0 = ui.updates

@@ -78,14 +78,22 @@ class ClinicUI:
         self._health = {"t_wall": None, "seq": None, "rate_hz": 0.0}
 
     # ------------------------------------------------------------------ life cycle
-    def start(self) -> None:
-        """Start the web server; call from inside the server's running asyncio loop."""
-        import viser
-
+    async def start(self) -> None:
+        """Start the web server from inside the server's running asyncio loop. The build (viser,
+        the URDF scene: most of a second) runs in a worker thread so that the server keeps
+        beating the loop's watchdog meanwhile."""
         if not port_is_free(self.host, self.port):
             raise UiError(f"port {self.port} on {self.host} is in use: stop what uses it or choose another "
                           "with --port (the clinic never moves to another port on its own)")
         self.loop = asyncio.get_running_loop()
+        await asyncio.to_thread(self._build)
+        self.server.listeners.append(self._on_snapshot)
+        self._thread = threading.Thread(target=self._updater, name="ui-updater", daemon=True)
+        self._thread.start()
+
+    def _build(self) -> None:
+        import viser
+
         ui = self
 
         class ClinicViser(viser.ViserServer):
@@ -103,9 +111,6 @@ class ClinicUI:
         self.scene = ArmScene(self.viser, self.server.arm)
         self.viser.on_client_connect(self._on_connect)
         self.viser.on_client_disconnect(self._on_disconnect)
-        self.server.listeners.append(self._on_snapshot)
-        self._thread = threading.Thread(target=self._updater, name="ui-updater", daemon=True)
-        self._thread.start()
 
     def stop(self) -> None:
         self._stop.set()

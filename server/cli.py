@@ -196,7 +196,7 @@ def _cmd_serve(args) -> int:
             if not server.store.therapists():
                 if args.mock:
                     password = secrets.token_urlsafe(12)
-                    server.store.add_therapist("demo", password, "admin")
+                    await asyncio.to_thread(server.store.add_therapist, "demo", password, "admin")  # (a slow KDF)
                     print(f"no therapist accounts yet: created 'demo' (admin) with password {password} for this "
                           "mock clinic (add your own with: exo-clinic therapist add NAME)", flush=True)
                 else:
@@ -204,7 +204,7 @@ def _cmd_serve(args) -> int:
                           "'exo-clinic therapist add NAME --role admin'", flush=True)
             if not args.no_ui:
                 ui = ClinicUI(server, host=args.host, port=args.port)
-                ui.start()
+                await ui.start()
                 print(f"clinic UI on http://{args.host}:{args.port}  (Ctrl-C to stop)", flush=True)
             else:
                 print(f"clinic server running on the {device} device without a UI; data in {args.data} "

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import pickle
 import time
 import traceback
 
@@ -23,14 +24,60 @@ from server.loop import TICK_LAYOUT, LoopConfig, LoopCore, Stop, realtime_setup,
 
 
 class _PipeOut:
-    """``put`` on a one-way Pipe: pickled and written in the caller's thread (a Queue would
-    start a feeder thread in the loop process, and its GIL switches cost milliseconds)."""
+    """``put`` on a one-way Pipe, pickled and written in the caller's thread (a Queue would
+    start a feeder thread in the loop process, and its GIL switches cost milliseconds), and
+    never blocking the loop: a message is written only when the pipe has room for all of it
+    (Linux: capacity from F_GETPIPE_SZ, raised to 1 MiB, minus the unread bytes from FIONREAD);
+    otherwise it waits in a backlog for a later tick. A server that stops reading therefore
+    cannot stall the loop (the loop's server watchdog sees it instead). The backlog keeps
+    ``BACKLOG_S`` seconds of batches; beyond that the oldest are dropped and counted, which the
+    recording shows as gaps in the sequence numbers."""
+
+    BACKLOG_MESSAGES = 1000  # 10 s of 10-tick batches at 1 kHz
 
     def __init__(self, conn):
+        import collections
+        import fcntl
+        import termios
+
         self.conn = conn
+        self.backlog = collections.deque()
+        self.dropped = 0
+        self._fcntl, self._termios = fcntl, termios
+        self.capacity = None
+        try:
+            fd = conn.fileno()
+            try:
+                fcntl.fcntl(fd, getattr(fcntl, "F_SETPIPE_SZ", 1031), 1 << 20)
+            except OSError:
+                pass
+            self.capacity = fcntl.fcntl(fd, getattr(fcntl, "F_GETPIPE_SZ", 1032))
+        except (OSError, AttributeError, ValueError):
+            self.capacity = None  # not Linux: plain blocking sends
+
+    def _room(self) -> int:
+        if self.capacity is None:
+            return 1 << 62
+        import array
+
+        buf = array.array("i", [0])
+        self._fcntl.ioctl(self.conn.fileno(), self._termios.FIONREAD, buf, True)
+        return self.capacity - buf[0]
 
     def put(self, msg) -> None:
-        self.conn.send(msg)
+        self.backlog.append(pickle.dumps(msg, protocol=pickle.HIGHEST_PROTOCOL))
+        while len(self.backlog) > self.BACKLOG_MESSAGES:
+            self.backlog.popleft()
+            self.dropped += 1
+        self.flush()
+
+    def flush(self, block: bool = False) -> None:
+        while self.backlog:
+            data = self.backlog[0]
+            if not block and self._room() < len(data) + 16:  # + the length header
+                return
+            self.conn.send_bytes(data)
+            self.backlog.popleft()
 
 
 def loop_main(spec: dict, cmd_conn, out_conn, heartbeat, stop_event) -> None:
@@ -99,9 +146,11 @@ def loop_main(spec: dict, cmd_conn, out_conn, heartbeat, stop_event) -> None:
         stats = run_realtime(core, device, clock, poll, publish, lambda: time.monotonic() - heartbeat.value,
                              stop_event.is_set)
         device.close()
-        out_q.put(("stopped", stats))
+        out_q.put(("stopped", dict(stats, dropped_batches=out_q.dropped)))
+        out_q.flush(block=True)
     except Exception as e:  # report, never hang: the server shows it and the device is closed
         out_q.put(("error", f"{type(e).__name__}: {e}", traceback.format_exc()))
+        out_q.flush(block=True)
 
 
 class ProcessRunner:

@@ -45,7 +45,7 @@ def clinic(tmp_path_factory):
     port = free_port()
     log = open(data / "serve.log", "w")
     proc = subprocess.Popen([sys.executable, "-m", "server.cli", "--data", str(data), "serve", "--mock",
-                             "--sim-speed", "0", "--port", str(port)], stdout=log, stderr=subprocess.STDOUT,
+                             "--sim-speed", "1", "--port", str(port)], stdout=log, stderr=subprocess.STDOUT,
                             cwd=ROOT, env=dict(os.environ, PYTHONPATH=ROOT))
     url = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + 60
@@ -83,7 +83,7 @@ def status(page) -> str:
     return " ".join(text.replace("\xa0", " ").split())
 
 
-def wait_status(page, text, timeout_s=20.0):
+def wait_status(page, text, timeout_s=60.0):
     deadline = time.monotonic() + timeout_s
     while text not in status(page):
         assert time.monotonic() < deadline, f"status never showed {text!r}: {status(page)!r}"
@@ -93,7 +93,7 @@ def wait_status(page, text, timeout_s=20.0):
 def open_page(browser, clinic, name):
     page = browser.new_context(viewport={"width": 1280, "height": 900}).new_page()
     page.goto(clinic["url"])
-    page.get_by_role("button", name="E-STOP").wait_for(timeout=30000)
+    page.get_by_role("button", name="E-STOP").wait_for(timeout=90000)
     clinic["pages"][name] = page
     return page
 
