@@ -92,6 +92,7 @@ def wait_status(page, text, timeout_s=60.0):
 
 def open_page(browser, clinic, name):
     page = browser.new_context(viewport={"width": 1280, "height": 900}).new_page()
+    page.set_default_timeout(90000)  # three software-rendering pages and the mock share 2 cores
     page.goto(clinic["url"])
     page.get_by_role("button", name="E-STOP").wait_for(timeout=90000)
     clinic["pages"][name] = page
