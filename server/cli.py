@@ -180,11 +180,10 @@ def _cmd_serve(args) -> int:
     cfg = ServerConfig(device=device, device_options=options, realtime=not simulated, rate_hz=args.rate,
                        data_dir=Path(args.data))
 
-    from clinic_ui.app import ClinicUI, UiError, port_is_free
-
-    if not args.no_ui and not port_is_free(args.host, args.port):
-        raise UiError(f"port {args.port} on {args.host} is in use: stop what uses it or choose another with "
-                      "--port (the clinic never moves to another port on its own)")
+    # the browser UI is not server's to import: `exo-clinic` (clinic_ui.cli) hands in a factory
+    make_ui = args.ui_factory(args) if getattr(args, "ui_factory", None) and not args.no_ui else None
+    if make_ui is None and not args.no_ui:
+        print("this command has no browser UI: run `exo-clinic serve` (clinic_ui.cli) for it", flush=True)
 
     async def main():
         server = ClinicServer(cfg)
@@ -202,8 +201,8 @@ def _cmd_serve(args) -> int:
                 else:
                     print("warning: no therapist accounts; only the e-stop works until one is added with "
                           "'exo-clinic therapist add NAME --role admin'", flush=True)
-            if not args.no_ui:
-                ui = ClinicUI(server, host=args.host, port=args.port)
+            if make_ui is not None:
+                ui = make_ui(server)
                 await ui.start()
                 print(f"clinic UI on http://{args.host}:{args.port}  (Ctrl-C to stop)", flush=True)
             else:
@@ -354,8 +353,11 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv=None) -> int:
+def main(argv=None, ui_factory=None) -> int:
+    """``ui_factory(args)``: checks the UI's options (a busy port is an error before the loop
+    starts) and returns ``make(server)`` giving an object with ``async start()`` and ``stop()``."""
     args = build_parser().parse_args(argv)
+    args.ui_factory = ui_factory
     try:
         return args.func(args)
     except InputError as e:

@@ -25,7 +25,8 @@ CAMERA = {"type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position
 
 
 def cli(*args, data, stdin=None, timeout=60):
-    return subprocess.run([sys.executable, "-m", "server.cli", "--data", str(data), *args], input=stdin,
+    """The installed `exo-clinic` command (clinic_ui.cli)."""
+    return subprocess.run([sys.executable, "-m", "clinic_ui.cli", "--data", str(data), *args], input=stdin,
                           capture_output=True, text=True, cwd=ROOT, env=dict(os.environ, PYTHONPATH=ROOT),
                           timeout=timeout)
 
@@ -44,7 +45,7 @@ def clinic(tmp_path_factory):
         assert r.returncode == 0, r.stderr
     port = free_port()
     log = open(data / "serve.log", "w")
-    proc = subprocess.Popen([sys.executable, "-m", "server.cli", "--data", str(data), "serve", "--mock",
+    proc = subprocess.Popen([sys.executable, "-m", "clinic_ui.cli", "--data", str(data), "serve", "--mock",
                              "--sim-speed", "1", "--port", str(port)], stdout=log, stderr=subprocess.STDOUT,
                             cwd=ROOT, env=dict(os.environ, PYTHONPATH=ROOT))
     url = f"http://127.0.0.1:{port}"
