@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import asyncio
 import html
+import math
 import socket
 import threading
 import time
@@ -24,6 +25,7 @@ import numpy as np
 from clinic_ui.access import Access, Client
 from clinic_ui import electrodes
 from controller import modes as M
+from controller import validate
 from controller.errors import ExoError, InputError
 from server.store import PATIENT_RANGES
 
@@ -49,8 +51,6 @@ def port_is_free(host: str, port: int) -> bool:
 
 def _step(lo: float, hi: float) -> float:
     """An input step of about a hundredth of the range (viser rounds typed values to its step)."""
-    import math
-
     span = float(hi) - float(lo)
     return 10.0 ** math.floor(math.log10(span / 100.0)) if span > 0 else 0.01
 
@@ -97,8 +97,9 @@ class ClinicUI:
         ui = self
 
         class ClinicViser(viser.ViserServer):
-            def request_share_url(self, verbose: bool = True):  # noqa: D401 - refused, server-side
-                ui.server.event("ui_refused", action="share_url", reason="public share tunnels are disabled")
+            def request_share_url(self, verbose: bool = True):  # refused, server-side
+                print("refused a client's request for a public share tunnel", flush=True)
+                ui._call(ui.server.event, "ui_refused", action="share_url", reason="public share tunnels are disabled")
                 return None
 
         self.viser = ClinicViser(host=self.host, port=self.port, label="EXO-UL7 clinic", verbose=False)
@@ -153,9 +154,7 @@ class ClinicUI:
                 return
             try:
                 fn(event)
-            except InputError as e:
-                self._say(c, html.escape(str(e)), error=True)
-            except ExoError as e:
+            except ExoError as e:  # bad input (InputError) names the field and its range
                 self._say(c, html.escape(str(e)), error=True)
 
         return cb
@@ -209,7 +208,8 @@ class ClinicUI:
             name, password = user.value.strip(), pw.value
             pw.value = ""
             try:
-                role = self._call(self.server.store.verify_therapist, name, password)
+                # here, in viser's worker thread: the slow KDF must not hold up the server's loop
+                role = self.server.store.verify_therapist(name, password)
             except InputError as e:
                 self._say(c, html.escape(str(e)), error=True)
                 return
@@ -414,24 +414,12 @@ class ClinicUI:
             self.run_future.add_done_callback(self._protocol_done)
             self._say(c, f"protocol {html.escape(p.name)} started (seed {seed_value})")
 
-        def do_pause(event):
-            if self.runner:
-                self._call(self.runner.pause)
-
-        def do_resume(event):
-            if self.runner:
-                self._call(self.runner.resume)
-
-        def do_abort(event):
-            if self.runner:
-                self._call(self.runner.abort)
-
         pick.on_update(lambda e: show())
         show()
         start.on_click(self._guarded(c, "start_protocol", do_start))
-        pause.on_click(self._guarded(c, "pause_protocol", do_pause))
-        resume.on_click(self._guarded(c, "resume_protocol", do_resume))
-        abort.on_click(self._guarded(c, "abort_protocol", do_abort))
+        for button, action in ((pause, "pause"), (resume, "resume"), (abort, "abort")):
+            button.on_click(self._guarded(c, f"{action}_protocol", lambda e, a=action: self.runner and
+                                          self._call(getattr(self.runner, a))))
 
     def _protocol_done(self, fut) -> None:
         try:
@@ -548,14 +536,14 @@ class ClinicUI:
         status = snap.get("status", {})
         faults = [f["code"] for f in status.get("faults", [])]
         health = self._loop_health(snap)
-        stats = getattr(self.server, "health", {}) or {}
+        stats = self.server.health
         line = (f"**Mode** {status.get('mode', '?')} &nbsp;|&nbsp; **Faults** "
                 + (f"<span style='color:#c0392b'>{', '.join(faults)}</span>" if faults else "none")
                 + f" &nbsp;|&nbsp; **Enable** {'pressed' if snap.get('enable') else 'released'}"
                 + f" &nbsp;|&nbsp; **Brakes** {'on' if snap.get('brakes') else 'off'}"
                 + (f" &nbsp;|&nbsp; **Loop** {health['rate_hz']:.0f} Hz, {stats.get('overruns', 0)} overruns"
                    if snap.get("realtime") else
-                   f" &nbsp;|&nbsp; **Simulated time** " + (f"x{snap['sim_speed']:g}" if snap.get("sim_speed") else
+                   " &nbsp;|&nbsp; **Simulated time** " + (f"x{snap['sim_speed']:g}" if snap.get("sim_speed") else
                                                                "as fast as possible") + f", {health['rate_hz']:.0f} ticks/s")
                 + f" &nbsp;|&nbsp; **Patient** {snap.get('patient_id') or '-'} (session {snap.get('session_id') or '-'})")
         if snap.get("loop_error"):
@@ -586,6 +574,4 @@ class ClinicUI:
 
 
 def validate_seed(value) -> int:
-    from controller import validate
-
     return int(validate.scalar(value, "seed", 0, 1_000_000))

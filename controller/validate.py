@@ -106,3 +106,23 @@ def _range(lower: float, upper: float, unit: str) -> str:
     if math.isinf(lower):
         return f"<= {upper:g}{unit}"
     return f"{lower:g} .. {upper:g}{unit}"
+
+
+def toml_file(name_or_path, field: str, folder, kind: str) -> tuple[dict, str]:
+    """A TOML document shipped in ``folder`` by name (no suffix) or any file by path, and the
+    path it came from; errors name ``field`` and what is allowed (the shipped names)."""
+    import tomllib
+    from pathlib import Path
+
+    path = Path(name_or_path)
+    if not path.suffix:
+        path = Path(folder) / f"{name_or_path}.toml"
+    if not path.is_file():
+        shipped = ", ".join(sorted(p.stem for p in Path(folder).glob("*.toml")))
+        raise InputError(field, f"{str(name_or_path)!r} is not a file or a shipped {kind}",
+                         f"{shipped} or a path to a .toml file")
+    with open(path, "rb") as f:
+        try:
+            return tomllib.load(f), str(path)
+        except tomllib.TOMLDecodeError as e:
+            raise InputError(field, f"{path} is not valid TOML ({e})", "a TOML file") from None

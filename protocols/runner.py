@@ -66,10 +66,7 @@ class ProtocolRunner:
     async def _gate(self) -> bool:
         """Between trials: wait while paused; False when aborted."""
         while not self._resume.is_set():
-            if self.server.config.realtime:
-                await asyncio.sleep(0.05)
-            else:
-                await self.server.run_for(0.05)
+            await self.server.run_for(0.05)  # (real time: a sleep; simulated: time goes on)
         return not self._abort
 
     # ------------------------------------------------------------------ the run

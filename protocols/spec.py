@@ -14,7 +14,6 @@ from the shoulder, z up from the floor), hole_yaw_deg and roll_deg (see protocol
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -120,18 +119,8 @@ def parse(doc: dict, source: str = "") -> Protocol:
 
 def load(name_or_path: str | Path) -> Protocol:
     """A built-in protocol by name (``peg-in-hole``) or any TOML file by path."""
-    path = Path(name_or_path)
-    if not path.suffix:
-        path = BUILTIN_DIR / f"{name_or_path}.toml"
-    if not path.is_file():
-        raise InputError("protocol", f"{str(name_or_path)!r} is not a built-in protocol or a file",
-                         ", ".join(builtin()) + " or a path to a .toml file")
-    with open(path, "rb") as f:
-        try:
-            doc = tomllib.load(f)
-        except tomllib.TOMLDecodeError as e:
-            raise InputError("protocol", f"{path} is not valid TOML ({e})", "a TOML file") from None
-    return parse(doc, str(path))
+    doc, source = validate.toml_file(name_or_path, "protocol", BUILTIN_DIR, "protocol")
+    return parse(doc, source)
 
 
 def builtin() -> list[str]:

@@ -142,10 +142,8 @@ def _cmd_protocol_run(args) -> int:
         lines.append(f"  {mode:18s} unavailable (not built in this version)")
     for issue in summary["issues"]:
         lines.append(f"  note: {issue}")
-    if not args.json:
-        print("\n".join(lines))
-    else:
-        print("\n".join(lines))
+    print("\n".join(lines))
+    if args.json:
         print(json.dumps(summary, default=str))
     return EXIT_OK
 

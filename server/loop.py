@@ -29,7 +29,7 @@ from controller.joint_control import FrictionModel, PidGains, PidState, pid_step
 from controller.model import SENSOR_NAMES, Arm
 from server.safety import SafetyLimits, Supervisor
 
-from controller.records import TICK_FIELDS, TICK_LAYOUT, TickLayout  # noqa: F401 (the recording's row layout)
+from controller.records import TICK_LAYOUT  # the recording's row layout (re-exported)
 
 MODE_INDEX: dict[str, int] = {}
 
@@ -93,6 +93,8 @@ def apply_command(core: "LoopCore", device, cmd) -> None:
         except ExoError as e:
             core._event("refused", command=f"device.{cmd.method}", reason=str(e))
     else:
+        if isinstance(cmd, Reset) and getattr(type(device), "reset", None) is not None:
+            device.reset()  # a backend's own fault latch (the CAN driver's) clears with the loop's
         core.apply(cmd)
 
 

@@ -12,9 +12,13 @@ server writes a heartbeat into shared memory; the loop faults (safe state) when 
 
 from __future__ import annotations
 
+import array
+import collections
+import fcntl
 import multiprocessing as mp
 import os
 import pickle
+import termios
 import time
 import traceback
 
@@ -36,15 +40,11 @@ class _PipeOut:
     BACKLOG_MESSAGES = 1000  # 10 s of 10-tick batches at 1 kHz
 
     def __init__(self, conn):
-        import collections
-        import fcntl
-        import termios
-
         self.conn = conn
         self.backlog = collections.deque()
         self.dropped = 0
-        self._fcntl, self._termios = fcntl, termios
         self.capacity = None
+        self._unread = array.array("i", [0])
         try:
             fd = conn.fileno()
             try:
@@ -58,11 +58,8 @@ class _PipeOut:
     def _room(self) -> int:
         if self.capacity is None:
             return 1 << 62
-        import array
-
-        buf = array.array("i", [0])
-        self._fcntl.ioctl(self.conn.fileno(), self._termios.FIONREAD, buf, True)
-        return self.capacity - buf[0]
+        fcntl.ioctl(self.conn.fileno(), termios.FIONREAD, self._unread, True)
+        return self.capacity - self._unread[0]
 
     def put(self, msg) -> None:
         self.backlog.append(pickle.dumps(msg, protocol=pickle.HIGHEST_PROTOCOL))

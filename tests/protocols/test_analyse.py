@@ -2,8 +2,6 @@
 recording cut short, one with a missing stream and a trial with no release are reported, never
 dropped or invented."""
 
-import shutil
-
 import numpy as np
 import pytest
 

@@ -34,6 +34,13 @@ def _axis_world(joint: int, q0):
     return w, p
 
 
+def _radial(point, joint: int, q0):
+    """The point's perpendicular from the joint's axis at q0 (world), and the axis."""
+    w, c = _axis_world(joint, q0)
+    radial = np.asarray(point) - c
+    return radial - (radial @ w) * w, w
+
+
 def test_constant_tangential_force_over_an_arc_gives_f_r_dtheta():
     """Joint 3 turns by 0.6 rad in 2 s with the others still; the upper-arm sensor (on link 3)
     is pushed with 10 N along its direction of travel and 0.5 N m about the joint's axis:
@@ -41,10 +48,8 @@ def test_constant_tangential_force_over_an_arc_gives_f_r_dtheta():
     joint, dtheta, force_n, torque_nm = 2, 0.6, 10.0, 0.5
     q0 = np.radians([30.0, 20.0, 0.0, 60.0, 0.0, 0.0, 0.0])
     t, q = _rotation(joint, dtheta, 2.0, q0)
-    w, c = _axis_world(joint, q0)
     pose = K.forward(ARM, q0).frames["upper_sensor"]
-    radial = pose[:3, 3] - c
-    radial -= (radial @ w) * w
+    radial, w = _radial(pose[:3, 3], joint, q0)
     r = float(np.linalg.norm(radial))
     assert r > 0.03  # the sensor sits off the axis (0.06 m offset)
     tangent_world = np.cross(w, radial) / r
@@ -72,10 +77,8 @@ def test_a_force_against_the_motion_counts_only_in_negative_energy():
     joint, dtheta, force_n = 2, 0.6, 10.0
     q0 = np.radians([30.0, 20.0, 0.0, 60.0, 0.0, 0.0, 0.0])
     t, q = _rotation(joint, dtheta, 2.0, q0)
-    w, c = _axis_world(joint, q0)
     pose = K.forward(ARM, q0).frames["upper_sensor"]
-    radial = pose[:3, 3] - c
-    radial -= (radial @ w) * w
+    radial, w = _radial(pose[:3, 3], joint, q0)
     r = float(np.linalg.norm(radial))
     wrench = np.zeros((len(t), 4, 6))
     wrench[:, 0, :3] = -force_n * (pose[:3, :3].T @ (np.cross(w, radial) / r))
@@ -89,16 +92,13 @@ def test_tip_path_of_an_elbow_flexion_is_the_arc_and_the_elbow_does_not_move():
     dtheta = 0.8
     q0 = np.radians([10.0, 0.0, 0.0, 20.0, 0.0, 0.0, 0.0])
     t, q = _rotation(3, dtheta, 1.5, q0)
-    w, c = _axis_world(3, q0)
-    tool = K.forward(ARM, q0).tool[:3, 3]
-    radial = tool - c
-    radial -= (radial @ w) * w
+    radial, _ = _radial(K.forward(ARM, q0).tool[:3, 3], 3, q0)
     m = metrics.trial_metrics(ARM, t, q, np.zeros((len(t), 4, 6)))
     assert m.path_tip_m == pytest.approx(np.linalg.norm(radial) * dtheta, rel=1e-4)
     assert m.path_elbow_m == pytest.approx(0.0, abs=1e-12)
     assert m.rom_deg[3] == pytest.approx(math.degrees(dtheta), abs=0.6)  # sampled at 100 Hz
     assert m.energy_pos_j["total"] == 0.0 and m.energy_neg_j["total"] == 0.0
-    # constant speed: one plateau, so no interior speed peaks
+    # constant angular speed: the tip's speed is r omega throughout
     assert m.peak_speed_mps == pytest.approx(np.linalg.norm(radial) * dtheta / 1.5, rel=1e-3)
 
 

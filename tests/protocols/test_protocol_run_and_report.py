@@ -77,8 +77,7 @@ def test_the_same_seed_gives_the_same_result(run, tmp_path):
 
 def test_the_order_is_drawn_from_the_seed():
     p = load("peg-in-hole")
-    a = [p.order(np.random.default_rng(3)) for _ in range(1)]
-    assert a == [p.order(np.random.default_rng(3))]
+    assert p.order(np.random.default_rng(3)) == p.order(np.random.default_rng(3))
     rng = np.random.default_rng(3)
     orders = [tuple(p.order(rng)) for _ in range(4)]
     assert all(sorted(o) == ["1", "2", "3", "4", "5", "6"] for o in orders) and len(set(orders)) > 1

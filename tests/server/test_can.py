@@ -4,13 +4,9 @@ Set EXO_CAN_INTERFACE=socketcan and EXO_CAN_CHANNELS=vcan0,vcan1,vcan2 to run th
 vcan where a kernel has it."""
 
 import itertools
-import json
 import logging
 import os
-import signal
 import struct
-import subprocess
-import sys
 import time
 
 import numpy as np
@@ -26,7 +22,6 @@ from server.devices.can.emulator import EmulatedExo
 from server.devices.mock import MockDevice
 
 RATE_HZ = 500.0
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 ENCODER_ZERO = np.array([1000, -2000, 3000, 400, -500, 600, 70000])
 FRAMES_PER_CYCLE = 7 * 2 + 4 * 2 + 1  # TPDO1 + TPDO2 per drive, two frames per sensor, the switch
 _names = itertools.count()
@@ -53,8 +48,9 @@ def rig():
     emu.close()
 
 
-def cycle(dev, n=1, tau=None, settle_s=0.004):
-    """n loop ticks: write, let the emulated nodes answer, read."""
+def cycle(dev, n=1, tau=None, settle_s=0.05):
+    """n loop ticks: write, let the emulated nodes answer (up to settle_s of wall time, which a
+    loaded 2-core machine needs; a full answer ends the wait at once), read."""
     s = None
     for _ in range(n):
         f0 = dev.feedback_frames
@@ -65,6 +61,15 @@ def cycle(dev, n=1, tau=None, settle_s=0.004):
             dev._drain()
         s = dev.read()
     return s
+
+
+def quiesce(dev, quiet_s=0.05):
+    """Wait until no feedback frame has arrived for quiet_s."""
+    last = -1
+    while dev.feedback_frames != last:
+        last = dev.feedback_frames
+        time.sleep(quiet_s)
+        dev._drain()
 
 
 def safe(dev, s):
@@ -127,25 +132,20 @@ def test_a_10_s_torque_loop_at_500_hz_loses_no_frames(rig):
     in one process, need about 2 ms of CPU per cycle together (docs/can.md)."""
     mock, emu, dev = rig
     s = cycle(dev, 3)
+    quiesce(dev)  # no answer of the warm-up cycles still in flight when the count starts
     hold = s.angle_motor_rad.copy()
     n = int(10 * RATE_HZ)
     seq0, cycles0, frames0 = s.seq, dev.cycle, dev.feedback_frames
-    t0 = time.perf_counter()
     for _ in range(n):
         tau = np.clip(0.5 * (hold - s.angle_motor_rad) - 0.01 * s.velocity_motor_radps, -0.3, 0.3)
-        s = cycle(dev, 1, tau=tau, settle_s=0.05)
+        s = cycle(dev, 1, tau=tau)
         assert dev.fault_reason is None, dev.errors[:5]
-    wall = time.perf_counter() - t0
     cycles = dev.cycle - cycles0
     assert cycles == n and dev.feedback_frames - frames0 == n * FRAMES_PER_CYCLE  # not one lost
     assert emu.steps == dev.cycle and s.seq - seq0 == n
     assert mock.clock.now() == pytest.approx(dev.cycle / RATE_HZ)  # 10 s of device time
     assert np.all(np.abs(s.angle_motor_rad - hold) < 0.05)  # the hold held
-    lat = dev.latency_summary()
-    print(f"\n10 s at 500 Hz: {n} cycles in {wall:.1f} s wall ({n / wall:.0f} cycles/s), "
-          f"{dev.feedback_frames - frames0} feedback frames, none lost; SYNC -> drive 1 TPDO1 "
-          f"p50 {lat['p50_us']:.0f} us, p99 {lat['p99_us']:.0f} us, max {lat['max_us']:.0f} us")
-    assert lat["n"] >= n - 20 and lat["p50_us"] < 10000.0  # answered (timing here is the VM's, not the bus's)
+    # (the round trip and the wall-clock pace are bench/can.py's, not a test's)
 
 
 def test_a_drive_fault_and_its_emcy_bring_the_safe_state(rig, caplog):
@@ -197,6 +197,20 @@ def test_bad_frames_are_logged_and_bring_the_safe_state_without_an_exception(rig
         assert np.any(np.isnan(s.wrenches_in_sensor))
     s = cycle(dev, 2)  # and the loop goes on reading
     assert s.seq > 0
+
+
+def test_after_a_deliberate_reset_the_drives_come_back_to_operation_enabled(rig):
+    mock, emu, dev = rig
+    cycle(dev, 3)
+    emu.drive_fault(2)
+    s = cycle(dev, 3)
+    safe(dev, s)
+    assert emu.drives[2].sm.state == cia402.FAULT  # a drive stays in FAULT until reset
+    dev.reset()  # what the loop's Reset command calls
+    s = cycle(dev, 8)  # fault reset, shutdown, switch on, enable operation
+    assert dev.fault_reason is None, dev.errors
+    assert all(DriveState.enabled(w) for w in s.drive_status)
+    assert all(d.sm.enabled for d in emu.drives.values())
 
 
 def test_a_bad_torque_command_is_refused_into_the_safe_state(rig, caplog):

@@ -255,7 +255,9 @@ def test_forged_button_events_from_an_unauthenticated_client_are_ignored(clinic)
     ws.send(msgspec.msgpack.encode({"type": "ShareUrlRequest"}))
     after = _drain(ws, 2.0)
     ws.close()
-    assert b"ShareUrlUpdated" not in after and b"share.viser" not in after
+    assert b"ShareUrlUpdated" not in after
+    log = (clinic["data"] / "serve.log").read_text()
+    assert "refused a client's request for a public share tunnel" in log  # our refusal ran, not viser's
     assert "Mode manual |" in status(anna)  # (anna still controls: below she resets the e-stop and sets a mode)
 
 

@@ -109,9 +109,7 @@ class CanDevice:
         self.latency_s: list[float] = []
         self._sync_sent_at = None
         self.errors: list[str] = []
-        self.frames_in = 0
         self.feedback_frames = 0  # drive, sensor and switch frames decoded
-        self.frames_out = 0
         self.closed = False
         try:
             self._open(channels, sdo_timeout_s)
@@ -237,13 +235,12 @@ class CanDevice:
                     msg = bus.recv(timeout=0.0) if direct else reader.get_message(timeout=0.0)
                 if msg is None:
                     break
-                self.frames_in += 1
                 try:
                     self._decode(c, msg)
                 except Exception as e:  # a decoding bug must not kill the loop either
                     self._fault(f"frame 0x{msg.arbitration_id:03x} on channel {c} could not be decoded ({e})")
 
-    def _decode(self, c: int, msg: can.Message) -> None:  # noqa: C901 (one flat dispatch on the id)
+    def _decode(self, c: int, msg: can.Message) -> None:
         cob, data = msg.arbitration_id, bytes(msg.data)
         if msg.is_error_frame:
             self._fault(f"error frame on channel {c}")
@@ -346,15 +343,12 @@ class CanDevice:
                     permille = max(-1000, min(1000, round(float(self.torque_cmd[j]) / self.rated_list[j] * 1000))) \
                         if DriveState.enabled(self.status[j]) else 0
                 net.send_message(L.RPDO1_BASE + d, L.RPDO1.pack(cw, permille))
-                self.frames_out += 1
             if c == self.io_channel:
                 net.send_message(L.BRAKE_ID, bytes([1 if self.brakes_cmd or self.fault_reason else 0]))
-                self.frames_out += 1
         if sync:
             self._sync_sent_at = time.time()  # the clock python-can stamps frames with
             for ch in self.channels:
                 ch["net"].send_message(L.SYNC_ID, b"")
-                self.frames_out += 1
             self.cycle += 1
 
     # ------------------------------------------------------------------ Device protocol

@@ -101,7 +101,6 @@ class EmulatedExo:
         self.io_seq = 0
         self.sensor_channel = None
         self.io_channel = None
-        self.sent_on_sync = 0
         for c, ch in enumerate(channels):
             kwargs = {"port": int(ch["port"])} if "port" in ch else {}
             bus = can.Bus(interface=ch.get("interface", "virtual"), channel=ch["channel"],

@@ -6,7 +6,6 @@ the allowed range. See ``patients/p01_mild.toml`` for the annotated layout.
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -161,18 +160,8 @@ def parse(doc: dict, source: str = "") -> PatientConfig:
 
 def load(name_or_path: str | Path) -> PatientConfig:
     """A shipped patient by name (``p01_mild``) or any TOML file by path."""
-    path = Path(name_or_path)
-    if not path.suffix:
-        path = PATIENTS_DIR / f"{name_or_path}.toml"
-    if not path.is_file():
-        raise InputError("patient", f"{str(name_or_path)!r} is not a file or a shipped patient",
-                         ", ".join(shipped()) + " or a path to a .toml file")
-    with open(path, "rb") as f:
-        try:
-            doc = tomllib.load(f)
-        except tomllib.TOMLDecodeError as e:
-            raise InputError("patient", f"{path} is not valid TOML ({e})", "a TOML file") from None
-    return parse(doc, str(path))
+    doc, source = validate.toml_file(name_or_path, "patient", PATIENTS_DIR, "patient")
+    return parse(doc, source)
 
 
 def shipped() -> list[str]:
