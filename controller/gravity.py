@@ -49,6 +49,10 @@ class GravityModel:
         self.data = self.model.createData()
         self.params = table_parameters(a) if params is None else validate.vector(params, "params", N_PARAMS)
         self._zero = np.zeros(N_JOINTS)
+        self.params = np.array(self.params)
+        self.params.flags.writeable = False  # fixed for the model's life: a new fit is a new model
+        self._params_full = np.zeros(self.model.nv * 10)  # params over all of Pinocchio's regressor columns
+        self._params_full[_PARAM_COLUMNS] = self.params
 
     def regressor(self, q) -> np.ndarray:
         """Y(q), 7 x 28: joint torque per unit of each parameter, at rest."""
@@ -58,7 +62,9 @@ class GravityModel:
 
     def torque(self, q) -> np.ndarray:
         """Joint torques (N m) that hold the arm still against gravity at ``q``."""
-        return self.regressor(q) @ self.params
+        q = validate.vector(q, "q", N_JOINTS)
+        y = pin.computeJointTorqueRegressor(self.model, self.data, q, self._zero, self._zero)
+        return y @ self._params_full  # Y(q) pi, without selecting Y's columns first
 
 
 @dataclass(frozen=True)

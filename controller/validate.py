@@ -15,13 +15,16 @@ from controller.errors import InputError
 
 def vector(value, name: str, size: int) -> np.ndarray:
     """Return ``value`` as a finite float vector of shape (size,)."""
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise InputError(name, f"is not numeric ({type(value).__name__})", f"{size} finite numbers") from None
+    if type(value) is np.ndarray and value.dtype == np.float64:
+        arr = value  # what np.asarray would return; the loop's hot path
+    else:
+        try:
+            arr = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            raise InputError(name, f"is not numeric ({type(value).__name__})", f"{size} finite numbers") from None
     if arr.shape != (size,):
         raise InputError(name, f"has shape {arr.shape}", f"shape ({size},)")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise InputError(name, "contains NaN or infinity", f"{size} finite numbers")
     return arr
 

@@ -1,9 +1,12 @@
 """Every session to one MCAP file, readable by our tools and by Foxglove.
 
 Channels:
-- ``/exo/tick`` every tick: one little-endian float64 row laid out as ``server.loop.TICK_FIELDS``
-  (message encoding ``exo.tick.f64``; the layout is in the channel's metadata).
-- ``/exo/emg``: raw EMG blocks, float32 (samples x channels), rate in the channel metadata.
+- ``/exo/tick`` every tick: little-endian float64 rows laid out as ``server.loop.TICK_LAYOUT``
+  (message encoding ``exo.tick.f64``; the layout is in the channel's metadata), up to
+  ``TICKS_PER_MESSAGE`` consecutive ticks per message, logged at the first one's time (one
+  message per tick cost more than the rest of the recording: mcap's writer is pure Python).
+- ``/exo/emg``: raw EMG, float32 (samples x channels), the consecutive blocks of up to
+  ``TICKS_PER_MESSAGE`` ticks per message; rate in the channel metadata.
 - ``/exo/events``: JSON: mode changes, commands, faults, protocol and trial events.
 - ``/joint_states`` (foxglove.JointStates), ``/tf`` (foxglove.FrameTransforms of every link and
   sensor frame) and ``/scene`` (foxglove.SceneUpdate: the arm as cylinders and the force
@@ -40,6 +43,7 @@ CHUNK_BYTES = 64 * 1024
 FLUSH_EVERY_S = 0.25
 VIEW_EVERY_S = 0.02  # joint states and transforms at 50 Hz
 SCENE_EVERY_S = 0.05
+TICKS_PER_MESSAGE = 50
 TICK_ENCODING = "exo.tick.f64"
 EMG_ENCODING = "exo.emg.f32"
 
@@ -98,20 +102,24 @@ class Recorder:
             raise RecordingError(f"{self.path}: the recording is finished; start a new session")
         w = self.writer
         sl = TICK_LAYOUT.slices
-        for row in rows:
-            t = float(row[sl["t_s"]])
-            ns = self._ns(t)
-            w.add_message(self.ch_tick, ns, row.astype("<f8").tobytes(), ns, self.ticks)
-            self.ticks += 1
+        rows = np.asarray(rows, "<f8").reshape(-1, TICK_LAYOUT.size)
+        times = rows[:, sl["t_s"]].tolist()
+        for start in range(0, len(rows), TICKS_PER_MESSAGE):
+            part = rows[start:start + TICKS_PER_MESSAGE]
+            ns = self._ns(times[start])
+            w.add_message(self.ch_tick, ns, part.tobytes(), ns, self.ticks)
+            self.ticks += len(part)
+        for row, t in zip(rows, times):
             if t - self.last_view >= VIEW_EVERY_S:
                 self.last_view = t
-                self._view(row, ns)
+                self._view(row, self._ns(t))
             if t - self.last_scene >= SCENE_EVERY_S:
                 self.last_scene = t
-                self._scene(row, ns)
-        for t, block in emg:
-            ns = self._ns(t)
-            w.add_message(self.ch_emg, ns, np.asarray(block, "<f4").tobytes(), ns)
+                self._scene(row, self._ns(t))
+        for start in range(0, len(emg), TICKS_PER_MESSAGE):
+            part = emg[start:start + TICKS_PER_MESSAGE]
+            ns = self._ns(part[0][0])
+            w.add_message(self.ch_emg, ns, np.concatenate([np.asarray(b, "<f4") for _, b in part]).tobytes(), ns)
         for ev in events:
             ns = self._ns(float(ev.get("t_s", self.t0 or 0.0)))
             w.add_message(self.ch_event, ns, json.dumps(ev, default=_jsonable).encode(), ns)
@@ -222,7 +230,7 @@ class RecordingData:
     ticks: np.ndarray  # (n, TICK_LAYOUT.size)
     tick_times_ns: np.ndarray
     emg: np.ndarray  # (samples, channels)
-    emg_times_s: np.ndarray  # device time of each EMG block's first sample, per sample
+    emg_message_times_ns: np.ndarray  # log time of each /exo/emg message (its first block)
     events: list
     metadata: dict
     complete: bool  # the file ended with a valid summary (not cut short)
@@ -253,7 +261,7 @@ def read(path: str | Path) -> RecordingData:
                         continue
                     if ch.topic == "/exo/tick":
                         ticks.append(np.frombuffer(record.data, "<f8"))
-                        times.append(record.log_time)
+                        times.append((record.log_time, len(record.data) // 8))
                     elif ch.topic == "/exo/emg":
                         emg.append(np.frombuffer(record.data, "<f4"))
                         emg_t.append(record.log_time)
@@ -266,12 +274,33 @@ def read(path: str | Path) -> RecordingData:
         except Exception:  # a cut-short file ends in a partial record: keep what came before
             complete = False
     width = sum(w for _, w in layout)
-    tick_arr = np.array(ticks).reshape(-1, width) if ticks else np.zeros((0, width))
+    whole = [(t, n // width) for t, n in times if n % width == 0]
+    if len(whole) != len(times):
+        raise RecordingError(f"{path}: a /exo/tick message is not a whole number of {width}-value rows")
+    tick_arr = np.concatenate(ticks).reshape(-1, width) if ticks else np.zeros((0, width))
+    # each row's log time: its message's, plus the device time since the message's first row
+    t_col = _layout_slice(layout, "t_s")
+    tick_ns = np.zeros(len(tick_arr), dtype=np.int64)
+    k = 0
+    for t_ns, n in whole:
+        rel = tick_arr[k:k + n, t_col] - tick_arr[k, t_col]
+        tick_ns[k:k + n] = t_ns + np.round(rel * 1e9).astype(np.int64)
+        k += n
     n_ch = len(json.loads(next((c.metadata.get("channels", "[]") for c in channels.values()
                                 if c.topic == "/exo/emg"), "[]"))) or 7
     emg_arr = np.concatenate(emg).reshape(-1, n_ch) if emg else np.zeros((0, n_ch))
-    return RecordingData(path=path, ticks=tick_arr, tick_times_ns=np.array(times), emg=emg_arr,
-                         emg_times_s=np.array(emg_t), events=events, metadata=meta, complete=complete, layout=layout)
+    return RecordingData(path=path, ticks=tick_arr, tick_times_ns=tick_ns, emg=emg_arr,
+                         emg_message_times_ns=np.array(emg_t), events=events, metadata=meta, complete=complete, layout=layout)
+
+
+def _layout_slice(layout: list, name: str) -> int:
+    """The column of a scalar field in a recording's own layout (``[(name, width), ...]``)."""
+    col = 0
+    for field_name, width in layout:
+        if field_name == name:
+            return col
+        col += width
+    raise RecordingError(f"the recording's tick layout has no {name!r} field")
 
 
 def info(path: str | Path) -> dict:

@@ -85,6 +85,7 @@ class Supervisor:
         self.events: list[Fault] = []  # new faults since the last drain, for the recording and the UI
         self._present: set = set()  # fault causes seen in the last check
         self._reset_pending = False
+        self._step_dt, self._step = 0.0, np.zeros(7)  # the torque rate limit per tick, for dt_s
 
     # ------------------------------------------------------------------ faults
     def trip(self, code: str, t_s: float, message: str) -> None:
@@ -130,60 +131,64 @@ class Supervisor:
         else:
             s.same_seq = 0
             s.last_seq = sample.seq
-        # drives
-        for j, word in enumerate(sample.drive_status):
-            if DriveState.faulted(word) or not DriveState.enabled(word):
-                self._present.add("drive")
-                self.trip("drive", t_s, f"drive {j + 1} reports statusword 0x{int(word):04X} (not OPERATION ENABLED)")
-                break
+        # drives (a faulted statusword is never OPERATION ENABLED)
+        status = np.asarray(sample.drive_status)
+        not_enabled = (status & DriveState.MASK) != DriveState.ENABLED_WORD
+        if not_enabled.any():
+            j = int(np.argmax(not_enabled))
+            self._present.add("drive")
+            self.trip("drive", t_s, f"drive {j + 1} reports statusword 0x{int(status[j]):04X} (not OPERATION ENABLED)")
         # joint state
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))):
+        if not (np.isfinite(q).all() and np.isfinite(qd).all()):
             self.trip("angle_nan", t_s, "joint angle or velocity is not finite")
         else:
-            bad = np.nonzero((q < self.lo) | (q > self.hi))[0]
-            if bad.size:
-                j = int(bad[0])
+            bad = (q < self.lo) | (q > self.hi)
+            if bad.any():
+                j = int(np.argmax(bad))
                 self.trip("joint_position", t_s, f"joint {j + 1} at {math.degrees(q[j]):.1f} deg; allowed "
                           f"{math.degrees(self.lo[j]):.1f} .. {math.degrees(self.hi[j]):.1f} deg")
-            bad = np.nonzero(np.abs(qd) > self.v_max)[0]
-            if bad.size:
-                j = int(bad[0])
+            bad = np.abs(qd) > self.v_max
+            if bad.any():
+                j = int(np.argmax(bad))
                 self.trip("joint_velocity", t_s, f"joint {j + 1} at {qd[j]:.2f} rad/s; allowed +-{self.v_max[j]:g}")
             if s.last_qd is not None:
                 alpha = min(1.0, dt_s / lim.velocity_filter_s)
                 s.accel += alpha * ((qd - s.last_qd) / dt_s - s.accel)
-                bad = np.nonzero(np.abs(s.accel) > self.a_max)[0]
-                if bad.size:
-                    j = int(bad[0])
+                bad = np.abs(s.accel) > self.a_max
+                if bad.any():
+                    j = int(np.argmax(bad))
                     self.trip("joint_acceleration", t_s,
                               f"joint {j + 1} at {s.accel[j]:.0f} rad/s^2; allowed +-{self.a_max[j]:g}")
             s.last_qd = qd.copy()
         # force/torque sensors
         w = sample.wrenches_in_sensor
-        if not np.all(np.isfinite(w)):
-            k = int(np.nonzero(~np.all(np.isfinite(w), axis=1))[0][0])
+        finite = np.isfinite(w)
+        if not finite.all():
+            k = int(np.argmin(finite.all(axis=1)))
             self.trip("sensor_nan", t_s, f"force sensor {k + 1} reads NaN or infinity")
         else:
             over = np.abs(w) >= self.range
             if over.any():
-                k = int(np.nonzero(over.any(axis=1))[0][0])
+                k = int(np.argmax(over.any(axis=1)))
                 self.trip("sensor_saturated", t_s, f"force sensor {k + 1} at or beyond its range {list(self.range)}")
             if s.last_wrench is not None:
-                if np.array_equal(w, s.last_wrench):
+                change = np.abs(w - s.last_wrench)
+                if change.any():
+                    s.same_wrench = 0
+                else:
                     s.same_wrench += 1
                     if s.same_wrench >= lim.stuck_ticks:
                         self.trip("sensor_stuck", t_s, f"force sensors unchanged for {s.same_wrench} ticks")
-                else:
-                    s.same_wrench = 0
-                jumped = np.abs(w - s.last_wrench) > self.jump
+                jumped = change > self.jump
                 if jumped.any():
-                    k = int(np.nonzero(jumped.any(axis=1))[0][0])
+                    k = int(np.argmax(jumped.any(axis=1)))
                     self.trip("sensor_jump", t_s, f"force sensor {k + 1} jumped beyond {list(self.jump)} in one tick")
             s.last_wrench = w.copy()
         # the loop itself and the server
         if period_s > lim.overrun_period_s:
             s.overruns.append(s.tick)
-        s.overruns = [k for k in s.overruns if k > s.tick - 100]
+        if s.overruns and s.overruns[0] <= s.tick - 100:
+            s.overruns = [k for k in s.overruns if k > s.tick - 100]
         if len(s.overruns) >= lim.overrun_burst:
             self.trip("loop_overrun", t_s, f"{len(s.overruns)} periods over {lim.overrun_period_s * 1e3:g} ms "
                       f"in the last 100 ticks")
@@ -199,9 +204,12 @@ class Supervisor:
             s.last_tau = np.zeros(7)
             s.enabled = False
             return s.last_tau, True
-        tau = np.clip(np.nan_to_num(tau_wanted), -self.tau_max, self.tau_max)
-        step = self.rate * dt_s
-        tau = s.last_tau + np.clip(tau - s.last_tau, -step, step)  # from zero after each enable too
+        tau = np.where(np.isnan(tau_wanted), 0.0, tau_wanted)  # NaN asks for nothing; inf is clipped
+        tau = np.minimum(np.maximum(tau, -self.tau_max), self.tau_max)
+        if dt_s != self._step_dt:
+            self._step_dt, self._step = dt_s, self.rate * dt_s
+        step = self._step
+        tau = s.last_tau + np.minimum(np.maximum(tau - s.last_tau, -step), step)  # from zero after each enable too
         s.last_tau = tau
         s.enabled = True
         return tau, False

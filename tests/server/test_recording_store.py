@@ -53,7 +53,7 @@ def test_a_60_s_session_reads_back_complete(tmp_path):
     assert np.all(np.diff(seq) == 1)  # every tick present
     assert np.all(np.diff(t) > 0) and np.all(np.diff(data.tick_times_ns) > 0)  # monotonic
     info = recording.info(path)
-    assert info["messages"]["/exo/tick"] == 60_000
+    assert info["ticks"] == 60_000 and info["messages"]["/exo/tick"] == 60_000 // recording.TICKS_PER_MESSAGE
     assert info["messages"]["/tf"] >= 2900 and info["messages"]["/joint_states"] >= 2900
     assert {"session", "patient"} <= set(info["metadata"])
     kinds = [e["kind"] for e in data.events]

@@ -31,6 +31,7 @@ MOTOR_TORQUE_LIMIT_NM = np.array([2.5, 2.5, 1.5, 1.0, 0.15, 0.1, 0.1])
 ENCODER_COUNTS_PER_REV = 4096  # 1024-line encoder, quadrature
 VELOCITY_NOISE_RADPS = 0.002
 DT_S = 0.001
+_ENABLED_STATUS = np.full(7, DriveState.ENABLED_WORD, dtype=np.uint16)
 
 __all__ = ["MockDevice", "Move", "Plate", "DeviceParams", "MOTOR_TORQUE_LIMIT_NM"]
 
@@ -156,23 +157,19 @@ class MockDevice:
         if out is None:  # nothing integrated yet: evaluate the present state once
             out = w.outputs(self._active(self._joint_torque_from_motors()))
             self._last_outputs = out
-        wrenches = np.zeros((4, 6))
-        pose = {n: (p[:3, :3], p[:3, 3]) for n, p in out.device_pose.items()}
-        for k, name in enumerate(model.SENSOR_NAMES):
-            rot, origin = pose[name]
-            if name == "tip_sensor":
-                f = out.contact_force
-                tau = _cross3(pose["tool"][1] - origin, f)
-            else:
-                strap = "handle" if name == "handle_sensor" else name
-                wr = out.strap_wrench.get(strap)
-                if wr is None:
-                    continue
-                f, tau = wr[:3], wr[3:]
-                if strap == "handle":
-                    tau = tau + _cross3(pose["handle"][1] - origin, f)
-            wrenches[k, :3] = rot.T @ f
-            wrenches[k, 3:] = rot.T @ tau
+        # world-frame force and torque at each sensor's origin, then into the sensor frames
+        pose = out.device_pose
+        fw = np.zeros((4, 3, 2))  # [sensor, axis, force | torque]
+        for k, strap in ((0, "upper_sensor"), (1, "forearm_sensor"), (2, "handle")):
+            wr = out.strap_wrench.get(strap)
+            if wr is not None:
+                fw[k, :, 0], fw[k, :, 1] = wr[:3], wr[3:]
+        fw[3, :, 0] = out.contact_force
+        # the handle's grip wrench acts at the handle, the plate's force at the tool point
+        fw[2, :, 1] += _cross3(pose["handle"][:3, 3] - pose["handle_sensor"][:3, 3], fw[2, :, 0])
+        fw[3, :, 1] = _cross3(pose["tool"][:3, 3] - pose["tip_sensor"][:3, 3], fw[3, :, 0])
+        rot_t = np.array([pose[name][:3, :3].T for name in model.SENSOR_NAMES])
+        wrenches = (rot_t @ fw).transpose(0, 2, 1).reshape(4, 6)
         wrenches += self.sensor_bias + self.sensor_noise * self.rng.standard_normal((4, 6))
         if self.faults.nan_sensor is not None:
             wrenches[self.faults.nan_sensor] = np.nan
@@ -182,10 +179,11 @@ class MockDevice:
         quantum = 2 * math.pi / ENCODER_COUNTS_PER_REV
         angle_motor = np.round(angle_motor / quantum) * quantum
         velocity_motor = self.decoupler.position @ w.vd + VELOCITY_NOISE_RADPS * self.rng.standard_normal(7)
-        status = np.full(7, DriveState.ENABLED_WORD, dtype=np.uint16)
+        status = _ENABLED_STATUS.copy()
         for j in self.faults.drive:
             status[j] = DriveState.FAULT | DriveState.VOLTAGE_ENABLED
-        emg = np.vstack(self._emg_chunks) if self._emg_chunks else np.zeros((0, 7))
+        chunks = self._emg_chunks
+        emg = chunks[0] if len(chunks) == 1 else np.vstack(chunks) if chunks else np.zeros((0, 7))
         self._emg_chunks = []
         enable = self.enable_override if self.enable_override is not None else \
             bool(self.patient.enable) if self.patient is not None else False

@@ -100,9 +100,11 @@ def _box_least_squares(a: np.ndarray, b: np.ndarray, reg: float, upper: np.ndarr
     """min |a x - b|^2 + reg^2 |x|^2 over 0 <= x <= upper, by projected gradient from ``start``
     (the previous solution: excitations change little in 10 ms)."""
     h = a.T @ a + reg * reg * np.eye(a.shape[1])
-    g0 = a.T @ b
     step = 1.0 / float(np.linalg.eigvalsh(h)[-1])
-    x = np.clip(start, 0.0, upper)
+    # x - step (h x - a^T b) = m x + c, clipped to the box (ufuncs: np.clip costs twice as much)
+    m = np.eye(a.shape[1]) - step * h
+    c = step * (a.T @ b)
+    x = np.minimum(np.maximum(start, 0.0), upper)
     for _ in range(iterations):
-        x = np.clip(x - step * (h @ x - g0), 0.0, upper)
+        x = np.minimum(np.maximum(m @ x + c, 0.0), upper)
     return x

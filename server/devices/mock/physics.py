@@ -107,7 +107,7 @@ class Outputs:
     device_pose: dict = field(default_factory=dict)  # name -> 4x4 world pose of device frames
 
 
-_VEE_PLUS, _VEE_MINUS = [7, 2, 3], [5, 6, 1]  # (R21, R02, R10) and (R12, R20, R01) of a flat 3x3
+_VEE_PLUS = [7, 2, 3]  # (R21, R02, R10) of a flat 3x3: vee of a skew-symmetric matrix
 
 
 @dataclass(frozen=True)
@@ -154,8 +154,10 @@ class World:
             c = np.concatenate([c, np.zeros(7)])
             k = np.concatenate([k, np.full(7, patient.limit_stiffness_nm_per_rad)])
             d = np.concatenate([d, np.zeros(7)])
-            gains = np.array([patient.strap[s] for s in STRAPS])
-            self._k, self._d, self._kr, self._dr = (g[:, None] for g in gains.T)
+            gains = np.array([patient.strap[s] for s in STRAPS])  # (3, 4): K, D, K_rot, D_rot
+            # per row of the stacked strap coordinates [dp (3), rotation (3)] x 3 straps
+            self._k18 = np.repeat(gains[:, [0, 2]], 3, axis=1).ravel()
+            self._d18 = np.repeat(gains[:, [1, 3]], 3, axis=1).ravel()
         self.lo, self.hi, self.b, self.c, self.k_stop, self.d_stop = lo, hi, b, c, k, d
         inv_eps = 1.0 / np.array(params.coulomb_eps_radps)
         self._inv_eps = np.concatenate([inv_eps, np.ones(7)]) if patient is not None else inv_eps
@@ -185,30 +187,39 @@ class World:
     # ------------------------------------------------------------------ forces
     def joint_losses(self, q, v):
         """Friction (device), passive damping (patient) and end stops, for every joint."""
-        pen = np.minimum(q - self.lo, 0.0) + np.maximum(q - self.hi, 0.0)
-        tau = -self.b * v - self.c * np.tanh(v * self._inv_eps) - self.k_stop * pen
+        pen = q - np.minimum(np.maximum(q, self.lo), self.hi)  # past a limit, else 0
+        tau = self.b * v
+        tau += self.c * np.tanh(v * self._inv_eps)
         if pen.any():
-            tau -= np.where(pen != 0.0, self.d_stop * v, 0.0)
-        return tau
+            tau += self.k_stop * pen + np.where(pen != 0.0, self.d_stop * v, 0.0)
+        return -tau
 
     def _kinematics(self, q):
-        """Strap and tool kinematics at q: what a step linearises about."""
+        """Strap and tool kinematics at q: what a step linearises about. (Frame placements one by
+        one: indexing ``data.oMf`` from Python costs more than computing a placement.)"""
         m, d = self.model, self.data
         pin.computeJointJacobians(m, d, q)
-        pin.updateFramePlacements(m, d)
         ids = self.frame_ids
-        kin = {"q": q.copy()}
+        poses = [pin.updateFramePlacement(m, d, i).homogeneous for i in ids]
+        kin = {"q": q.copy(), "poses": poses}
         if self.has_patient:
-            sel = (ids[0], ids[1], ids[2], ids[6], ids[7], ids[8])
-            jac = np.array([pin.getFrameJacobian(m, d, i, LWA) for i in sel])
-            pose = np.array([d.oMf[i].homogeneous for i in sel])
-            jrel = jac[3:] - jac[:3]  # (3, 6, n): the patient's point relative to the device's
-            rel = (pose[3:, :3, :3] @ pose[:3, :3, :3].transpose(0, 2, 1)).reshape(3, 9)
+            sel = (0, 1, 2, 6, 7, 8)  # the straps' frames on the device, then on the patient
+            jac = np.array([pin.getFrameJacobian(m, d, ids[i], LWA) for i in sel])
+            pose = np.array([poses[i] for i in sel])
+            # x = [dp; vee(R - R^T) / 2] per strap, stacked (18,); dx/dq = J_h - J_d, the
+            # patient's frame relative to the device's (the rotation part to first order)
+            jrel = (jac[3:] - jac[:3]).reshape(18, self.n)
+            rel = pose[3:, :3, :3] @ pose[:3, :3, :3].transpose(0, 2, 1)
+            skew = (rel - rel.transpose(0, 2, 1)).reshape(3, 9)
+            x0 = np.empty((3, 6))
+            x0[:, :3] = pose[3:, :3, 3] - pose[:3, :3, 3]
+            x0[:, 3:] = 0.5 * skew[:, _VEE_PLUS]
             kin["jrel"] = jrel
-            kin["dp"] = pose[3:, :3, 3] - pose[:3, :3, 3]
-            kin["rot"] = 0.5 * (rel[:, _VEE_PLUS] - rel[:, _VEE_MINUS])
+            kin["w0"] = self._k18 * x0.ravel()  # the straps' wrenches at q0 at rest
+            kin["kj"] = self._k18[:, None] * jrel
+            kin["dj"] = self._d18[:, None] * jrel
         if self.plates:
-            kin["tool_p"] = d.oMf[ids[3]].translation.copy()
+            kin["tool_p"] = poses[3][:3, 3].copy()
             kin["tool_j"] = pin.getFrameJacobian(m, d, ids[3], LWA)[:3].copy()
         return kin
 
@@ -218,14 +229,10 @@ class World:
         tau = tau_active + self.joint_losses(q, v)
         dq = q - kin["q"]
         if self.has_patient:
-            jrel = kin["jrel"]
-            dv = jrel @ v
-            moved = jrel @ dq
-            w = np.empty((3, 6))
-            w[:, :3] = self._k * (kin["dp"] + moved[:, :3]) + self._d * dv[:, :3]
-            # Rotational spring with potential k (3 - tr R) / 2: torque k vee(R - R^T) / 2.
-            w[:, 3:] = self._kr * (kin["rot"] + moved[:, 3:]) + self._dr * dv[:, 3:]
-            gen = w.reshape(18) @ jrel.reshape(18, self.n)  # (J_h - J_d)^T w
+            # translation K (x0 + J dq) + D J v; rotation the same with K_rot, D_rot: the
+            # rotational spring with potential k (3 - tr R) / 2 has torque k vee(R - R^T) / 2
+            w = kin["w0"] + kin["kj"] @ dq + kin["dj"] @ v
+            gen = w @ kin["jrel"]  # (J_h - J_d)^T w
             tau -= gen  # the strap pulls the device towards the patient and the patient back
         fc = None
         if self.plates:
@@ -241,7 +248,7 @@ class World:
         if out is not None:
             out.contact_force = fc if fc is not None else np.zeros(3)
             if self.has_patient:
-                out.strap_wrench = dict(zip(STRAPS, w.copy()))
+                out.strap_wrench = dict(zip(STRAPS, w.reshape(3, 6)))
                 out.patient_external_nm = -gen[7:]
         return acc
 
@@ -252,14 +259,13 @@ class World:
         ``out``, if given, receives the wrenches and poses at the state the step starts from."""
         if self.brakes:
             self.v[:7] = 0.0
-        n = min(MAX_SUBSTEPS, max(1, math.ceil(float(np.max(np.abs(self.v))) * dt / SUBSTEP_ANGLE_RAD)))
+        n = min(MAX_SUBSTEPS, max(1, math.ceil(float(np.abs(self.v).max()) * dt / SUBSTEP_ANGLE_RAD)))
         h = dt / n
         for i in range(n):
             q, v = self.q, self.v
             kin = self._kinematics(q)
             if out is not None and i == 0:
-                d = self.data
-                out.device_pose = {nm: d.oMf[fid].homogeneous for nm, fid in zip(self.frame_names[:6], self.frame_ids[:6])}
+                out.device_pose = dict(zip(self.frame_names[:6], kin["poses"][:6]))
             a1 = self._accelerations(kin, q, v, tau_active, out if i == 0 else None)
             a2 = self._accelerations(kin, q + 0.5 * h * v, v + 0.5 * h * a1, tau_active)
             a3 = self._accelerations(kin, q + 0.5 * h * (v + 0.5 * h * a1), v + 0.5 * h * a2, tau_active)
@@ -272,8 +278,7 @@ class World:
         """Wrenches and poses at the current state (one extra evaluation)."""
         out = Outputs()
         kin = self._kinematics(self.q)
-        d = self.data
-        out.device_pose = {nm: d.oMf[fid].homogeneous for nm, fid in zip(self.frame_names[:6], self.frame_ids[:6])}
+        out.device_pose = dict(zip(self.frame_names[:6], kin["poses"][:6]))
         self._accelerations(kin, self.q, self.v, tau_active, out)
         return out
 
