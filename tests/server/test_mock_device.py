@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from controller import emg_filter, kinematics as K, model
+from controller import emg_filter, kinematics as K
 from controller.decoupling import Decoupler
 from controller.errors import InputError
 from controller.gravity import GravityModel
