@@ -52,11 +52,13 @@ def write_report(session_id: int, out: str | Path, data_dir: str | Path) -> dict
     from server.store import Store
 
     store = Store(Path(data_dir) / "clinic.db")
-    s = store.session(int(session_id))
-    analysis = metrics.analyse(recording.read(s["recording_path"]))
-    result = report.write_session_report(analysis, out)
-    store.add_report(s["patient_id"], s["id"], "session", result["html"], {"pdf": result["pdf"], "csv": result["csv"]})
-    store.close()
+    try:
+        s = store.session(int(session_id))
+        analysis = metrics.analyse(recording.read(s["recording_path"]))
+        result = report.write_session_report(analysis, out)
+        store.add_report(s["patient_id"], s["id"], "session", result["html"], {"pdf": result["pdf"], "csv": result["csv"]})
+    finally:
+        store.close()
     return result
 
 
@@ -64,11 +66,13 @@ def write_progress(patient_id: str, out: str | Path, data_dir: str | Path) -> di
     from server.store import Store
 
     store = Store(Path(data_dir) / "clinic.db")
-    summaries = []
-    for s in store.sessions(patient_id):
-        if Path(s["recording_path"]).is_file():
-            summaries.append(report.summarise(metrics.analyse(recording.read(s["recording_path"]))))
-    result = report.write_progress_report(patient_id, summaries, out)
-    store.add_report(patient_id, None, "progress", result["html"], {"pdf": result["pdf"], "sessions": len(summaries)})
-    store.close()
+    try:
+        summaries = []
+        for s in store.sessions(patient_id):
+            if Path(s["recording_path"]).is_file():
+                summaries.append(report.summarise(metrics.analyse(recording.read(s["recording_path"]))))
+        result = report.write_progress_report(patient_id, summaries, out)
+        store.add_report(patient_id, None, "progress", result["html"], {"pdf": result["pdf"], "sessions": len(summaries)})
+    finally:
+        store.close()
     return result
