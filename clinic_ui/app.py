@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import asyncio
 import html
+import importlib
 import math
 import socket
 import threading
@@ -78,6 +79,14 @@ class ClinicUI:
         self._health = {"t_wall": None, "seq": None, "rate_hz": 0.0}
 
     # ------------------------------------------------------------------ life cycle
+    @staticmethod
+    def preload() -> None:
+        """Import viser and the URDF stack in the calling thread, before the server starts. In
+        the build thread, next to a simulation that keeps the GIL busy, each of the imports'
+        thousands of file lookups waited for the GIL: start-up took 36-42 s instead of ~2 s."""
+        for name in ("viser", "viser.extras", "yourdfpy", "clinic_ui.scene"):
+            importlib.import_module(name)
+
     async def start(self) -> None:
         """Start the web server from inside the server's running asyncio loop. The build (viser,
         the URDF scene: most of a second) runs in a worker thread so that the server keeps

@@ -13,6 +13,7 @@ def ui_factory(args):
     if not port_is_free(args.host, args.port):
         raise UiError(f"port {args.port} on {args.host} is in use: stop what uses it or choose another with "
                       "--port (the clinic never moves to another port on its own)")
+    ClinicUI.preload()  # before the server and its loop start
     return lambda server: ClinicUI(server, host=args.host, port=args.port)
 
 

@@ -50,10 +50,16 @@ def clinic(tmp_path_factory):
                             cwd=ROOT, env=dict(os.environ, PYTHONPATH=ROOT))
     url = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + 60
-    while "clinic UI on" not in (data / "serve.log").read_text():
-        assert proc.poll() is None, (data / "serve.log").read_text()
-        assert time.monotonic() < deadline, "the clinic did not start in 60 s"
-        time.sleep(0.2)
+    try:
+        while "clinic UI on" not in (data / "serve.log").read_text():
+            assert proc.poll() is None, (data / "serve.log").read_text()
+            assert time.monotonic() < deadline, "the clinic did not start in 60 s"
+            time.sleep(0.2)
+    except AssertionError:
+        proc.kill()  # never leave a server behind
+        proc.wait()
+        log.close()
+        raise
     yield {"url": url, "port": port, "data": data, "proc": proc, "pages": {}}
     proc.send_signal(signal.SIGTERM)
     try:
