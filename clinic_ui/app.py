@@ -90,10 +90,8 @@ class ClinicUI:
     async def start(self) -> None:
         """Start the web server from inside the server's running asyncio loop. The build (viser,
         the URDF scene: most of a second) runs in a worker thread so that the server keeps
-        beating the loop's watchdog meanwhile."""
-        if not port_is_free(self.host, self.port):
-            raise UiError(f"port {self.port} on {self.host} is in use: stop what uses it or choose another "
-                          "with --port (the clinic never moves to another port on its own)")
+        beating the loop's watchdog meanwhile. (A busy port: `ui_factory` refuses it before the
+        server starts, `_build` after viser binds, for a port lost in between.)"""
         self.loop = asyncio.get_running_loop()
         await asyncio.to_thread(self._build)
         self.server.listeners.append(self._on_snapshot)

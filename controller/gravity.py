@@ -47,10 +47,9 @@ class GravityModel:
         self.arm = a
         self.model = pinocchio_model(a)
         self.data = self.model.createData()
-        self.params = table_parameters(a) if params is None else validate.vector(params, "params", N_PARAMS)
-        self._zero = np.zeros(N_JOINTS)
-        self.params = np.array(self.params)
+        self.params = np.array(table_parameters(a) if params is None else validate.vector(params, "params", N_PARAMS))
         self.params.flags.writeable = False  # fixed for the model's life: a new fit is a new model
+        self._zero = np.zeros(N_JOINTS)
         self._params_full = np.zeros(self.model.nv * 10)  # params over all of Pinocchio's regressor columns
         self._params_full[_PARAM_COLUMNS] = self.params
 

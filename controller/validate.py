@@ -7,6 +7,8 @@ UI field, a file or a sensor is refused at the boundary instead of spreading NaN
 from __future__ import annotations
 
 import math
+import tomllib
+from pathlib import Path
 
 import numpy as np
 
@@ -114,9 +116,6 @@ def _range(lower: float, upper: float, unit: str) -> str:
 def toml_file(name_or_path, field: str, folder, kind: str) -> tuple[dict, str]:
     """A TOML document shipped in ``folder`` by name (no suffix) or any file by path, and the
     path it came from; errors name ``field`` and what is allowed (the shipped names)."""
-    import tomllib
-    from pathlib import Path
-
     path = Path(name_or_path)
     if not path.suffix:
         path = Path(folder) / f"{name_or_path}.toml"

@@ -34,7 +34,7 @@ class _PipeOut:
     (Linux: capacity from F_GETPIPE_SZ, raised to 1 MiB, minus the unread bytes from FIONREAD);
     otherwise it waits in a backlog for a later tick. A server that stops reading therefore
     cannot stall the loop (the loop's server watchdog sees it instead). The backlog keeps
-    ``BACKLOG_S`` seconds of batches; beyond that the oldest are dropped and counted, which the
+    ``BACKLOG_MESSAGES`` batches; beyond that the oldest are dropped and counted, which the
     recording shows as gaps in the sequence numbers."""
 
     BACKLOG_MESSAGES = 1000  # 10 s of 10-tick batches at 1 kHz

@@ -85,7 +85,6 @@ class Supervisor:
         self.events: list[Fault] = []  # new faults since the last drain, for the recording and the UI
         self._present: set = set()  # fault causes seen in the last check
         self._reset_pending = False
-        self._step_dt, self._step = 0.0, np.zeros(7)  # the torque rate limit per tick, for dt_s
 
     # ------------------------------------------------------------------ faults
     def trip(self, code: str, t_s: float, message: str) -> None:
@@ -206,9 +205,7 @@ class Supervisor:
             return s.last_tau, True
         tau = np.where(np.isnan(tau_wanted), 0.0, tau_wanted)  # NaN asks for nothing; inf is clipped
         tau = np.minimum(np.maximum(tau, -self.tau_max), self.tau_max)
-        if dt_s != self._step_dt:
-            self._step_dt, self._step = dt_s, self.rate * dt_s
-        step = self._step
+        step = self.rate * dt_s
         tau = s.last_tau + np.minimum(np.maximum(tau - s.last_tau, -step), step)  # from zero after each enable too
         s.last_tau = tau
         s.enabled = True

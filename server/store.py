@@ -269,12 +269,13 @@ class Store:
         """The account's role if the password is right, else None. After ``max_failures`` wrong
         attempts within ``window_s`` the account is locked for the rest of the window (no check)."""
         now = time.time()
-        fails = self.db.execute("SELECT COUNT(*) FROM sign_in_attempts WHERE username = ? AND ok = 0 AND at_s > ?",
-                                (username, now - window_s)).fetchone()[0]
+        with self._lock:  # called from the UI's threads as well as the server's; the KDF runs unlocked
+            fails = self.db.execute("SELECT COUNT(*) FROM sign_in_attempts WHERE username = ? AND ok = 0 AND at_s > ?",
+                                    (username, now - window_s)).fetchone()[0]
+            row = self.db.execute("SELECT * FROM therapists WHERE username = ?", (username,)).fetchone()
         if fails >= max_failures:
             raise InputError("sign-in", f"too many failed attempts for {username!r}",
                              f"wait {window_s / 60:.0f} minutes, or ask an admin")
-        row = self.db.execute("SELECT * FROM therapists WHERE username = ?", (username,)).fetchone()
         ok = False
         if row is not None:
             digest = hashlib.pbkdf2_hmac("sha256", str(password).encode(), row["salt"], row["iterations"])

@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 
-from controller.errors import DeviceFault
+from controller.errors import DeviceFault, InputError
 from server.clock import SimClock
 from server.devices.base import DriveState
 from server.devices.can import DEFAULT_CHANNELS, DEFAULT_COUNTS_PER_RAD, DEFAULT_RATED_TORQUE_NM, CanDevice
@@ -232,3 +232,31 @@ def test_a_drive_that_never_enables_is_named():
             CanDevice(channels=ch, rate_hz=RATE_HZ)
     finally:
         emu.close()
+
+
+def test_a_configuration_file_drives_the_device_and_a_misspelt_key_is_refused(tmp_path):
+    ch = channels()
+    lines = ["[can]", "rate_hz = 500.0", f"home_offset_counts = {(-ENCODER_ZERO).tolist()}"]
+    for c in ch:
+        lines += ["[[can.channels]]"] + [f"{k} = {v!r}".replace("'", '"').replace("True", "true")
+                                         for k, v in c.items()]
+    good = tmp_path / "exo-can.toml"
+    good.write_text("\n".join(lines) + "\n")
+    mock = MockDevice(patient=None, clock=SimClock())
+    emu = EmulatedExo(mock, ch, RATE_HZ, DEFAULT_COUNTS_PER_RAD, DEFAULT_RATED_TORQUE_NM, ENCODER_ZERO)
+    try:
+        dev = CanDevice(config=str(good))
+        try:
+            s = cycle(dev, 3)
+            assert dev.rate_hz == 500.0 and all(DriveState.enabled(w) for w in s.drive_status)
+            assert np.allclose(s.angle_motor_rad, mock.read().angle_motor_rad, atol=2 / DEFAULT_COUNTS_PER_RAD)
+        finally:
+            dev.close()
+    finally:
+        emu.close()
+    bad = tmp_path / "typo.toml"
+    bad.write_text("[can]\nrate_hzz = 1000.0\n")
+    with pytest.raises(InputError, match=r"\[can\]\.rate_hzz.*rate_hz"):
+        CanDevice(config=str(bad))
+    with pytest.raises(InputError, match="--device-config"):
+        CanDevice(config=str(tmp_path / "missing.toml"))

@@ -27,12 +27,14 @@ import logging
 import math
 import struct
 import time
-import tomllib
+import collections
+from pathlib import Path
 
 import can
 import canopen
 import numpy as np
 
+from controller import validate
 from controller.errors import DeviceFault, InputError
 from server.devices.base import DriveState, Sample
 from server.devices.can import cia402
@@ -48,6 +50,9 @@ DEFAULT_CHANNELS = (
     {"interface": "virtual", "channel": "exo-drives-b", "bitrate": 1_000_000, "drives": [5, 6, 7], "io": True},
     {"interface": "virtual", "channel": "exo-sensors", "bitrate": 1_000_000, "sensors": True},
 )
+CONFIG_KEYS = ("side", "channels", "rate_hz", "counts_per_rad", "rated_torque_nm", "home_offset_counts",
+               "sensor_scale", "calibration")
+LATENCY_SAMPLES = 10_000  # the round trips kept for latency_summary (the last 20 s at 500 Hz)
 CHANNEL_KEYS = ("interface", "channel", "port", "bitrate", "fd", "data_bitrate", "drives", "sensors", "io")
 DEFAULT_RATED_TORQUE_NM = (0.4, 0.4, 0.4, 0.4, 0.1, 0.1, 0.1)
 DEFAULT_COUNTS_PER_RAD = 40000 / (2 * math.pi)  # 10,000-line encoder, quadrature
@@ -62,8 +67,11 @@ class CanDevice:
                  home_offset_counts=(0,) * 7, sensor_scale=DEFAULT_SENSOR_SCALE, calibration=None,
                  emg_source=None, sdo_timeout_s: float = 0.5, config: str | None = None, clock=None):
         if config is not None:
-            with open(config, "rb") as f:
-                doc = tomllib.load(f).get("can", {})
+            doc = validate.toml_file(config, "--device-config", Path(config).parent, "CAN configuration")[0]
+            doc = doc.get("can", {})
+            for key in doc:
+                if key not in CONFIG_KEYS:
+                    raise InputError(f"[can].{key}", "is not a CAN configuration key", ", ".join(CONFIG_KEYS))
             side = doc.get("side", side)
             channels = doc.get("channels", channels)
             rate_hz = doc.get("rate_hz", rate_hz)
@@ -106,7 +114,7 @@ class CanDevice:
         self.cycle = 0
         self.seq = 0
         self.torque_cmd = np.zeros(7)
-        self.latency_s: list[float] = []
+        self.latency_s: collections.deque = collections.deque(maxlen=LATENCY_SAMPLES)  # bounded: runs for hours
         self._sync_sent_at = None
         self.errors: list[str] = []
         self.feedback_frames = 0  # drive, sensor and switch frames decoded
@@ -407,11 +415,11 @@ class CanDevice:
         self.closed = True
         self.brakes_cmd = True
         self.torque_cmd[:] = 0.0
-        for ch in self.channels:
+        for c, ch in enumerate(self.channels):
             try:
                 for d in ch["nodes"]:
                     ch["net"].send_message(L.RPDO1_BASE + d, L.RPDO1.pack(cia402.DISABLE_VOLTAGE, 0))
-                if ch is self.channels[self.io_channel] if self.io_channel is not None else False:
+                if c == self.io_channel:
                     ch["net"].send_message(L.BRAKE_ID, b"\x01")
             except Exception:
                 pass
@@ -421,6 +429,6 @@ class CanDevice:
                 pass
 
     def latency_summary(self) -> dict:
-        lat = np.asarray(self.latency_s[10:] or [math.nan]) * 1e6
+        lat = np.asarray(list(self.latency_s)[10:] or [math.nan]) * 1e6
         return {"p50_us": float(np.nanpercentile(lat, 50)), "p99_us": float(np.nanpercentile(lat, 99)),
                 "max_us": float(np.nanmax(lat)), "n": int(np.sum(np.isfinite(lat)))}
