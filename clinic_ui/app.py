@@ -19,6 +19,7 @@ import math
 import socket
 import threading
 import time
+import traceback
 from pathlib import Path
 
 import numpy as np
@@ -163,6 +164,10 @@ class ClinicUI:
                 fn(event)
             except ExoError as e:  # bad input (InputError) names the field and its range
                 self._say(c, html.escape(str(e)), error=True)
+            except Exception as e:  # a bug: shown and logged, never a silent dead button
+                traceback.print_exc()
+                self._say(c, html.escape(f"{action} failed: {type(e).__name__}: {e} (details in the server log)"),
+                          error=True)
 
         return cb
 
@@ -472,7 +477,7 @@ class ClinicUI:
                 listing.value = list(paths)[-1]
 
         def do_make(event):
-            from server.headless import write_report
+            from server.headless import write_report_in_child
 
             sid = self.server.session_id
             if sid is None:
@@ -482,17 +487,18 @@ class ClinicUI:
             self._call(self.server.end_session)
             out = self.reports_dir / f"session-{sid}.html"
             self._say(c, f"writing the report of session {sid} ...")
-            write_report(sid, out, self.server.config.data_dir)
+            write_report_in_child(self.server.config.data_dir, out, session_id=sid)
             refresh()
             open_report(None)
             self._say(c, f"report of session {sid} written (HTML, PDF, CSV in {html.escape(str(out.parent))})")
 
         def do_progress(event):
-            from server.headless import write_progress
+            from server.headless import write_report_in_child
 
             pid = self.server.patient_id or c.handles["patient_pick"].value
             out = self.reports_dir / f"progress-{pid}.html"
-            write_progress(pid, out, self.server.config.data_dir)
+            self._say(c, f"writing the progress report of {html.escape(str(pid))} ...")
+            write_report_in_child(self.server.config.data_dir, out, patient_id=pid)
             refresh()
             open_report(None)
 

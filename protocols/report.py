@@ -181,10 +181,14 @@ text-align:right}.issues{background:#fff4e5;border:1px solid #e0a040;padding:8px
 height:auto}h1{font-size:22px}"""
 
 
-def session_html(a: SessionAnalysis, summary: dict) -> str:
+def session_html(a: SessionAnalysis, summary: dict, figs: list | None = None) -> str:
+    """The report page; ``figs`` (from ``figures(a)``) are drawn into it as inline SVG."""
     s = summary["session"]
-    figs = "".join(f"<div class='figure' id='fig-{name}'>{_svg(fig)}</div>" for name, fig in figures(a))
-    plt.close("all")
+    own = figs is None
+    figs = figures(a) if own else figs
+    figs = "".join(f"<div class='figure' id='fig-{name}'>{_svg(fig)}</div>" for name, fig in figs)
+    if own:
+        plt.close("all")
     issues = "".join(f"<li>{html.escape(i)}</li>" for i in summary["issues"]) or "<li>none</li>"
     unavailable = ", ".join(summary["unavailable_modes"]) or "none"
     counts = ", ".join(f"{m}: {v['complete']} of {v['trials']} complete" for m, v in summary["modes"].items())
@@ -202,7 +206,7 @@ Modes not available: {html.escape(unavailable)}.</p>
 </body></html>"""
 
 
-def _pdf(a: SessionAnalysis, summary: dict, path: Path) -> None:
+def _pdf(figs: list, summary: dict, path: Path) -> None:
     with PdfPages(path) as pdf:
         fig = plt.figure(figsize=(8.27, 11.69))
         s = summary["session"]
@@ -227,9 +231,8 @@ def _pdf(a: SessionAnalysis, summary: dict, path: Path) -> None:
             ax.set_title(table, fontsize=10)
             pdf.savefig(fig)
             plt.close(fig)
-        for _, fig in figures(a):
+        for _, fig in figs:
             pdf.savefig(fig)
-            plt.close(fig)
 
 
 def write_session_report(a: SessionAnalysis, out: str | Path) -> dict:
@@ -237,9 +240,14 @@ def write_session_report(a: SessionAnalysis, out: str | Path) -> dict:
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     summary = summarise(a)
-    out.write_text(session_html(a, summary), encoding="utf-8")
-    pdf_path, csv_path = out.with_suffix(".pdf"), out.with_suffix(".csv")
-    _pdf(a, summary, pdf_path)
+    figs = figures(a)  # drawn once, saved as SVG into the page and into the PDF (half the time of drawing twice)
+    try:
+        out.write_text(session_html(a, summary, figs), encoding="utf-8")
+        pdf_path, csv_path = out.with_suffix(".pdf"), out.with_suffix(".csv")
+        _pdf(figs, summary, pdf_path)
+    finally:
+        for _, fig in figs:
+            plt.close(fig)
     with open(csv_path, "w", newline="", encoding="utf-8") as f:
         w = csv.DictWriter(f, fieldnames=["table", "measure", "key", "mode", "n", "mean", "ci95", "max"])
         w.writeheader()

@@ -8,10 +8,14 @@ report shows.
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
 import time
 from pathlib import Path
 
-from controller.errors import InputError
+from controller.errors import ExoError, InputError
 from protocols import metrics, report
 from protocols.runner import ProtocolRunner
 from protocols.spec import load as load_protocol
@@ -76,3 +80,27 @@ def write_progress(patient_id: str, out: str | Path, data_dir: str | Path) -> di
     finally:
         store.close()
     return result
+
+
+def write_report_in_child(data_dir: str | Path, out: str | Path, session_id: int | None = None,
+                          patient_id: str | None = None, timeout_s: float = 600.0) -> dict:
+    """``write_report`` (or, with ``patient_id``, ``write_progress``) in a child process running
+    ``exo-clinic report``; returns the command's JSON. The UI calls this: the analysis and the
+    plots hold the GIL for seconds, and beside the same-process simulation of
+    ``serve --mock --sim-speed`` they were starved (measured on a 2-core VM: 4 s alone, 17 s beside
+    a simulation at speed 1, over 120 s once on CI); in a process of their own they also leave
+    the UI's event loop and, on hardware, its loop process alone. A failure raises ``ExoError``
+    with the command's own error line."""
+    cmd = [sys.executable, "-m", "server.cli", "--data", str(data_dir), "report", "--out", str(out), "--json"]
+    cmd += ["--patient", str(patient_id)] if patient_id is not None else [str(int(session_id))]
+    root = str(Path(__file__).resolve().parent.parent)  # this checkout, installed or not
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")])))
+    try:
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, env=env)
+    except subprocess.TimeoutExpired:
+        raise ExoError(f"the report did not finish in {timeout_s:.0f} s (its recording is kept; "
+                       f"try `exo-clinic report` from a shell)") from None
+    if r.returncode != 0:
+        lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
+        raise ExoError(f"the report failed: {lines[-1] if lines else f'exit code {r.returncode}'}")
+    return json.loads(r.stdout.strip().splitlines()[-1])

@@ -146,3 +146,17 @@ def test_the_report_is_stored_for_the_patient(run, written):
     reps = st.reports("MOCK-P01")
     st.close()
     assert any(r["path"] == str(written["html"]) for r in reps)
+
+
+def test_the_ui_writes_reports_in_a_child_process_the_same_as_the_cli(run, written):
+    from controller.errors import ExoError
+    from server.headless import write_report_in_child
+
+    data = run["dir"] / "data"
+    out = run["dir"] / "report-child" / "session.html"
+    got = write_report_in_child(data, out, session_id=run["summary"]["run"]["session_id"])
+    assert got["html"] == str(out) and out.with_suffix(".pdf").stat().st_size > 10000
+    assert out.with_suffix(".csv").read_text() == written["csv"].read_text()
+    assert got["summary"]["modes"] == written["cli"]["summary"]["modes"]
+    with pytest.raises(ExoError, match=r"session: 9999 is not in the store"):
+        write_report_in_child(data, run["dir"] / "nope.html", session_id=9999)

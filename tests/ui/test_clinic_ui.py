@@ -114,6 +114,18 @@ def sign_in(page, user):
     page.get_by_text(f"signed in as {user}").wait_for(timeout=15000)
 
 
+def wait_or_explain(locator, timeout_ms, page, clinic):
+    """``locator.wait_for``; on a timeout, fail with what the page said and the server's log."""
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
+    try:
+        locator.wait_for(timeout=timeout_ms)
+    except PlaywrightTimeout:
+        said = page.get_by_text(re.compile(r"Refused|report|written|failed")).all_inner_texts()
+        log = (clinic["data"] / "serve.log").read_text()[-4000:]
+        pytest.fail(f"waited {timeout_ms / 1000:.0f} s for {locator}; the page said {said!r}; server log:\n{log}")
+
+
 def shot(page, artifacts_dir, name):
     page.wait_for_timeout(300)
     page.screenshot(path=os.path.join(artifacts_dir, f"ui-{name}.png"))
@@ -198,7 +210,7 @@ def test_a_short_peg_in_hole_protocol_runs_to_the_end_and_its_report_opens(clini
     page.get_by_role("tab", name="Reports").click()
     click(page, "End the session and write its report")
     report = page.locator(".exo-report")
-    report.locator("svg").first.wait_for(timeout=120000)
+    wait_or_explain(report.locator("svg").first, 120000, page, clinic)
     assert report.locator("h3").all_inner_texts()[:4] == ["Force and torque (table 4.2)", "Path length (table 4.3)",
                                                           "Completion time (table 4.4)", "Interaction energy (table 4.5)"]
     assert report.locator("div.figure svg").count() == 4
