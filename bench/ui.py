@@ -5,7 +5,10 @@ arm (30 Hz updates). The loop's figures come from each session's recording.
 
     python bench/ui.py --seconds 20 --json
 
-Prints one JSON object: the figures without and with the browser and their ratios. Target:
+A third session, the control, replaces the browser by a busy Python loop on the same cores: the
+cost any load beside the loop has on this machine, browser or not.
+
+Prints one JSON object: the figures of the three sessions and the ratios to the first. Target:
 with a browser, period error p99 and compute p99 within 10 % of without (issue 6). The browser
 runs pinned off the loop's CPU, as the server pins itself (in a clinic it usually runs on
 another computer, which costs the loop nothing but the websocket).
@@ -26,13 +29,15 @@ from loop import tick_figures  # noqa: E402
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def session(seconds: float, browser: bool) -> dict:
+def session(seconds: float, browser: bool, burner: bool = False) -> dict:
     """One session in its own process (clinic_ui.benchmark); the loop's figures from its recording."""
-    cmd = [sys.executable, "-m", "clinic_ui.benchmark", "--seconds", str(seconds)] + (["--browser"] if browser else [])
+    cmd = [sys.executable, "-m", "clinic_ui.benchmark", "--seconds", str(seconds)]
+    cmd += (["--browser"] if browser else []) + (["--burner"] if burner else [])
     out = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=dict(os.environ, PYTHONPATH=ROOT),
                          check=True).stdout
     run = json.loads(out.strip().splitlines()[-1])
-    return dict(tick_figures(run["recording"], 1000.0), ui_frames_per_s=run["ui_frames_per_s"], browser=browser)
+    return dict(tick_figures(run["recording"], 1000.0), ui_frames_per_s=run["ui_frames_per_s"], browser=browser,
+                burner=burner, loop_cpu=run["loop_cpu"])
 
 
 def main() -> None:
@@ -42,10 +47,16 @@ def main() -> None:
     a = p.parse_args()
     without = session(a.seconds, False)
     with_ = session(a.seconds, True)
+    burner = session(a.seconds, False, burner=True)
     keys = ("period_error_p99_us", "compute_p99_us", "device_io_p99_us", "compute_p50_us")
-    out = {"seconds": a.seconds, "without_browser": without, "with_browser": with_,
-           "ratio_with_to_without": {k: with_[k] / without[k] if without[k] else None for k in keys},
-           "target": "ratios <= 1.10 for period_error_p99_us and compute_p99_us"}
+
+    def ratio(x):
+        return {k: x[k] / without[k] if without[k] else None for k in keys}
+
+    out = {"seconds": a.seconds, "without_browser": without, "with_browser": with_, "with_burner": burner,
+           "ratio_with_to_without": ratio(with_), "ratio_burner_to_without": ratio(burner),
+           "target": "ratios <= 1.10 for period_error_p99_us and compute_p99_us",
+           "control": "the burner is a busy Python loop on the browser's cores: what any load there costs the loop"}
     print(json.dumps(out) if a.json else json.dumps(out, indent=1))
 
 

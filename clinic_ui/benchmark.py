@@ -1,6 +1,7 @@
 """One session of the UI benchmark (bench/ui.py runs it twice, with and without a browser): the
 clinic server in real time on the mock device (patient p01, recording on, gravity mode) with its
-viser UI and, with --browser, a headless Chromium signed in and watching. Prints the session's
+viser UI and, with --browser, a headless Chromium signed in and watching (with --burner, as a
+control, a busy Python loop instead, pinned like the browser off the loop's CPU). Prints the session's
 recording path as JSON; bench/ui.py reads the loop's figures from it."""
 
 from __future__ import annotations
@@ -47,7 +48,10 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-async def session(seconds: float, with_browser: bool) -> dict:
+BURNER = "while True: pass"  # a control: one busy core that is not a browser
+
+
+async def session(seconds: float, with_browser: bool, with_burner: bool = False) -> dict:
     data = tempfile.mkdtemp(prefix="exo-bench-ui-")
     server = ClinicServer(ServerConfig(realtime=True, data_dir=data, device_options={"patient": "p01_mild"}))
     await server.start()
@@ -57,15 +61,18 @@ async def session(seconds: float, with_browser: bool) -> dict:
     port = free_port()
     ui = ClinicUI(server, port=port)
     await ui.start()
-    browser = None
+    browser = burner = None
+    loop_cpu = server.runner.info["setup"].get("cpu")
+    cpus = sorted(set(range(os.cpu_count() or 1)) - ({loop_cpu} if loop_cpu is not None else set()))
+    pin_off_loop = (lambda: os.sched_setaffinity(0, cpus)) if cpus else None
     try:
+        if with_burner:
+            burner = subprocess.Popen([sys.executable, "-c", BURNER], preexec_fn=pin_off_loop)
         if with_browser:
             exe = shutil.which("chromium") or shutil.which("chromium-browser")
-            loop_cpu = server.runner.info["setup"].get("cpu")
-            cpus = sorted(set(range(os.cpu_count() or 1)) - ({loop_cpu} if loop_cpu is not None else set()))
             browser = subprocess.Popen([sys.executable, "-c", BROWSER, f"http://127.0.0.1:{port}", exe,
                                         str(seconds + 30)], stdout=subprocess.PIPE, stderr=open(os.path.join(data, "browser.log"), "w"), text=True,
-                                       preexec_fn=(lambda: os.sched_setaffinity(0, cpus)) if cpus else None)
+                                       preexec_fn=pin_off_loop)
             line = await asyncio.to_thread(browser.stdout.readline)
             if "ready" not in line:
                 raise RuntimeError("the benchmark's browser did not sign in: " + open(os.path.join(data, "browser.log")).read()[-2000:])
@@ -77,19 +84,23 @@ async def session(seconds: float, with_browser: bool) -> dict:
         frames = ui.updates - frames0
         path = server.recorder.path
     finally:
-        if browser is not None:
-            browser.kill()
+        for child in (browser, burner):
+            if child is not None:
+                child.kill()
+                child.wait()
         ui.stop()
         await server.stop()
-    return {"recording": str(path), "ui_frames_per_s": frames / seconds, "browser": with_browser}
+    return {"recording": str(path), "ui_frames_per_s": frames / seconds, "browser": with_browser,
+            "burner": with_burner, "loop_cpu": loop_cpu}
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=20.0)
     p.add_argument("--browser", action="store_true")
+    p.add_argument("--burner", action="store_true", help="a busy Python loop on the other cores (a control)")
     a = p.parse_args()
-    print(json.dumps(asyncio.run(session(a.seconds, a.browser))))
+    print(json.dumps(asyncio.run(session(a.seconds, a.browser, a.burner))))
 
 
 if __name__ == "__main__":

@@ -83,6 +83,37 @@ def test_the_order_is_drawn_from_the_seed():
     assert all(sorted(o) == ["1", "2", "3", "4", "5", "6"] for o in orders) and len(set(orders)) > 1
 
 
+# Chapter 4's target 6 (high, across the body) for the small left arm: the deepest posture of the
+# shipped patients (its joint 2 near 76 deg, the device's joint 6 on its stop), where the arm is
+# held short of the planned posture. Before the patient began each move from where its arm was,
+# this trial faulted every time (the device's joint 4 driven to 3 rad/s when the withdraw began).
+DEEP = """
+name = "peg-deep"
+title = "Peg in hole, target 6"
+kind = "peg"
+repetitions = 1
+modes = ["manual"]
+rest_between_s = 0.5
+instructions = ["Press and hold the button, put the peg in the hole, come back, release."]
+[targets.6]
+position_floor_m = [-0.325, 0.575, 0.978]
+hole_yaw_deg = 50
+roll_deg = 105
+"""
+
+
+def test_the_small_left_arm_reaches_the_deepest_target_and_back_without_a_fault(tmp_path):
+    spec = tmp_path / "peg-deep.toml"
+    spec.write_text(DEEP)
+    r = cli("protocol", "run", str(spec), "--patient", "p03_left_small", "--seed", "3", "--json", data=tmp_path / "d")
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout.strip().splitlines()[-1])
+    m = s["modes"]["manual"]
+    assert (m["trials"], m["complete"]) == (1, 1) and s["issues"] == [], s["issues"]
+    assert m["metrics"]["path_tip_m"]["mean"] > 0.5  # out across the body and back
+    assert 3.0 < m["metrics"]["duration_s"]["mean"] < 15.0
+
+
 @pytest.fixture(scope="module")
 def written(run):
     out = run["dir"] / "report" / "session.html"

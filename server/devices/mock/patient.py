@@ -66,6 +66,7 @@ PASSIVE_DAMPING = np.array([0.5, 0.5, 0.3, 0.3, 0.05, 0.05, 0.05])
 RESIDUAL_FRACTION = np.array([0.3, 0.3, 0.8, 0.2])
 VISUAL_GAIN_PER_S = 0.5  # how fast the patient corrects its aim from where it sees the peg
 MAX_AIM_CORRECTION_RAD = 0.25
+AIM_DAMPING_M = 0.05  # damped least-squares aim step: at most 1 / (2 * 0.05) = 10 rad per m of error
 SETTLED_RADPS = 0.3
 KI = np.array([40.0, 40.0, 27.0, 27.0, 3.0, 3.0, 3.0])
 INTEGRAL_LEAK_PER_S = 0.05
@@ -128,6 +129,7 @@ class _Segment:
     tool_pose: np.ndarray | None = None  # the target the patient aims the peg at, if any
     dwell: float = 0.0
     aim: np.ndarray = None  # correction to ``end`` learned from seeing the peg
+    started: bool = False  # ``start`` rebased to where the arm was when the move began
 
     def __post_init__(self):
         self.aim = np.zeros(7)
@@ -245,12 +247,26 @@ class VirtualPatient:
         except ExoError:
             return np.array(fallback, dtype=float)
 
-    def _plan(self, t: float) -> np.ndarray:
-        """The planned joint angles at time t (a new array)."""
+    def _segment_at(self, t: float) -> _Segment:
         seg = self.segments[0]
         for s in self.segments:
             if t >= s.t0:
                 seg = s
+        return seg
+
+    def _begin(self, seg: _Segment, q_now: np.ndarray) -> None:
+        """A person starts a move from where the arm is, not from where it meant to be: when the
+        device held the arm short of the last posture (a stop, a stiff strap), the plan of the
+        next move starts at the arm, instead of springing from the unreached posture (which drove
+        p03's arm to 3 rad/s at target 6)."""
+        if not seg.started:
+            seg.started = True
+            seg.start = np.array(q_now, dtype=float) - self._previous_aim(seg)
+
+    def _plan(self, t: float, seg: _Segment | None = None) -> np.ndarray:
+        """The planned joint angles at time t (a new array), in ``seg`` if given (the three
+        samples of one control step share a segment, so a rebased start is no velocity spike)."""
+        seg = self._segment_at(t) if seg is None else seg
         x = minimum_jerk((t - seg.t0) / seg.duration)[0]
         prev = self._previous_aim(seg)
         if seg.tool_pose is not None and not seg.aim.any():
@@ -273,8 +289,11 @@ class VirtualPatient:
                     and float(np.max(np.abs(qd[:4]))) < SETTLED_RADPS:
                 err = seg.tool_pose[:3, 3] - self.seen_tool_m
                 jac = K.jacobian(self.arm, q, "tool")[:3, :4]  # aim with the shoulder and elbow
+                # damped least squares: with the elbow near straight the Jacobian loses rank and a
+                # plain least-squares step asked for a whole 0.25 rad of elbow in one 10 ms step
+                dls = jac.T @ np.linalg.solve(jac @ jac.T + AIM_DAMPING_M ** 2 * np.eye(3), err)
                 step = np.zeros(7)
-                step[:4] = np.linalg.lstsq(jac, err, rcond=None)[0] * (VISUAL_GAIN_PER_S * CONTROL_PERIOD_S)
+                step[:4] = dls * (VISUAL_GAIN_PER_S * CONTROL_PERIOD_S)
                 seg.aim = np.clip(seg.aim + step, -MAX_AIM_CORRECTION_RAD, MAX_AIM_CORRECTION_RAD)
 
     # ------------------------------------------------------------------ nervous system
@@ -290,7 +309,9 @@ class VirtualPatient:
         d, h = self.cfg.emd_s, CONTROL_PERIOD_S
         if self.segments:
             self._correct_aim(t, q, qd)
-            q0, q1, q2 = (self._plan(t + d + k * h) for k in (-1, 0, 1))
+            seg = self._segment_at(t + d)
+            self._begin(seg, q + qd * d)
+            q0, q1, q2 = (self._plan(t + d + k * h, seg) for k in (-1, 0, 1))
             self.hold_q = q1
         else:  # idle: the patient relaxes into the device and keeps its arm where it is
             self.hold_q = q.copy()
