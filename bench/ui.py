@@ -3,12 +3,13 @@ device (patient p01, recording on, gravity mode) with its viser UI, run twice fo
 time: once with no browser, once with a headless Chromium signed in and watching the live 3D
 arm (30 Hz updates). The loop's figures come from each session's recording.
 
-    python bench/ui.py --seconds 20 --json
+    python bench/ui.py --seconds 20 [--rounds 3] --json
 
 A third session, the control, replaces the browser by a busy Python loop on the same cores: the
 cost any load beside the loop has on this machine, browser or not.
 
-Prints one JSON object: the figures of the three sessions and the ratios to the first. Target:
+Prints one JSON object: every session's figures, the median of each kind over the rounds and
+the medians' ratios to the session without a browser. Target:
 with a browser, period error p99 and compute p99 within 10 % of without (issue 6). The browser
 runs pinned off the loop's CPU, as the server pins itself (in a clinic it usually runs on
 another computer, which costs the loop nothing but the websocket).
@@ -19,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 
@@ -40,21 +42,30 @@ def session(seconds: float, browser: bool, burner: bool = False) -> dict:
                 burner=burner, loop_cpu=run["loop_cpu"])
 
 
+KEYS = ("period_error_p99_us", "compute_p99_us", "device_io_p99_us", "compute_p50_us", "overruns")
+KINDS = {"without_browser": (False, False), "with_browser": (True, False), "with_burner": (False, True)}
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=20.0)
+    p.add_argument("--rounds", type=int, default=1, help="the three sessions alternated this many times; medians")
     p.add_argument("--json", action="store_true")
     a = p.parse_args()
-    without = session(a.seconds, False)
-    with_ = session(a.seconds, True)
-    burner = session(a.seconds, False, burner=True)
-    keys = ("period_error_p99_us", "compute_p99_us", "device_io_p99_us", "compute_p50_us")
+    if not 1 <= a.rounds <= 20:
+        raise SystemExit(f"--rounds is {a.rounds}; allowed: 1 .. 20")
+    runs = {k: [] for k in KINDS}
+    for _ in range(a.rounds):  # alternated, so that a drift of the machine hits every kind alike
+        for kind, (browser, burner) in KINDS.items():
+            runs[kind].append(session(a.seconds, browser, burner))
+    med = {kind: {k: float(statistics.median(r[k] for r in rs)) for k in KEYS} for kind, rs in runs.items()}
+    base = med["without_browser"]
 
     def ratio(x):
-        return {k: x[k] / without[k] if without[k] else None for k in keys}
+        return {k: x[k] / base[k] if base[k] else None for k in KEYS if k != "overruns"}
 
-    out = {"seconds": a.seconds, "without_browser": without, "with_browser": with_, "with_burner": burner,
-           "ratio_with_to_without": ratio(with_), "ratio_burner_to_without": ratio(burner),
+    out = {"seconds": a.seconds, "rounds": a.rounds, "median": med, "runs": runs,
+           "ratio_with_to_without": ratio(med["with_browser"]), "ratio_burner_to_without": ratio(med["with_burner"]),
            "target": "ratios <= 1.10 for period_error_p99_us and compute_p99_us",
            "control": "the burner is a busy Python loop on the browser's cores: what any load there costs the loop"}
     print(json.dumps(out) if a.json else json.dumps(out, indent=1))

@@ -257,8 +257,8 @@ class VirtualPatient:
     def _begin(self, seg: _Segment, q_now: np.ndarray) -> None:
         """A person starts a move from where the arm is, not from where it meant to be: when the
         device held the arm short of the last posture (a stop, a stiff strap), the plan of the
-        next move starts at the arm, instead of springing from the unreached posture (which drove
-        p03's arm to 3 rad/s at target 6)."""
+        next move starts at the arm, instead of springing from the unreached posture (which, with
+        p03 at target 6, drove the device's joint 4 to 3 rad/s and a velocity fault)."""
         if not seg.started:
             seg.started = True
             seg.start = np.array(q_now, dtype=float) - self._previous_aim(seg)
