@@ -1,7 +1,7 @@
 """Does a browser client slow the hardware loop? The clinic server in real time on the mock
-device (patient p01, recording on, gravity mode) with its viser UI, run twice for the same
-time: once with no browser, once with a headless Chromium signed in and watching the live 3D
-arm (30 Hz updates). The loop's figures come from each session's recording.
+device (patient p01, recording on, gravity mode) with its viser UI, run for the same time with
+no browser and with a headless Chromium signed in and watching the live 3D arm (30 Hz updates).
+The loop's figures come from each session's recording.
 
     python bench/ui.py --seconds 20 [--rounds 3] --json
 

@@ -1,4 +1,4 @@
-"""One session of the UI benchmark (bench/ui.py runs it twice, with and without a browser): the
+"""One session of the UI benchmark (bench/ui.py runs it without and with a browser, and with a control): the
 clinic server in real time on the mock device (patient p01, recording on, gravity mode) with its
 viser UI and, with --browser, a headless Chromium signed in and watching (with --burner, as a
 control, a busy Python loop instead, pinned like the browser off the loop's CPU). Prints the session's

@@ -87,7 +87,7 @@ def write_report_in_child(data_dir: str | Path, out: str | Path, session_id: int
     """``write_report`` (or, with ``patient_id``, ``write_progress``) in a child process running
     ``exo-clinic report``; returns the command's JSON. The UI calls this: the analysis and the
     plots hold the GIL for seconds, and beside the same-process simulation of
-    ``serve --mock --sim-speed`` they were starved (measured on a 2-core VM: 4 s alone, 17 s beside
+    ``serve --mock --sim-speed`` they were starved (measured on a 2-core VM: 6 s alone, 17 s beside
     a simulation at speed 1, over 120 s once on CI); in a process of their own they also leave
     the UI's event loop and, on hardware, its loop process alone. A failure raises ``ExoError``
     with the command's own error line."""

@@ -37,6 +37,7 @@ from controller import kinematics as K
 from controller.errors import ExoError, InputError
 from controller.model import SENSOR_NAMES, Arm
 from controller.urdf import urdf_text
+from controller.records import TickLayout
 from server.loop import MODE_INDEX, TICK_LAYOUT
 
 CHUNK_BYTES = 64 * 1024
@@ -273,34 +274,24 @@ def read(path: str | Path) -> RecordingData:
                     complete = True
         except Exception:  # a cut-short file ends in a partial record: keep what came before
             complete = False
-    width = sum(w for _, w in layout)
-    whole = [(t, n // width) for t, n in times if n % width == 0]
-    if len(whole) != len(times):
+    rec_layout = TickLayout([tuple(f) for f in layout])  # the file's own layout, maybe older than ours
+    width = rec_layout.size
+    if any(n % width for _, n in times):
         raise RecordingError(f"{path}: a /exo/tick message is not a whole number of {width}-value rows")
     tick_arr = np.concatenate(ticks).reshape(-1, width) if ticks else np.zeros((0, width))
     # each row's log time: its message's, plus the device time since the message's first row
-    t_col = _layout_slice(layout, "t_s")
-    tick_ns = np.zeros(len(tick_arr), dtype=np.int64)
-    k = 0
-    for t_ns, n in whole:
-        rel = tick_arr[k:k + n, t_col] - tick_arr[k, t_col]
-        tick_ns[k:k + n] = t_ns + np.round(rel * 1e9).astype(np.int64)
-        k += n
+    if "t_s" not in rec_layout.slices:
+        raise RecordingError(f"{path}: the recording's tick layout has no 't_s' field")
+    rows_per_msg = np.array([n // width for _, n in times], dtype=np.int64)
+    first = np.repeat(np.cumsum(rows_per_msg) - rows_per_msg, rows_per_msg)  # each row's message's first row
+    t_dev = tick_arr[:, rec_layout.slices["t_s"]]
+    tick_ns = np.repeat(np.array([t for t, _ in times], dtype=np.int64), rows_per_msg) + \
+        np.round((t_dev - t_dev[first]) * 1e9).astype(np.int64)
     n_ch = len(json.loads(next((c.metadata.get("channels", "[]") for c in channels.values()
                                 if c.topic == "/exo/emg"), "[]"))) or 7
     emg_arr = np.concatenate(emg).reshape(-1, n_ch) if emg else np.zeros((0, n_ch))
     return RecordingData(path=path, ticks=tick_arr, tick_times_ns=tick_ns, emg=emg_arr,
                          emg_message_times_ns=np.array(emg_t), events=events, metadata=meta, complete=complete, layout=layout)
-
-
-def _layout_slice(layout: list, name: str) -> int:
-    """The column of a scalar field in a recording's own layout (``[(name, width), ...]``)."""
-    col = 0
-    for field_name, width in layout:
-        if field_name == name:
-            return col
-        col += width
-    raise RecordingError(f"the recording's tick layout has no {name!r} field")
 
 
 def info(path: str | Path) -> dict:

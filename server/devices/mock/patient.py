@@ -263,10 +263,9 @@ class VirtualPatient:
             seg.started = True
             seg.start = np.array(q_now, dtype=float) - self._previous_aim(seg)
 
-    def _plan(self, t: float, seg: _Segment | None = None) -> np.ndarray:
-        """The planned joint angles at time t (a new array), in ``seg`` if given (the three
-        samples of one control step share a segment, so a rebased start is no velocity spike)."""
-        seg = self._segment_at(t) if seg is None else seg
+    def _plan(self, t: float, seg: _Segment) -> np.ndarray:
+        """The planned joint angles at time t in ``seg`` (a new array): the three samples of one
+        control step share their segment, so a rebased start is no velocity spike."""
         x = minimum_jerk((t - seg.t0) / seg.duration)[0]
         prev = self._previous_aim(seg)
         if seg.tool_pose is not None and not seg.aim.any():
