@@ -145,7 +145,7 @@ def test_a_10_s_torque_loop_at_500_hz_loses_no_frames(rig):
     assert emu.steps == dev.cycle and s.seq - seq0 == n
     assert mock.clock.now() == pytest.approx(dev.cycle / RATE_HZ)  # 10 s of device time
     assert np.all(np.abs(s.angle_motor_rad - hold) < 0.05)  # the hold held
-    # (the round trip and the wall-clock pace are bench/can.py's, not a test's)
+    # (the round trip and the wall-clock pace are bench/can_driver.py's, not a test's)
 
 
 def test_a_drive_fault_and_its_emcy_bring_the_safe_state(rig, caplog):
@@ -166,11 +166,12 @@ def test_feedback_stopping_for_three_cycles_brings_the_safe_state(rig, caplog):
     cycle(dev, 3)
     emu.silence(6)
     with caplog.at_level(logging.ERROR, logger="exo.can"):
-        for _ in range(6):
-            s = cycle(dev, 1)
+        s = cycle(dev, 2)  # two cycles without drive 6's answer: not yet a fault
+        assert dev.fault_reason is None and not DriveState.faulted(s.drive_status[5])
+        s = cycle(dev, 1)  # the third: the safe state
     safe(dev, s)
     assert DriveState.faulted(s.drive_status[5])
-    assert any("drive 6: no feedback for 4 cycles" in r.message for r in caplog.records)
+    assert any("drive 6: no feedback for 3 cycles" in r.message for r in caplog.records)
 
 
 @pytest.mark.parametrize("channel,cob,data,expect", [

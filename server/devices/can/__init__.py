@@ -11,7 +11,7 @@ Each tick: ``read`` drains the frames received since the last one (a ``can.Buffe
 each channel's notifier) and decodes them; ``write`` sends each drive its RPDO, the brake
 command, then SYNC on every channel. Every bad frame (malformed, short, out of order, an
 unknown id, a sensor's no-value or saturated count, a drive's EMCY or FAULT state, feedback
-missing for ``STALE_CYCLES``) is logged with what was wrong and latches the safe state: zero
+missing for ``STALE_CYCLES`` cycles in a row) is logged with what was wrong and latches the safe state: zero
 torque, drives disabled (quick stop), brakes on; the Sample then reports the affected drives
 as faulted and bad sensors as NaN, which the safety supervisor latches as its own faults.
 Nothing raises from ``read``/``write``: an exception must never kill the loop.
@@ -364,12 +364,12 @@ class CanDevice:
         stale = []
         if not self.closed:
             self._drain()
-            stale = [j for j in range(7) if self.cycle - self.last_seen[j] > STALE_CYCLES]
+            stale = [j for j in range(7) if self.cycle - self.last_seen[j] >= STALE_CYCLES]
             for j in stale:
                 if not self.drive_faulted[j]:
                     self._fault(f"drive {j + 1}: no feedback for {self.cycle - self.last_seen[j]} cycles", j)
             for k in range(4):
-                if self.cycle - self.sensor_seen[k] > STALE_CYCLES and not self.sensor_bad[k]:
+                if self.cycle - self.sensor_seen[k] >= STALE_CYCLES and not self.sensor_bad[k]:
                     self.sensor_bad[k] = True
                     self._fault(f"sensor {k}: no frames for {self.cycle - self.sensor_seen[k]} cycles")
         if not stale:
