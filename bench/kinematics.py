@@ -68,6 +68,7 @@ def main() -> None:
         "side": args.side, "poses": len(qs), "python": platform.python_version(), "numpy": np.__version__,
         "pinocchio": pin.__version__,
         "forward_us": per_call_us(K.forward, [(a, q) for q in qs]),
+        "forward_poe_numpy_us": per_call_us(K.forward_poe, [(a, q) for q in qs]),
         "inverse_us": per_call_us(K.inverse, [(a, f.tool, s) for f, s in zip(fks, swivels)]),
         "swivel_angle_us": per_call_us(K.swivel_angle, [(a, q) for q in qs]),
     }

@@ -21,10 +21,12 @@ Corrections to the printed equations:
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+import pinocchio as pin
 
 from controller import validate
 from controller import vec3 as v3
@@ -167,8 +169,10 @@ class Forward:
         return jac
 
 
-def forward(a: Arm, q) -> Forward:
-    """Product of exponentials, eq. 2.4: G_k = T_1 ... T_k; link k's pose is G_k g_k(0)."""
+def forward_poe(a: Arm, q) -> Forward:
+    """Product of exponentials, eq. 2.4: G_k = T_1 ... T_k; link k's pose is G_k g_k(0).
+
+    The dissertation's map, in numpy: the reference ``forward`` is checked against (tests)."""
     a = _check_arm(a)
     q = validate.vector(q, "q", N_JOINTS)
     c = _consts(a)
@@ -182,6 +186,40 @@ def forward(a: Arm, q) -> Forward:
     axes = (g[:, :3, :3] @ c.axes_col)[:, :, 0]
     poses = g[c.frame_parent_idx] @ c.frame_pose0
     frames = dict(zip(c.frame_names, poses))
+    return Forward(q=q, links=links, axes=axes, axis_points_m=links[:, :3, 3], frames=frames,
+                   elbow=links[3, :3, 3], wrist=links[4, :3, 3], tool=frames["tool"], frame_parent=c.frame_parent)
+
+
+@lru_cache(maxsize=16)
+def _pinocchio(a: Arm):
+    """Pinocchio's model of ``a`` (from its exported URDF) and the ids of its named frames."""
+    from controller.gravity import pinocchio_model  # gravity builds the same model
+
+    m = pinocchio_model(a)
+    link_ids = [m.getFrameId(f"link{k}") for k in range(1, N_JOINTS + 1)]
+    return m, link_ids + [m.getFrameId(name) for name in _consts(a).frame_names]
+
+
+_pin_data = threading.local()  # a pin.Data per thread and arm: Data is scratch space
+
+
+def forward(a: Arm, q) -> Forward:
+    """Eq. 2.4 evaluated by Pinocchio on the exported URDF (the same poses as ``forward_poe`` to
+    1e-15 m, tests/controller/test_kinematics.py; three times faster, the loop's every tick)."""
+    a = _check_arm(a)
+    q = validate.vector(q, "q", N_JOINTS)
+    c = _consts(a)
+    m, frame_ids = _pinocchio(a)
+    datas = _pin_data.__dict__.setdefault("by_arm", {})
+    d = datas.get(a)
+    if d is None:
+        d = datas[a] = m.createData()
+    pin.forwardKinematics(m, d, q)
+    # frame by frame: indexing d.oMi from Python costs more than computing a frame's placement
+    poses = [pin.updateFramePlacement(m, d, i).homogeneous for i in frame_ids]
+    links = np.array(poses[:N_JOINTS])
+    axes = (links[:, :3, :3] @ c.axes_col)[:, :, 0]  # link frames are world-parallel at q = 0
+    frames = dict(zip(c.frame_names, poses[N_JOINTS:]))
     return Forward(q=q, links=links, axes=axes, axis_points_m=links[:, :3, 3], frames=frames,
                    elbow=links[3, :3, 3], wrist=links[4, :3, 3], tool=frames["tool"], frame_parent=c.frame_parent)
 

@@ -21,14 +21,20 @@ def arm(request):
 
 
 def test_fk_matches_pinocchio_on_the_exported_urdf(arm):
+    """The dissertation's product of exponentials (eq. 2.4, numpy) against Pinocchio's frames
+    on the exported URDF; ``forward`` (which Pinocchio evaluates) equals it to rounding."""
     pm = pinocchio_model(arm)
     data = pm.createData()
     ids = {name: pm.getFrameId(name) for name in model.FRAME_NAMES}
     link_ids = [pm.getFrameId(f"link{k}") for k in range(1, 8)]
     qs = model.random_configurations(arm, 1000, np.random.default_rng(11))
     worst_pos = worst_rot = 0.0
+    worst_fast = 0.0
     for q in qs:
-        fk = K.forward(arm, q)
+        fk = K.forward_poe(arm, q)
+        fast = K.forward(arm, q)
+        worst_fast = max(worst_fast, float(np.max(np.abs(fast.links - fk.links))), float(np.max(np.abs(fast.axes - fk.axes))),
+                         max(float(np.max(np.abs(fast.frames[n] - fk.frames[n]))) for n in fk.frames))
         pin.framesForwardKinematics(pm, data, q)
         poses = [(fk.links[k], data.oMf[i]) for k, i in enumerate(link_ids)]
         poses += [(fk.frames[n], data.oMf[i]) for n, i in ids.items()]
@@ -37,6 +43,7 @@ def test_fk_matches_pinocchio_on_the_exported_urdf(arm):
             worst_rot = max(worst_rot, float(np.linalg.norm(pin.log3(ours[:3, :3].T @ theirs.rotation))))
     assert worst_pos < 1e-9
     assert worst_rot < 1e-9
+    assert worst_fast < 1e-12
 
 
 def test_zero_configuration_is_table_2_1(arm):
