@@ -1,7 +1,7 @@
 """Hardware-loop benchmark: the clinic server in real time on the mock device, recording on and
 the server's other tasks busy; tick statistics from the recording.
 
-    python bench/loop.py --seconds 60 --json [--rate 1000] [--no-patient]
+    python bench/loop.py --seconds 60 --json [--rate 1000] [--no-patient] [--kernel-threads-off-loop-cpu]
 
 Prints one JSON object: ticks, overruns (period > 1.5 ms), period error |period - 1/rate|
 p50/p99/max, tick compute p50/p99 (the controller's pipeline), device I/O p50/p99, and what the
@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import os
 import tempfile
 import time
 
@@ -21,6 +22,41 @@ import numpy as np
 
 from server import recording
 from server.app import ClinicServer, ServerConfig
+
+
+def kernel_threads_off() -> dict:
+    """Move every movable kernel thread allowed on the loop's CPU (the last, ``server.process``)
+    to the other CPUs, as a real-time deployment isolates that CPU (root only; per-CPU kernel
+    threads refuse). Returns {pid: (name, old affinity)} for ``restore``."""
+    cpus = os.cpu_count() or 1
+    if cpus < 2:
+        raise SystemExit("--kernel-threads-off-loop-cpu needs 2 or more CPUs")
+    cpu, moved = cpus - 1, {}
+    others = set(range(cpus)) - {cpu}
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit():
+            continue
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                stat = f.read()
+            flags = int(stat[stat.rfind(")") + 2:].split()[6])
+            if not flags & 0x00200000:  # PF_KTHREAD
+                continue
+            old = os.sched_getaffinity(int(pid))
+            if cpu in old and others:
+                os.sched_setaffinity(int(pid), others & old or others)
+                moved[int(pid)] = (stat[stat.find("(") + 1:stat.rfind(")")], sorted(old))
+        except (OSError, ValueError):
+            continue  # gone, per-CPU, or not permitted
+    return moved
+
+
+def restore(moved: dict) -> None:
+    for pid, (_, old) in moved.items():
+        try:
+            os.sched_setaffinity(pid, set(old))
+        except OSError:
+            pass
 
 
 async def busy(stop: asyncio.Event) -> None:
@@ -85,9 +121,16 @@ def main() -> None:
     p.add_argument("--rate", type=float, default=1000.0)
     p.add_argument("--no-patient", action="store_true")
     p.add_argument("--ui-listeners", type=int, default=1)
+    p.add_argument("--kernel-threads-off-loop-cpu", action="store_true",
+                   help="(root) move movable kernel threads off the loop's CPU for the run, then back")
     p.add_argument("--json", action="store_true")
     a = p.parse_args()
-    out = asyncio.run(run(a.seconds, a.rate, not a.no_patient, a.ui_listeners))
+    moved = kernel_threads_off() if a.kernel_threads_off_loop_cpu else {}
+    try:
+        out = asyncio.run(run(a.seconds, a.rate, not a.no_patient, a.ui_listeners))
+    finally:
+        restore(moved)
+    out["kernel_threads_moved_off_loop_cpu"] = sorted({name for name, _ in moved.values()})
     print(json.dumps(out) if a.json else json.dumps(out, indent=1))
 
 

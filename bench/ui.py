@@ -3,7 +3,7 @@ device (patient p01, recording on, gravity mode) with its viser UI, run for the 
 no browser and with a headless Chromium signed in and watching the live 3D arm (30 Hz updates).
 The loop's figures come from each session's recording.
 
-    python bench/ui.py --seconds 20 [--rounds 3] --json
+    python bench/ui.py --seconds 20 [--rounds 3] [--kernel-threads-off-loop-cpu] --json
 
 A third session, the control, replaces the browser by a busy Python loop on the same cores: the
 cost any load beside the loop has on this machine, browser or not.
@@ -13,6 +13,11 @@ the medians' ratios to the session without a browser. Target:
 with a browser, period error p99 and compute p99 within 10 % of without (issue 6). The browser
 runs pinned off the loop's CPU, as the server pins itself (in a clinic it usually runs on
 another computer, which costs the loop nothing but the websocket).
+
+``--kernel-threads-off-loop-cpu`` (root) moves the movable kernel threads off the loop's CPU for
+the run and back afterwards, as a real-time deployment isolates that CPU (docs/server.md): on
+this VM DAMON's ``kdamond`` thread otherwise takes the loop's CPU for milliseconds at a time,
+more often while a browser churns memory.
 """
 
 from __future__ import annotations
@@ -26,7 +31,7 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from loop import tick_figures  # noqa: E402
+from loop import kernel_threads_off, restore, tick_figures  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -39,7 +44,7 @@ def session(seconds: float, browser: bool, burner: bool = False) -> dict:
                          check=True).stdout
     run = json.loads(out.strip().splitlines()[-1])
     return dict(tick_figures(run["recording"], 1000.0), ui_frames_per_s=run["ui_frames_per_s"], browser=browser,
-                burner=burner, loop_cpu=run["loop_cpu"])
+                burner=burner, loop_cpu=run["loop_cpu"], slow_publish=(run.get("loop_stats") or {}).get("slow_publish"))
 
 
 KEYS = ("period_error_p99_us", "compute_p99_us", "device_io_p99_us", "compute_p50_us", "overruns")
@@ -50,14 +55,20 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=20.0)
     p.add_argument("--rounds", type=int, default=1, help="the three sessions alternated this many times; medians")
+    p.add_argument("--kernel-threads-off-loop-cpu", action="store_true",
+                   help="(root) move movable kernel threads off the loop's CPU for the run, then back")
     p.add_argument("--json", action="store_true")
     a = p.parse_args()
     if not 1 <= a.rounds <= 20:
         raise SystemExit(f"--rounds is {a.rounds}; allowed: 1 .. 20")
     runs = {k: [] for k in KINDS}
-    for _ in range(a.rounds):  # alternated, so that a drift of the machine hits every kind alike
-        for kind, (browser, burner) in KINDS.items():
-            runs[kind].append(session(a.seconds, browser, burner))
+    moved = kernel_threads_off() if a.kernel_threads_off_loop_cpu else {}
+    try:
+        for _ in range(a.rounds):  # alternated, so that a drift of the machine hits every kind alike
+            for kind, (browser, burner) in KINDS.items():
+                runs[kind].append(session(a.seconds, browser, burner))
+    finally:
+        restore(moved)
     med = {kind: {k: float(statistics.median(r[k] for r in rs)) for k in KEYS} for kind, rs in runs.items()}
     base = med["without_browser"]
 
@@ -65,6 +76,7 @@ def main() -> None:
         return {k: x[k] / base[k] if base[k] else None for k in KEYS if k != "overruns"}
 
     out = {"seconds": a.seconds, "rounds": a.rounds, "median": med, "runs": runs,
+           "kernel_threads_moved_off_loop_cpu": sorted({name for name, _ in moved.values()}),
            "ratio_with_to_without": ratio(med["with_browser"]), "ratio_burner_to_without": ratio(med["with_burner"]),
            "target": "ratios <= 1.10 for period_error_p99_us and compute_p99_us",
            "control": "the burner is a busy Python loop on the browser's cores: what any load there costs the loop"}

@@ -91,7 +91,7 @@ async def session(seconds: float, with_browser: bool, with_burner: bool = False)
         ui.stop()
         await server.stop()
     return {"recording": str(path), "ui_frames_per_s": frames / seconds, "browser": with_browser,
-            "burner": with_burner, "loop_cpu": loop_cpu}
+            "burner": with_burner, "loop_cpu": loop_cpu, "loop_stats": server.runner.stats}
 
 
 def main() -> None:

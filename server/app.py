@@ -63,16 +63,27 @@ def decode_row(row: np.ndarray) -> dict:
 
 
 def _keep_off_cpu(cpu) -> None:
-    """Leave the loop's CPU to the loop: the server's threads run on the others."""
+    """Leave the loop's CPU to the loop: every thread of the server runs on the others.
+
+    Linux keeps an affinity per thread and ``sched_setaffinity(0, ...)`` sets the caller's only:
+    the threads that already exist (asyncio's executor worker, which writes the recording, is
+    started before the loop's CPU is known) are moved one by one; threads started later inherit
+    the main thread's."""
     import os
 
     if cpu is None or not hasattr(os, "sched_setaffinity"):
         return
     others = set(range(os.cpu_count() or 1)) - {cpu}
-    if others:
+    if not others:
+        return
+    try:
+        threads = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        threads = [0]
+    for tid in threads:
         try:
-            os.sched_setaffinity(0, others)
-        except OSError:
+            os.sched_setaffinity(tid, others)
+        except OSError:  # a thread that ended meanwhile, or an OS that refuses
             pass
 
 
