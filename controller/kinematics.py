@@ -205,7 +205,7 @@ _pin_data = threading.local()  # a pin.Data per thread and arm: Data is scratch 
 
 def forward(a: Arm, q) -> Forward:
     """Eq. 2.4 evaluated by Pinocchio on the exported URDF (the same poses as ``forward_poe`` to
-    1e-15 m, tests/controller/test_kinematics.py; three times faster, the loop's every tick)."""
+    1e-15 m, tests/controller/test_kinematics.py; about twice as fast, and the loop calls it every tick)."""
     a = _check_arm(a)
     q = validate.vector(q, "q", N_JOINTS)
     c = _consts(a)
