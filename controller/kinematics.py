@@ -181,11 +181,16 @@ def forward_poe(a: Arm, q) -> Forward:
     g[0] = t[0]
     for k in range(1, N_JOINTS):
         np.matmul(g[k - 1], t[k], out=g[k])
-    links = g @ c.link0
-    # Joint k's current axis is R_{1..k} w_k (T_k leaves its own axis fixed).
-    axes = (g[:, :3, :3] @ c.axes_col)[:, :, 0]
-    poses = g[c.frame_parent_idx] @ c.frame_pose0
-    frames = dict(zip(c.frame_names, poses))
+    # link k's pose is G_k g_k(0); g_k(0) is a translation, so links and G share rotations
+    return _result(c, q, g @ c.link0, g[c.frame_parent_idx] @ c.frame_pose0)
+
+
+def _result(c: _Consts, q: np.ndarray, links: np.ndarray, frame_poses) -> Forward:
+    """``Forward`` from the link poses and the named frames' poses (in ``c.frame_names`` order).
+    Joint k's current axis is R_{1..k} w_k: T_k leaves its own axis fixed, and link k's frame is
+    world-parallel at q = 0, so its rotation is R_{1..k}."""
+    axes = (links[:, :3, :3] @ c.axes_col)[:, :, 0]
+    frames = dict(zip(c.frame_names, frame_poses))
     return Forward(q=q, links=links, axes=axes, axis_points_m=links[:, :3, 3], frames=frames,
                    elbow=links[3, :3, 3], wrist=links[4, :3, 3], tool=frames["tool"], frame_parent=c.frame_parent)
 
@@ -217,11 +222,7 @@ def forward(a: Arm, q) -> Forward:
     pin.forwardKinematics(m, d, q)
     # frame by frame: indexing d.oMi from Python costs more than computing a frame's placement
     poses = [pin.updateFramePlacement(m, d, i).homogeneous for i in frame_ids]
-    links = np.array(poses[:N_JOINTS])
-    axes = (links[:, :3, :3] @ c.axes_col)[:, :, 0]  # link frames are world-parallel at q = 0
-    frames = dict(zip(c.frame_names, poses[N_JOINTS:]))
-    return Forward(q=q, links=links, axes=axes, axis_points_m=links[:, :3, 3], frames=frames,
-                   elbow=links[3, :3, 3], wrist=links[4, :3, 3], tool=frames["tool"], frame_parent=c.frame_parent)
+    return _result(c, q, np.array(poses[:N_JOINTS]), poses[N_JOINTS:])
 
 
 def jacobian(a: Arm, q, frame: str) -> np.ndarray:

@@ -87,24 +87,21 @@ def test_the_order_is_drawn_from_the_seed():
 # shipped patients (its joint 2 near 76 deg, the device's joint 6 on its stop), where the arm is
 # held short of the planned posture. Before the patient began each move from where its arm was,
 # this trial faulted every time (the device's joint 4 driven to 3 rad/s when the withdraw began).
-DEEP = """
-name = "peg-deep"
-title = "Peg in hole, target 6"
-kind = "peg"
-repetitions = 1
-modes = ["manual"]
-rest_between_s = 0.5
-instructions = ["Press and hold the button, put the peg in the hole, come back, release."]
-[targets.6]
-position_floor_m = [-0.325, 0.575, 0.978]
-hole_yaw_deg = 50
-roll_deg = 105
-"""
+def deep_spec() -> str:
+    """The shipped peg-in-hole protocol cut down to its target 6, once, in manual mode."""
+    import tomllib
+
+    with open(os.path.join(ROOT, "protocols", "builtin", "peg-in-hole.toml"), "rb") as f:
+        t6 = tomllib.load(f)["targets"]["6"]
+    return (f'name = "peg-deep"\ntitle = "Peg in hole, target 6"\nkind = "peg"\nrepetitions = 1\n'
+            f'modes = ["manual"]\nrest_between_s = 0.5\ninstructions = ["Put the peg in the hole and come back."]\n'
+            f'[targets.6]\nposition_floor_m = {t6["position_floor_m"]}\nhole_yaw_deg = {t6["hole_yaw_deg"]}\n'
+            f'roll_deg = {t6["roll_deg"]}\n')
 
 
 def test_the_small_left_arm_reaches_the_deepest_target_and_back_without_a_fault(tmp_path):
     spec = tmp_path / "peg-deep.toml"
-    spec.write_text(DEEP)
+    spec.write_text(deep_spec())
     r = cli("protocol", "run", str(spec), "--patient", "p03_left_small", "--seed", "3", "--json", data=tmp_path / "d")
     assert r.returncode == 0, r.stderr
     s = json.loads(r.stdout.strip().splitlines()[-1])
