@@ -24,30 +24,37 @@ from server import recording
 from server.app import ClinicServer, ServerConfig
 
 
-def kernel_threads_off() -> dict:
+def kernel_threads_off(user_tasks: bool = False) -> dict:
     """Move every movable kernel thread allowed on the loop's CPU (the last, ``server.process``)
     to the other CPUs, as a real-time deployment isolates that CPU (root only; per-CPU kernel
-    threads refuse). Returns {pid: (name, old affinity)} for ``restore``."""
+    threads refuse). ``user_tasks``: every other thread of the machine too, as ``isolcpus``
+    does at boot (on this VM its own agent processes run there). Affinity is per thread, so
+    each thread of each process is moved. Returns {tid: (name, old affinity)} for ``restore``."""
     cpus = os.cpu_count() or 1
     if cpus < 2:
-        raise SystemExit("--kernel-threads-off-loop-cpu needs 2 or more CPUs")
+        raise SystemExit("--kernel-threads-off-loop-cpu and --isolate-loop-cpu need 2 or more CPUs")
     cpu, moved = cpus - 1, {}
     others = set(range(cpus)) - {cpu}
     for pid in os.listdir("/proc"):
         if not pid.isdigit():
             continue
         try:
-            with open(f"/proc/{pid}/stat") as f:
-                stat = f.read()
-            flags = int(stat[stat.rfind(")") + 2:].split()[6])
-            if not flags & 0x00200000:  # PF_KTHREAD
-                continue
-            old = os.sched_getaffinity(int(pid))
-            if cpu in old and others:
-                os.sched_setaffinity(int(pid), others & old or others)
-                moved[int(pid)] = (stat[stat.find("(") + 1:stat.rfind(")")], sorted(old))
-        except (OSError, ValueError):
-            continue  # gone, per-CPU, or not permitted
+            tids = os.listdir(f"/proc/{pid}/task")
+        except OSError:
+            continue
+        for tid in tids:
+            try:
+                with open(f"/proc/{pid}/task/{tid}/stat") as f:
+                    stat = f.read()
+                flags = int(stat[stat.rfind(")") + 2:].split()[6])
+                if not (flags & 0x00200000 or user_tasks):  # PF_KTHREAD
+                    continue
+                old = os.sched_getaffinity(int(tid))
+                if cpu in old and others:
+                    os.sched_setaffinity(int(tid), others & old or others)
+                    moved[int(tid)] = (stat[stat.find("(") + 1:stat.rfind(")")], sorted(old))
+            except (OSError, ValueError):
+                continue  # gone, per-CPU, or not permitted
     return moved
 
 
@@ -123,14 +130,16 @@ def main() -> None:
     p.add_argument("--ui-listeners", type=int, default=1)
     p.add_argument("--kernel-threads-off-loop-cpu", action="store_true",
                    help="(root) move movable kernel threads off the loop's CPU for the run, then back")
+    p.add_argument("--isolate-loop-cpu", action="store_true",
+                   help="(root) move every movable thread of the machine, kernel or user, off the loop's CPU for the run")
     p.add_argument("--json", action="store_true")
     a = p.parse_args()
-    moved = kernel_threads_off() if a.kernel_threads_off_loop_cpu else {}
+    moved = kernel_threads_off(a.isolate_loop_cpu) if a.kernel_threads_off_loop_cpu or a.isolate_loop_cpu else {}
     try:
         out = asyncio.run(run(a.seconds, a.rate, not a.no_patient, a.ui_listeners))
     finally:
         restore(moved)
-    out["kernel_threads_moved_off_loop_cpu"] = sorted({name for name, _ in moved.values()})
+    out["threads_moved_off_loop_cpu"] = sorted({name for name, _ in moved.values()})
     print(json.dumps(out) if a.json else json.dumps(out, indent=1))
 
 

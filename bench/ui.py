@@ -44,10 +44,24 @@ def session(seconds: float, browser: bool, burner: bool = False) -> dict:
                          check=True).stdout
     run = json.loads(out.strip().splitlines()[-1])
     return dict(tick_figures(run["recording"], 1000.0), ui_frames_per_s=run["ui_frames_per_s"], browser=browser,
-                burner=burner, loop_cpu=run["loop_cpu"], slow_publish=(run.get("loop_stats") or {}).get("slow_publish"))
+                burner=burner, loop_cpu=run["loop_cpu"], **whole_life(run.get("loop_stats") or {}))
 
 
-KEYS = ("period_error_p99_us", "compute_p99_us", "device_io_p99_us", "compute_p50_us", "overruns")
+def whole_life(stats: dict) -> dict:
+    """The loop process's whole life (start-up included, unlike the recording's figures): its
+    overruns, the time they came late by, and where the CPU's time went meanwhile
+    (server.cpu_accounting): the hypervisor's steal, interrupts, other tasks of the guest."""
+    os_ = stats.get("os", {})
+    return {"slow_publish": stats.get("slow_publish"), "life_s": stats.get("wall_s"),
+            "life_overruns": stats.get("overruns"), "life_overrun_late_ms": stats.get("overrun_late_ms"),
+            "loop_cpu_steal_ms": os_.get("cpu_steal_ms"),
+            "loop_cpu_irq_ms": (os_.get("cpu_irq_ms") or 0.0) + (os_.get("cpu_softirq_ms") or 0.0),
+            "loop_thread_preemptions": os_.get("thread_nonvoluntary_ctxt_switches"),
+            "loop_thread_run_delay_ms": os_.get("thread_run_delay_ms")}
+
+
+KEYS = ("period_error_p99_us", "compute_p99_us", "device_io_p99_us", "compute_p50_us", "overruns", "life_overrun_late_ms",
+        "loop_cpu_steal_ms", "loop_cpu_irq_ms", "loop_thread_preemptions", "loop_thread_run_delay_ms")
 KINDS = {"without_browser": (False, False), "with_browser": (True, False), "with_burner": (False, True)}
 
 
@@ -57,12 +71,14 @@ def main() -> None:
     p.add_argument("--rounds", type=int, default=1, help="the three sessions alternated this many times; medians")
     p.add_argument("--kernel-threads-off-loop-cpu", action="store_true",
                    help="(root) move movable kernel threads off the loop's CPU for the run, then back")
+    p.add_argument("--isolate-loop-cpu", action="store_true",
+                   help="(root) move every movable thread of the machine, kernel or user, off the loop's CPU for the run")
     p.add_argument("--json", action="store_true")
     a = p.parse_args()
     if not 1 <= a.rounds <= 20:
         raise SystemExit(f"--rounds is {a.rounds}; allowed: 1 .. 20")
     runs = {k: [] for k in KINDS}
-    moved = kernel_threads_off() if a.kernel_threads_off_loop_cpu else {}
+    moved = kernel_threads_off(a.isolate_loop_cpu) if a.kernel_threads_off_loop_cpu or a.isolate_loop_cpu else {}
     try:
         for _ in range(a.rounds):  # alternated, so that a drift of the machine hits every kind alike
             for kind, (browser, burner) in KINDS.items():
@@ -73,10 +89,10 @@ def main() -> None:
     base = med["without_browser"]
 
     def ratio(x):
-        return {k: x[k] / base[k] if base[k] else None for k in KEYS if k != "overruns"}
+        return {k: x[k] / base[k] if base[k] else None for k in KEYS[:4]}
 
     out = {"seconds": a.seconds, "rounds": a.rounds, "median": med, "runs": runs,
-           "kernel_threads_moved_off_loop_cpu": sorted({name for name, _ in moved.values()}),
+           "threads_moved_off_loop_cpu": sorted({name for name, _ in moved.values()}),
            "ratio_with_to_without": ratio(med["with_browser"]), "ratio_burner_to_without": ratio(med["with_burner"]),
            "target": "ratios <= 1.10 for period_error_p99_us and compute_p99_us",
            "control": "the burner is a busy Python loop on the browser's cores: what any load there costs the loop"}

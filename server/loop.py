@@ -343,8 +343,9 @@ def run_realtime(core: LoopCore, device, clock, poll_commands, publish, server_a
     period = core.dt
     rows, emg, events = [], [], []
     deadline = clock.now() + period
-    last_wake = clock.now()
+    started = last_wake = clock.now()
     ticks = overruns = slow_publish = 0
+    overrun_late_s = 0.0  # the time overrunning ticks came late by, in all
     slices = TICK_LAYOUT.slices
     while not should_stop() and not core.stopped:
         lateness = clock.sleep_until(deadline)
@@ -367,7 +368,9 @@ def run_realtime(core: LoopCore, device, clock, poll_commands, publish, server_a
             events.extend(core.events)
             core.events = []
         ticks += 1
-        overruns += period_s > core.config.limits.overrun_period_s
+        if period_s > core.config.limits.overrun_period_s:
+            overruns += 1
+            overrun_late_s += period_s - period
         if len(rows) >= publish_every:
             t_pub = time.perf_counter()
             publish(np.array(rows), emg, events)
@@ -380,7 +383,8 @@ def run_realtime(core: LoopCore, device, clock, poll_commands, publish, server_a
         publish(np.array(rows) if rows else np.zeros((0, TICK_LAYOUT.size)), emg, events)
     device.set_brakes(True)
     device.write(np.zeros(7))
-    return {"ticks": ticks, "overruns": overruns, "slow_publish": slow_publish}
+    return {"ticks": ticks, "wall_s": round(clock.now() - started, 3), "overruns": overruns,
+            "overrun_late_ms": round(overrun_late_s * 1e3, 3), "slow_publish": slow_publish}
 
 
 __all__ = ["LoopCore", "LoopConfig", "SimRunner", "run_realtime", "TICK_LAYOUT", "SetMode", "EStop", "Reset",

@@ -140,8 +140,13 @@ def loop_main(spec: dict, cmd_conn, out_conn, heartbeat, stop_event) -> None:
             last_status[0] = status
             out_q.put(("batch", rows.astype("<f8").tobytes(), emg, events, status if changed else None))
 
+        from server import cpu_accounting
+
+        os_before = cpu_accounting.snapshot(setup.get("cpu"))
         stats = run_realtime(core, device, clock, poll, publish, lambda: time.monotonic() - heartbeat.value,
                              stop_event.is_set)
+        # where the time the loop did not get went (guest tasks, interrupts, the hypervisor)
+        stats["os"] = cpu_accounting.delta(os_before, cpu_accounting.snapshot(setup.get("cpu")))
         device.close()
         out_q.put(("stopped", dict(stats, dropped_batches=out_q.dropped)))
         out_q.flush(block=True)
