@@ -94,6 +94,7 @@ class MockDevice:
         self.closed = False
         self.steps = 0
         self._braked_s = 0.0
+        self.commands_lost = False  # the drives' latch on a lost command stream (remote.py)
 
     # ------------------------------------------------------------------ Device protocol
     def read(self) -> Sample:
@@ -119,8 +120,22 @@ class MockDevice:
         self.world.brakes = True
         self.closed = True
 
+    def command_lost(self) -> None:
+        """The drives lost their command stream: zero torque, brakes on, every drive faulted
+        until ``reset`` (what a CiA 402 drive does on an RPDO deadline, 0x6007)."""
+        self.tau_motor = np.zeros(7)
+        self.world.brakes = True
+        self.commands_lost = True
+
+    def reset(self) -> None:
+        """The loop's deliberate reset: clears the lost-command latch. Injected faults are
+        conditions of the device and stay until ``inject("clear")``."""
+        self.commands_lost = False
+
     # ------------------------------------------------------------------ simulation
     def _joint_torque_from_motors(self) -> np.ndarray:
+        if self.commands_lost:
+            return np.zeros(7)
         tau = self.tau_motor.copy()
         for j in self.faults.drive:
             tau[j] = 0.0  # a faulted drive's power stage is off
@@ -180,7 +195,7 @@ class MockDevice:
         angle_motor = np.round(angle_motor / quantum) * quantum
         velocity_motor = self.decoupler.position @ w.vd + VELOCITY_NOISE_RADPS * self.rng.standard_normal(7)
         status = _ENABLED_STATUS.copy()
-        for j in self.faults.drive:
+        for j in (range(7) if self.commands_lost else self.faults.drive):
             status[j] = DriveState.FAULT | DriveState.VOLTAGE_ENABLED
         chunks = self._emg_chunks
         emg = chunks[0] if len(chunks) == 1 else np.vstack(chunks) if chunks else np.zeros((0, 7))

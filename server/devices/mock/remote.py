@@ -11,10 +11,21 @@ Shared memory holds, each under a seqlock (a counter that is odd while being wri
 - the command (motor torques, brakes), written by the loop;
 - an EMG ring buffer (samples x channels, float32) with a running write count.
 Device extras (``perform``, ``inject``) go to the mock process over a pipe.
+
+A reader never waits on a writer: the writer may be preempted (or die) half-way through, so a
+read that finds no consistent copy within ``READ_SPIN_S`` returns the last consistent one; the
+loop then sees a repeated ``seq`` and its stale-feedback check takes over.
+
+The mock's drives watch their command stream as CiA 402 drives watch their RPDOs (deadline
+monitoring, reaction on communication loss): once commands have started to flow, no new
+command for ``COMMAND_TIMEOUT_S`` of wall time (the loop hung or died) puts the device in its
+safe state, zero torque and brakes on, and latches a fault on every drive, which the loop's
+reset clears. If the loop's process is gone the mock publishes that state and exits.
 """
 
 from __future__ import annotations
 
+import logging
 import multiprocessing as mp
 import os
 import time
@@ -25,8 +36,11 @@ import numpy as np
 from controller import model
 from server.devices.base import Sample
 
+log = logging.getLogger(__name__)
 N_SAMPLE = 2 + 7 + 7 + 24 + 2 + 7  # seq, t, angles, velocities, wrenches, enable, brakes, status
 N_COMMAND = 7 + 1
+READ_SPIN_S = 50e-6  # longest a reader tries for a consistent copy (a write takes ~1 us)
+COMMAND_TIMEOUT_S = 0.05  # 50 periods: far beyond the loop's longest measured hole (12 ms)
 EMG_CAPACITY = 8192
 EMG_CHANNELS = 7
 
@@ -36,6 +50,8 @@ class _Block:
 
     def __init__(self, shm: shared_memory.SharedMemory, offset: int, size: int):
         self.arr = np.ndarray((size + 1,), dtype=np.float64, buffer=shm.buf, offset=offset)
+        self.last = np.zeros(size)  # the last consistent copy read
+        self.count = 0.0  # its seqlock counter: a new value means a new write
 
     def write(self, values: np.ndarray) -> None:
         self.arr[0] += 1.0  # odd: writing
@@ -43,11 +59,19 @@ class _Block:
         self.arr[0] += 1.0  # even: consistent
 
     def read(self) -> np.ndarray:
+        """A consistent copy, or the last one if the writer is mid-write for ``READ_SPIN_S``."""
+        give_up = None
         while True:
             c1 = self.arr[0]
             data = self.arr[1:].copy()
             if c1 == self.arr[0] and int(c1) % 2 == 0:
+                self.last, self.count = data, c1
                 return data
+            now = time.perf_counter()
+            if give_up is None:
+                give_up = now + READ_SPIN_S
+            elif now > give_up:
+                return self.last.copy()
 
 
 def _layout():
@@ -101,20 +125,39 @@ def mock_process_main(shm_name: str, options: dict, calls, ready, stop, cpu) -> 
                                            s.drive_status.astype(float)]))
 
     publish(dev._sample())
+    owner = os.getppid()
+    command_block.read()
+    seen, fresh_at = command_block.count, clock.now()
+    watching = False  # armed by the first command after the initial one
     while not stop.is_set():
-        while calls.poll():
-            method, args = calls.recv()
-            try:
-                getattr(dev, method)(*args)
-                calls.send(("ok", method))
-            except Exception as e:  # reported to the loop as a refused call
-                calls.send(("error", f"{type(e).__name__}: {e}"))
+        try:
+            if os.getppid() != owner:
+                raise EOFError
+            while calls.poll():
+                method, args = calls.recv()
+                try:
+                    getattr(dev, method)(*args)
+                    calls.send(("ok", method))
+                except Exception as e:  # reported to the loop as a refused call
+                    calls.send(("error", f"{type(e).__name__}: {e}"))
+        except (EOFError, OSError):  # the loop's process is gone: safe state, published, and out
+            dev.command_lost()
+            publish(dev._sample())
+            dev.close()
+            shm.close()
+            shm.unlink()  # the owner cannot any more; a reader still mapped keeps its copy
+            return
         if dev.t + DT_S > clock.now():
             time.sleep(0.0002)
             continue
         cmd = command_block.read()
-        dev.write(cmd[:7])
-        dev.set_brakes(bool(cmd[7]))
+        if command_block.count != seen:
+            seen, fresh_at, watching = command_block.count, clock.now(), True
+        if watching and clock.now() - fresh_at > COMMAND_TIMEOUT_S:
+            dev.command_lost()  # the drives' own reaction; commands that come back stay refused until reset
+        elif not dev.commands_lost:
+            dev.write(cmd[:7])
+            dev.set_brakes(bool(cmd[7]))
         dev._step()  # one millisecond, published at once: a sample every ms even while catching up
         publish(dev._sample())
     dev.close()
@@ -181,6 +224,19 @@ class RemoteMockDevice:
         self.brakes = bool(engaged)
         self.command_block.write(np.concatenate([self.torque, [float(self.brakes)]]))
 
+    def reset(self) -> None:
+        """The loop's reset: clears the drives' latch on lost commands (not injected faults)."""
+        self._send("reset", ())
+
+    def _send(self, method: str, args) -> None:
+        # the mock answers every call; drain the answers, or after some thousand calls the pipe
+        # fills and the mock process blocks in its send; a refused call is logged
+        while self.calls.poll():
+            answer = self.calls.recv()
+            if answer[0] == "error":
+                log.warning("the mock device refused a call: %s", answer[1])
+        self.calls.send((method, args))
+
     def close(self) -> None:
         self.set_brakes(True)
         self.write(np.zeros(7))
@@ -197,7 +253,7 @@ class RemoteMockDevice:
             raise AttributeError(method)
 
         def call(*args):
-            self.calls.send((method, args))
+            self._send(method, args)
             return None
 
         return call

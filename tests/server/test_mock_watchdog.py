@@ -1,0 +1,108 @@
+"""The real-time mock's drives react to a lost command stream as CiA 402 drives do (zero torque,
+brakes on, every drive faulted until a reset), and a killed loop process leaves the device in
+that state and no mock process behind. Wall time: the mock process runs on it by design."""
+
+import asyncio
+import os
+import signal
+import time
+from multiprocessing import shared_memory
+
+import numpy as np
+
+from protocols import targets
+from server.app import ClinicServer, ServerConfig
+from server.devices.base import DriveState
+from server.devices.mock import Move, remote
+from server.devices.mock.remote import COMMAND_TIMEOUT_S, N_SAMPLE, RemoteMockDevice
+
+
+def _command(dev, brakes: bool, seconds: float) -> None:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        dev.set_brakes(brakes)
+        dev.write(np.zeros(7))
+        time.sleep(0.001)
+
+
+def _wait(predicate, seconds: float, what: str):
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.001)
+    raise AssertionError(f"not within {seconds} s: {what}")
+
+
+def test_the_mock_brakes_and_faults_when_commands_stop_until_reset():
+    dev = RemoteMockDevice(patient=None)
+    try:
+        _command(dev, brakes=False, seconds=0.3)
+        s = dev.read()
+        assert not s.brakes_engaged and all(DriveState.enabled(w) for w in s.drive_status)
+        stopped = time.monotonic()  # the loop "hangs": no more commands
+        s = _wait(lambda: (lambda x: x if x.brakes_engaged else None)(dev.read()), 2.0, "brakes on")
+        waited = time.monotonic() - stopped
+        assert waited >= COMMAND_TIMEOUT_S - 0.002, waited  # not before the deadline
+        assert all(DriveState.faulted(w) for w in s.drive_status)
+        _command(dev, brakes=False, seconds=0.15)  # commands come back: still refused (latched)
+        s = dev.read()
+        assert s.brakes_engaged and all(DriveState.faulted(w) for w in s.drive_status)
+        dev.reset()
+        _command(dev, brakes=False, seconds=0.15)
+        s = dev.read()
+        assert not s.brakes_engaged and all(DriveState.enabled(w) for w in s.drive_status)
+    finally:
+        dev.close()
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        with open(f"/proc/{pid}/task/{tid}/children") as f:
+            out += [int(c) for c in f.read().split()]
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def test_a_killed_loop_process_leaves_the_device_braked_and_no_mock_behind(tmp_path):
+    async def main():
+        async with ClinicServer(ServerConfig(realtime=True, data_dir=str(tmp_path),
+                                             device_options={"patient": "p01_mild"})) as srv:
+            srv.add_patient(patient_id="P-KILL", side="right", height_m=1.74, mass_kg=75, upper_arm_m=0.3,
+                            forearm_m=0.27, device_height_m=0.86)
+            srv.select_patient("P-KILL")
+            srv.set_mode("gravity")
+            srv.device_call("perform", [Move(targets.peg_target(1, 0.86, "right", 0.03)), Move(None)])
+            loop_pid = srv.runner.info["pid"]
+            mock_pid = next(c for c in _children(loop_pid)
+                            if open(f"/proc/{c}/cmdline").read().find("multiprocessing") >= 0
+                            and any("/dev/shm/psm_" in line for line in open(f"/proc/{c}/maps")))
+            shm_path = next(line.split()[-1] for line in open(f"/proc/{mock_pid}/maps") if "/dev/shm/psm_" in line)
+            shm = shared_memory.SharedMemory(name=os.path.basename(shm_path))
+            sample = remote._Block(shm, remote._layout()[0], N_SAMPLE)
+            try:
+                # the device is live: the patient reaches holding the enable switch, the brakes are off
+                await asyncio.to_thread(_wait, lambda: sample.read()[41] == 0.0, 10.0, "brakes released")
+                os.kill(loop_pid, signal.SIGKILL)
+                killed = time.monotonic()
+                await asyncio.to_thread(_wait, lambda: not _alive(mock_pid), 5.0, "the mock process gone")
+                gone = time.monotonic() - killed
+                d = sample.read()
+                assert d[41] == 1.0, "brakes not on after the loop died"
+                assert all(DriveState.faulted(int(w)) for w in d[42:49])
+                print(f"mock gone {gone * 1e3:.0f} ms after the loop's SIGKILL")
+                assert gone < 2.0
+                assert not os.path.exists(shm_path), "the shared memory outlived both its users"
+            finally:
+                del sample.arr  # the view into the segment, so that it can close
+                shm.close()
+    asyncio.run(main())
