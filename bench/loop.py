@@ -15,6 +15,8 @@ import argparse
 import asyncio
 import json
 import os
+import signal
+import sys
 import tempfile
 import time
 
@@ -35,6 +37,8 @@ def kernel_threads_off(user_tasks: bool = False) -> dict:
         raise SystemExit("--kernel-threads-off-loop-cpu and --isolate-loop-cpu need 2 or more CPUs")
     cpu, moved = cpus - 1, {}
     others = set(range(cpus)) - {cpu}
+    # a SIGTERM (a timeout, a kill) unwinds through the caller's ``finally: restore(moved)``
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     for pid in os.listdir("/proc"):
         if not pid.isdigit():
             continue
