@@ -62,27 +62,42 @@ def decode_row(row: np.ndarray) -> dict:
     return out
 
 
-def _keep_off_cpu(cpu) -> None:
+def _keep_off_cpu(cpu) -> set | None:
     """Leave the loop's CPU to the loop: every thread of the server runs on the others.
 
     Linux keeps an affinity per thread and ``sched_setaffinity(0, ...)`` sets the caller's only:
     the threads that already exist (asyncio's executor worker, which writes the recording, is
     started before the loop's CPU is known) are moved one by one; threads started later inherit
-    the main thread's."""
+    the main thread's. Returns the process's CPUs before, for ``_restore_cpus``."""
     import os
 
     if cpu is None or not hasattr(os, "sched_setaffinity"):
-        return
+        return None
+    before = os.sched_getaffinity(0)
     others = set(range(os.cpu_count() or 1)) - {cpu}
     if not others:
-        return
+        return None
+    _set_every_thread(others)
+    return before
+
+
+def _restore_cpus(before: set | None) -> None:
+    """After the loop: the process's threads may use the CPUs they had before (a server embedded
+    in a longer-lived process, a test run or a notebook, must not leave it on one CPU)."""
+    if before:
+        _set_every_thread(before)
+
+
+def _set_every_thread(cpus: set) -> None:
+    import os
+
     try:
         threads = [int(t) for t in os.listdir("/proc/self/task")]
     except OSError:
         threads = [0]
     for tid in threads:
         try:
-            os.sched_setaffinity(tid, others)
+            os.sched_setaffinity(tid, cpus)
         except OSError:  # a thread that ended meanwhile, or an OS that refuses
             pass
 
@@ -103,6 +118,7 @@ class ClinicServer:
         self.listeners: list = []
         self.tick_hooks: list = []  # callables(row) on every tick row (protocol runners)
         self.patient_truth: dict | None = None
+        self._cpus_before: set | None = None  # real time: the process's CPUs before the loop's was left to it
         self._tasks: list[asyncio.Task] = []
         self._last_ui = 0.0
         self._last_batch = time.monotonic()
@@ -121,7 +137,7 @@ class ClinicServer:
 
             spec = {"device": cfg.device, "options": cfg.device_options, "rate_hz": cfg.rate_hz}
             self.runner = await asyncio.to_thread(ProcessRunner, spec)
-            _keep_off_cpu(self.runner.info["setup"].get("cpu"))
+            self._cpus_before = _keep_off_cpu(self.runner.info["setup"].get("cpu"))
             self.arm = model.arm(self.runner.info["side"])
             self.patient_truth = self.runner.info.get("patient_truth")
             self._tasks = [asyncio.create_task(self._pump()), asyncio.create_task(self._heartbeat())]
@@ -150,6 +166,8 @@ class ClinicServer:
                 self._consume(*b)
         self.end_session()
         self.store.close()
+        _restore_cpus(self._cpus_before)
+        self._cpus_before = None
         self.started = False
 
     async def __aenter__(self):

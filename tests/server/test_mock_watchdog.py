@@ -17,12 +17,28 @@ from server.devices.mock import Move, remote
 from server.devices.mock.remote import COMMAND_TIMEOUT_S, N_SAMPLE, RemoteMockDevice
 
 
-def _command(dev, brakes: bool, seconds: float) -> None:
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
+def _command(dev, brakes: bool, seconds: float) -> float:
+    """Command every millisecond, as the loop does; returns the longest gap between commands."""
+    end = last = time.monotonic()
+    end += seconds
+    gap = 0.0
+    while last < end:
         dev.set_brakes(brakes)
         dev.write(np.zeros(7))
         time.sleep(0.001)
+        now = time.monotonic()
+        gap, last = max(gap, now - last), now
+    return gap
+
+
+def _command_steadily(dev, seconds: float):
+    """Brakes released for ``seconds`` with no gap near the deadline: a test process on a loaded
+    2-core machine can stall for that long, and the mock rightly trips on it (then reset, again)."""
+    for _ in range(5):
+        if _command(dev, brakes=False, seconds=seconds) < 0.6 * COMMAND_TIMEOUT_S:
+            return dev.read()
+        dev.reset()
+    raise AssertionError("this machine never let the test command steadily for %.1f s" % seconds)
 
 
 def _wait(predicate, seconds: float, what: str):
@@ -38,8 +54,7 @@ def _wait(predicate, seconds: float, what: str):
 def test_the_mock_brakes_and_faults_when_commands_stop_until_reset():
     dev = RemoteMockDevice(patient=None)
     try:
-        _command(dev, brakes=False, seconds=0.3)
-        s = dev.read()
+        s = _command_steadily(dev, 0.3)
         assert not s.brakes_engaged and all(DriveState.enabled(w) for w in s.drive_status)
         stopped = time.monotonic()  # the loop "hangs": no more commands
         s = _wait(lambda: (lambda x: x if x.brakes_engaged else None)(dev.read()), 2.0, "brakes on")
@@ -50,8 +65,7 @@ def test_the_mock_brakes_and_faults_when_commands_stop_until_reset():
         s = dev.read()
         assert s.brakes_engaged and all(DriveState.faulted(w) for w in s.drive_status)
         dev.reset()
-        _command(dev, brakes=False, seconds=0.15)
-        s = dev.read()
+        s = _command_steadily(dev, 0.15)
         assert not s.brakes_engaged and all(DriveState.enabled(w) for w in s.drive_status)
     finally:
         dev.close()
@@ -74,6 +88,8 @@ def _alive(pid: int) -> bool:
 
 
 def test_a_killed_loop_process_leaves_the_device_braked_and_no_mock_behind(tmp_path):
+    cpus_before = os.sched_getaffinity(0)
+
     async def main():
         async with ClinicServer(ServerConfig(realtime=True, data_dir=str(tmp_path),
                                              device_options={"patient": "p01_mild"})) as srv:
@@ -106,3 +122,5 @@ def test_a_killed_loop_process_leaves_the_device_braked_and_no_mock_behind(tmp_p
                 del sample.arr  # the view into the segment, so that it can close
                 shm.close()
     asyncio.run(main())
+    # the server left the loop's CPU to the loop while it ran, and gives it back when it stops
+    assert all(os.sched_getaffinity(int(t)) == cpus_before for t in os.listdir("/proc/self/task"))
