@@ -261,3 +261,30 @@ def test_a_configuration_file_drives_the_device_and_a_misspelt_key_is_refused(tm
         CanDevice(config=str(bad))
     with pytest.raises(InputError, match="--device-config"):
         CanDevice(config=str(tmp_path / "missing.toml"))
+
+
+def test_a_silent_master_faults_every_drive_and_brakes_and_a_reset_recovers(rig, caplog):
+    """The drives must stop by themselves if this process dies or hangs: the driver configures
+    each drive to watch its heartbeat (0x1016) and to fault on a miss (0x6007 = 1); the emulated
+    drives and I/O node react as the real firmware does, on wall time."""
+    mock, emu, dev = rig
+    for node_id, d in emu.drives.items():
+        assert d.u(L.CONSUMER_HEARTBEAT_TIME, 1) == (L.MASTER_NODE_ID << 16) | L.MASTER_LOST_AFTER_MS, node_id
+        assert d.u(L.ABORT_CONNECTION_OPTION, 0, "<h") == L.ABORT_FAULT, node_id
+    dev.set_brakes(False)
+    s = cycle(dev, 20, tau=np.full(7, 0.05))  # heartbeats flow with the cycles: nothing trips
+    assert dev.fault_reason is None, dev.errors
+    assert all(d.sm.enabled for d in emu.drives.values()) and not emu.brakes
+    time.sleep(3 * L.MASTER_LOST_AFTER_MS / 1000.0)  # the master falls silent (no SYNC, no heartbeat)
+    with emu.lock:
+        assert all(d.sm.state == cia402.FAULT for d in emu.drives.values())
+        assert all(d.target_permille == 0 for d in emu.drives.values())
+        assert emu.brakes and mock.world.brakes
+    with caplog.at_level(logging.ERROR, logger="exo.can"):
+        s = cycle(dev, 3)  # the master comes back: it reads the drives' EMCYs and FAULT states
+    safe(dev, s)
+    assert any(f"EMCY 0x{L.EMCY_HEARTBEAT_LOST:04x}" in e for e in dev.errors), dev.errors
+    dev.reset()
+    s = cycle(dev, 8)
+    assert dev.fault_reason is None, dev.errors
+    assert all(DriveState.enabled(w) for w in s.drive_status)

@@ -116,6 +116,7 @@ class CanDevice:
         self.torque_cmd = np.zeros(7)
         self.latency_s: collections.deque = collections.deque(maxlen=LATENCY_SAMPLES)  # bounded: runs for hours
         self._sync_sent_at = None
+        self._heartbeat_at = -math.inf  # the master heartbeat last sent (time.monotonic)
         self.errors: list[str] = []
         self.feedback_frames = 0  # drive, sensor and switch frames decoded
         self.closed = False
@@ -186,6 +187,10 @@ class CanDevice:
                     for index in (0x1800, 0x1801):
                         w(index, 2, b"\x01")  # transmit on every SYNC
                     w(L.HOME_OFFSET, 0, struct.pack("<i", self.home[d - 1]))
+                    # if this process dies or hangs, the drive itself must stop: it watches the
+                    # master's heartbeat and faults when it misses it (from the first one on)
+                    w(L.CONSUMER_HEARTBEAT_TIME, 1, struct.pack("<I", (L.MASTER_NODE_ID << 16) | L.MASTER_LOST_AFTER_MS))
+                    w(L.ABORT_CONNECTION_OPTION, 0, struct.pack("<h", L.ABORT_FAULT))
                     node.nmt.state = "OPERATIONAL"
                 except (canopen.SdoCommunicationError, canopen.SdoAbortedError) as e:
                     raise DeviceFault(f"drive {d}: configuration over SDO failed ({e})") from None
@@ -339,6 +344,11 @@ class CanDevice:
 
     # ------------------------------------------------------------------ frames out
     def _cycle_out(self, enable: bool, sync: bool = True) -> None:
+        now = time.monotonic()
+        if now - self._heartbeat_at >= L.MASTER_HEARTBEAT_PERIOD_S:  # wall time: the drives' watch is
+            self._heartbeat_at = now
+            for ch in self.channels:
+                ch["net"].send_message(L.HEARTBEAT_BASE + L.MASTER_NODE_ID, bytes([L.OPERATIONAL_STATE]))
         for c, ch in enumerate(self.channels):
             net = ch["net"]
             for d in ch["nodes"]:

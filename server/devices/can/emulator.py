@@ -8,14 +8,16 @@ of the same cycle use that step); a ``RemoteMockDevice`` (the mock in its own pr
 time, as a real device evolves by itself) is only read and commanded. The drives report positions in encoder counts from an
 arbitrary encoder zero plus the home offset the master wrote (CiA 402: position actual =
 internal position + home offset), so a driver that does not configure the home offsets reads
-wrong angles. Faults for tests: ``drive_fault`` (state FAULT and an EMCY), ``silence``
-(a drive stops answering SYNC), ``send`` (any raw frame).
+wrong angles. The drives watch the master's heartbeat as configured over SDO (0x1016, 0x6007)
+and the I/O node brakes when the master falls silent. Faults for tests: ``drive_fault`` (state
+FAULT and an EMCY), ``silence`` (a drive stops answering SYNC), ``send`` (any raw frame).
 """
 
 from __future__ import annotations
 
 import struct
 import threading
+import time
 
 import can
 import canopen
@@ -63,6 +65,11 @@ def drive_od(node_id: int, rated_torque_mnm: int) -> canopen.ObjectDictionary:
     var("Motor rated torque", L.MOTOR_RATED_TORQUE, 0, odm.UNSIGNED32, rated_torque_mnm)
     var("Torque actual value", L.TORQUE_ACTUAL, 0, odm.INTEGER16)
     var("Home offset", L.HOME_OFFSET, 0, odm.INTEGER32)
+    hb = odm.ODArray("Consumer heartbeat time", L.CONSUMER_HEARTBEAT_TIME)
+    var("Number of entries", L.CONSUMER_HEARTBEAT_TIME, 0, odm.UNSIGNED8, 1, hb)
+    var("Consumer 1", L.CONSUMER_HEARTBEAT_TIME, 1, odm.UNSIGNED32, 0, hb)
+    od.add_object(hb)
+    var("Abort connection option code", L.ABORT_CONNECTION_OPTION, 0, odm.INTEGER16, 0)
     return od
 
 
@@ -73,6 +80,7 @@ class _Drive:
         self.target_permille = 0
         self.silent = False
         self.cache: dict = {}  # PDO mappings and home offset as configured; cleared on any SDO write
+        self.master_lost = False  # its reaction to a lost master has fired (until it is re-armed)
         node.add_write_callback(lambda **kw: self.cache.clear())
 
     def u(self, index, sub=0, fmt="<I"):
@@ -117,9 +125,14 @@ class EmulatedExo:
                 self.io_channel = c
                 net.subscribe(L.BRAKE_ID, self._on_brake)
             net.subscribe(L.SYNC_ID, lambda cob, data, ts, c=c: self._on_sync(c))
+            net.subscribe(L.HEARTBEAT_BASE + L.MASTER_NODE_ID, lambda cob, data, ts, c=c: self._on_master(c))
             net.connect()
             self.networks.append(net)
             self.sync_counts.append(0)
+        self.master_seen = [None] * len(self.networks)  # time.monotonic of the master's last heartbeat
+        self._closing = threading.Event()
+        self._watch = threading.Thread(target=self._watch_master, name="emulated-heartbeat-consumers", daemon=True)
+        self._watch.start()
 
     # ------------------------------------------------------------------ frames in
     def _on_rpdo(self, cob_id: int, data: bytearray, ts: float) -> None:
@@ -129,6 +142,46 @@ class EmulatedExo:
         cw, torque = L.RPDO1.unpack(bytes(data[: L.RPDO1.size]))
         d.sm.command(cw)
         d.target_permille = torque
+
+    def _on_master(self, c: int) -> None:
+        self.master_seen[c] = time.monotonic()
+        for d in self.drives.values():
+            if d.node.network is self.networks[c]:
+                d.master_lost = False  # heard again: the next loss fires again
+
+    def _watch_master(self) -> None:
+        """The drives' heartbeat consumers and the I/O node's watch on the master (wall time, as in
+        the drives' firmware): monitoring starts with the first heartbeat; a miss for the
+        configured time runs 0x6007's reaction (1: FAULT and EMCY 0x8130; 2: disable voltage;
+        3: quick stop), and the I/O node engages the brakes."""
+        while not self._closing.wait(0.005):
+            now = time.monotonic()
+            with self.lock:
+                for c, seen in enumerate(self.master_seen):
+                    if seen is None:
+                        continue
+                    for node_id, d in self.drives.items():
+                        if d.node.network is not self.networks[c] or d.master_lost:
+                            continue
+                        consumer = d.u(L.CONSUMER_HEARTBEAT_TIME, 1)
+                        if consumer >> 16 != L.MASTER_NODE_ID or (consumer & 0xFFFF) == 0:
+                            continue  # not configured to watch us
+                        if now - seen > (consumer & 0xFFFF) / 1000.0:
+                            d.master_lost = True
+                            self._master_lost(c, node_id, d)
+                    if c == self.io_channel and now - seen > L.MASTER_LOST_AFTER_MS / 1000.0:
+                        self.brakes = True
+                        self.mock.set_brakes(True)
+
+    def _master_lost(self, c: int, node_id: int, d: _Drive) -> None:
+        option = d.u(L.ABORT_CONNECTION_OPTION, 0, "<h")
+        if option == L.ABORT_FAULT:
+            d.sm.fault()
+            self.networks[c].send_message(L.EMCY_BASE + node_id, L.EMCY.pack(L.EMCY_HEARTBEAT_LOST, 0x11, b"\0" * 5))
+        elif option in (2, 3):
+            d.sm.command(cia402.DISABLE_VOLTAGE if option == 2 else cia402.QUICK_STOP)
+        if option:
+            d.target_permille = 0
 
     def _on_brake(self, cob_id, data, ts) -> None:
         if len(data) >= 1:
@@ -218,6 +271,8 @@ class EmulatedExo:
         self.networks[channel].send_message(cob_id, data)
 
     def close(self) -> None:
+        self._closing.set()
+        self._watch.join(1.0)
         for net in self.networks:
             net.disconnect()
 

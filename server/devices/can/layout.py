@@ -8,8 +8,13 @@ Drives (node ids 1..7, Maxon EPOS-class, cyclic synchronous torque mode, CiA 402
   TPDO1  0x180 + id       statusword u16, position actual i32 (counts), torque actual i16 (per mille)
   TPDO2  0x280 + id       velocity actual i32 (counts/s)
   RPDO1  0x200 + id       controlword u16, target torque i16 (per mille of rated torque)
-  SDO    0x600/0x580 + id configuration (mapping, mode of operation, home offset)
+  SDO    0x600/0x580 + id configuration (mapping, mode of operation, home offset, the reaction
+                          to a lost master: consumer heartbeat time 0x1016:01, abort connection
+                          option code 0x6007 = 1, fault)
   NMT    0x000            start, stop, pre-operational
+  HB     0x700 + 0x7F     master's heartbeat (state 0x05, operational) every 10 ms on every channel;
+                          a drive that misses it for 100 ms faults (EMCY 0x8130), and the I/O node
+                          engages the brakes
 
 Force/torque sensors k = 0..3 (upper arm, forearm, handle, tip), little endian, sent on SYNC:
   0x1A0 + k  force    fx, fy, fz i16 counts, seq u8, status u8
@@ -48,6 +53,15 @@ TARGET_TORQUE, TORQUE_ACTUAL, MAX_TORQUE = 0x6071, 0x6077, 0x6072
 HOME_OFFSET = 0x607C
 MOTOR_RATED_TORQUE = 0x6076  # mN m
 CST_MODE = 10  # cyclic synchronous torque
+
+# The reaction to a lost master (CiA 301 heartbeat consumer, CiA 402 abort connection option)
+CONSUMER_HEARTBEAT_TIME, ABORT_CONNECTION_OPTION = 0x1016, 0x6007
+MASTER_NODE_ID = 0x7F
+MASTER_HEARTBEAT_PERIOD_S = 0.010
+MASTER_LOST_AFTER_MS = 100  # ten heartbeats: a cycle of the emulated bus takes ~4 ms of wall time
+ABORT_FAULT = 1  # 0x6007 = 1: "fault signal", the drive goes to FAULT (power stage off) until reset
+EMCY_HEARTBEAT_LOST = 0x8130  # CiA 301: life guard or heartbeat error
+OPERATIONAL_STATE = 0x05
 
 TPDO1 = struct.Struct("<Hih")
 TPDO2 = struct.Struct("<i")
