@@ -102,6 +102,9 @@ def _set_every_thread(cpus: set) -> None:
             pass
 
 
+LOOP_SILENT_S = 0.5  # no batch from a real-time loop for this long: it is dead or hung (it publishes every 10 ms)
+
+
 class ClinicServer:
     def __init__(self, config: ServerConfig | None = None):
         self.config = config or ServerConfig()
@@ -140,6 +143,7 @@ class ClinicServer:
             self._cpus_before = _keep_off_cpu(self.runner.info["setup"].get("cpu"))
             self.arm = model.arm(self.runner.info["side"])
             self.patient_truth = self.runner.info.get("patient_truth")
+            self._last_batch = time.monotonic()  # the loop ticks from now on
             self._tasks = [asyncio.create_task(self._pump()), asyncio.create_task(self._heartbeat())]
         else:
             if cfg.device != "mock":
@@ -186,9 +190,18 @@ class ClinicServer:
                 self._consume(*b)
             if batches:
                 self._last_batch = time.monotonic()
-            elif time.monotonic() - self._last_batch > 0.5 and not self.runner.alive:
-                self.loop_error = self.runner.error or "the hardware loop process has stopped"
-                self.events.append({"t_s": self._t(), "kind": "fault", "code": "loop_dead", "message": self.loop_error})
+            elif time.monotonic() - self._last_batch > LOOP_SILENT_S:
+                if self.runner.alive:
+                    # alive but silent: hung. It must not wake up and command the device again;
+                    # the drives' own watchdogs have put the device in its safe state meanwhile
+                    self.runner.kill()
+                    code = "loop_stalled"
+                    self.loop_error = (f"the hardware loop stopped ticking for {LOOP_SILENT_S} s and was ended; "
+                                       "the drives' watchdogs hold the device in its safe state")
+                else:
+                    code = "loop_dead"
+                    self.loop_error = self.runner.error or "the hardware loop process has stopped"
+                self.events.append({"t_s": self._t(), "kind": "fault", "code": code, "message": self.loop_error})
                 self._notify(force=True)
                 return
             await asyncio.sleep(0.005)

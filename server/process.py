@@ -212,6 +212,11 @@ class ProcessRunner:
     def alive(self) -> bool:
         return self.proc.is_alive()
 
+    def kill(self) -> None:
+        """End a hung loop process at once (SIGKILL: it may be stopped or stuck in a call)."""
+        self.proc.kill()
+        self.proc.join(0.5)
+
     def stop(self, timeout_s: float = 5.0) -> list:
         try:
             self.send(Stop())

@@ -9,9 +9,10 @@ import time
 from multiprocessing import shared_memory
 
 import numpy as np
+import pytest
 
 from protocols import targets
-from server.app import ClinicServer, ServerConfig
+from server.app import LOOP_SILENT_S, ClinicServer, ServerConfig
 from server.devices.base import DriveState
 from server.devices.mock import Move, remote
 from server.devices.mock.remote import COMMAND_TIMEOUT_S, N_SAMPLE, RemoteMockDevice
@@ -87,7 +88,12 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def test_a_killed_loop_process_leaves_the_device_braked_and_no_mock_behind(tmp_path):
+@pytest.mark.parametrize("sig, code", [(signal.SIGKILL, "loop_dead"), (signal.SIGSTOP, "loop_stalled")],
+                         ids=["killed", "hung"])
+def test_a_killed_or_hung_loop_leaves_the_device_braked_and_no_mock_behind(tmp_path, sig, code):
+    """SIGKILL: the loop dies. SIGSTOP: it hangs, alive; the server ends it after 0.5 s of silence
+    (it must not wake up and command the device again). Either way the server reports it, and the
+    mock, seeing its commands stop and then its owner go, is braked and gone."""
     cpus_before = os.sched_getaffinity(0)
 
     async def main():
@@ -108,15 +114,22 @@ def test_a_killed_loop_process_leaves_the_device_braked_and_no_mock_behind(tmp_p
             try:
                 # the device is live: the patient reaches holding the enable switch, the brakes are off
                 await asyncio.to_thread(_wait, lambda: sample.read()[41] == 0.0, 10.0, "brakes released")
-                os.kill(loop_pid, signal.SIGKILL)
+                os.kill(loop_pid, sig)
                 killed = time.monotonic()
+                if sig == signal.SIGSTOP:  # the mock's own watchdog acts first, long before the server
+                    await asyncio.to_thread(_wait, lambda: sample.read()[41] == 1.0, 0.8 * LOOP_SILENT_S,
+                                            "brakes on by the mock's watchdog")
                 await asyncio.to_thread(_wait, lambda: not _alive(mock_pid), 5.0, "the mock process gone")
                 gone = time.monotonic() - killed
                 d = sample.read()
                 assert d[41] == 1.0, "brakes not on after the loop died"
                 assert all(DriveState.faulted(int(w)) for w in d[42:49])
-                print(f"mock gone {gone * 1e3:.0f} ms after the loop's SIGKILL")
-                assert gone < 2.0
+                print(f"mock gone {gone * 1e3:.0f} ms after the loop's {sig.name}")
+                assert gone < 2.0 + (LOOP_SILENT_S if sig == signal.SIGSTOP else 0.0)
+                while srv.loop_error is None and time.monotonic() - killed < 5.0:
+                    await asyncio.sleep(0.05)
+                assert [e["code"] for e in srv.events if e.get("kind") == "fault"][-1:] == [code], srv.events[-3:]
+                assert not srv.runner.alive
                 assert not os.path.exists(shm_path), "the shared memory outlived both its users"
             finally:
                 del sample.arr  # the view into the segment, so that it can close
