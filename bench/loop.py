@@ -1,7 +1,8 @@
 """Hardware-loop benchmark: the clinic server in real time on the mock device, recording on and
 the server's other tasks busy; tick statistics from the recording.
 
-    python bench/loop.py --seconds 60 --json [--rate 1000] [--no-patient] [--kernel-threads-off-loop-cpu]
+    python bench/loop.py --seconds 60 --json [--rate 1000] [--no-patient]
+                         [--kernel-threads-off-loop-cpu | --isolate-loop-cpu]
 
 Prints one JSON object: ticks, overruns (period > 1.5 ms), period error |period - 1/rate|
 p50/p99/max, tick compute p50/p99 (the controller's pipeline), device I/O p50/p99, and what the

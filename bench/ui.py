@@ -3,7 +3,7 @@ device (patient p01, recording on, gravity mode) with its viser UI, run for the 
 no browser and with a headless Chromium signed in and watching the live 3D arm (30 Hz updates).
 The loop's figures come from each session's recording.
 
-    python bench/ui.py --seconds 20 [--rounds 3] [--kernel-threads-off-loop-cpu] --json
+    python bench/ui.py --seconds 20 [--rounds 3] [--kernel-threads-off-loop-cpu | --isolate-loop-cpu] --json
 
 A third session, the control, replaces the browser by a busy Python loop on the same cores: the
 cost any load beside the loop has on this machine, browser or not.
@@ -17,7 +17,8 @@ another computer, which costs the loop nothing but the websocket).
 ``--kernel-threads-off-loop-cpu`` (root) moves the movable kernel threads off the loop's CPU for
 the run and back afterwards, as a real-time deployment isolates that CPU (docs/server.md): on
 this VM DAMON's ``kdamond`` thread otherwise takes the loop's CPU for milliseconds at a time,
-more often while a browser churns memory.
+more often while a browser churns memory. ``--isolate-loop-cpu`` moves every other thread of the
+machine too, kernel or user, as ``isolcpus`` does (the VM's own agent processes run there).
 """
 
 from __future__ import annotations

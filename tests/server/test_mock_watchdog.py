@@ -132,7 +132,6 @@ def test_a_killed_or_hung_loop_leaves_the_device_braked_and_no_mock_behind(tmp_p
                 assert not srv.runner.alive
                 assert not os.path.exists(shm_path), "the shared memory outlived both its users"
             finally:
-                del sample.arr  # the view into the segment, so that it can close
                 shm.close()
     asyncio.run(main())
     # the server left the loop's CPU to the loop while it ran, and gives it back when it stops

@@ -345,7 +345,7 @@ class CanDevice:
     # ------------------------------------------------------------------ frames out
     def _cycle_out(self, enable: bool, sync: bool = True) -> None:
         now = time.monotonic()
-        if now - self._heartbeat_at >= L.MASTER_HEARTBEAT_PERIOD_S:  # wall time: the drives' watch is
+        if now - self._heartbeat_at >= L.MASTER_HEARTBEAT_PERIOD_S:  # wall time, as the drives watch it
             self._heartbeat_at = now
             for ch in self.channels:
                 ch["net"].send_message(L.HEARTBEAT_BASE + L.MASTER_NODE_ID, bytes([L.OPERATIONAL_STATE]))

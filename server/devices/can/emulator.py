@@ -152,8 +152,8 @@ class EmulatedExo:
     def _watch_master(self) -> None:
         """The drives' heartbeat consumers and the I/O node's watch on the master (wall time, as in
         the drives' firmware): monitoring starts with the first heartbeat; a miss for the
-        configured time runs 0x6007's reaction (1: FAULT and EMCY 0x8130; 2: disable voltage;
-        3: quick stop), and the I/O node engages the brakes."""
+        configured time runs 0x6007's reaction (FAULT and EMCY 0x8130), and the I/O node engages
+        the brakes."""
         while not self._closing.wait(0.005):
             now = time.monotonic()
             with self.lock:
@@ -174,14 +174,13 @@ class EmulatedExo:
                         self.mock.set_brakes(True)
 
     def _master_lost(self, c: int, node_id: int, d: _Drive) -> None:
-        option = d.u(L.ABORT_CONNECTION_OPTION, 0, "<h")
-        if option == L.ABORT_FAULT:
-            d.sm.fault()
-            self.networks[c].send_message(L.EMCY_BASE + node_id, L.EMCY.pack(L.EMCY_HEARTBEAT_LOST, 0x11, b"\0" * 5))
-        elif option in (2, 3):
-            d.sm.command(cia402.DISABLE_VOLTAGE if option == 2 else cia402.QUICK_STOP)
-        if option:
-            d.target_permille = 0
+        """0x6007's reaction: 0 none; any other value is modelled as 1, the one the driver
+        configures (FAULT, power stage off, EMCY)."""
+        if d.u(L.ABORT_CONNECTION_OPTION, 0, "<h") == 0:
+            return
+        d.sm.fault()
+        d.target_permille = 0
+        self.networks[c].send_message(L.EMCY_BASE + node_id, L.EMCY.pack(L.EMCY_HEARTBEAT_LOST, 0x11, b"\0" * 5))
 
     def _on_brake(self, cob_id, data, ts) -> None:
         if len(data) >= 1:

@@ -110,10 +110,11 @@ class MockDevice:
 
     def write(self, torque_motor_nm) -> None:
         tau = validate.vector(torque_motor_nm, "torque_motor_nm", 7)
-        self.tau_motor = np.clip(tau, -MOTOR_TORQUE_LIMIT_NM, MOTOR_TORQUE_LIMIT_NM)
+        if not self.commands_lost:  # latched drives refuse torque until reset
+            self.tau_motor = np.clip(tau, -MOTOR_TORQUE_LIMIT_NM, MOTOR_TORQUE_LIMIT_NM)
 
     def set_brakes(self, engaged: bool) -> None:
-        self.world.brakes = bool(engaged)
+        self.world.brakes = bool(engaged) or self.commands_lost
 
     def close(self) -> None:
         self.tau_motor = np.zeros(7)
@@ -134,8 +135,6 @@ class MockDevice:
 
     # ------------------------------------------------------------------ simulation
     def _joint_torque_from_motors(self) -> np.ndarray:
-        if self.commands_lost:
-            return np.zeros(7)
         tau = self.tau_motor.copy()
         for j in self.faults.drive:
             tau[j] = 0.0  # a faulted drive's power stage is off

@@ -153,11 +153,10 @@ def mock_process_main(shm_name: str, options: dict, calls, ready, stop, cpu) -> 
         cmd = command_block.read()
         if command_block.count != seen:
             seen, fresh_at, watching = command_block.count, clock.now(), True
-        if watching and clock.now() - fresh_at > COMMAND_TIMEOUT_S:
-            dev.command_lost()  # the drives' own reaction; commands that come back stay refused until reset
-        elif not dev.commands_lost:
-            dev.write(cmd[:7])
-            dev.set_brakes(bool(cmd[7]))
+        if watching and clock.now() - fresh_at > COMMAND_TIMEOUT_S and not dev.commands_lost:
+            dev.command_lost()  # the drives' own reaction; commands that come back are refused until reset
+        dev.write(cmd[:7])
+        dev.set_brakes(bool(cmd[7]))
         dev._step()  # one millisecond, published at once: a sample every ms even while catching up
         publish(dev._sample())
     dev.close()
