@@ -1,0 +1,113 @@
+"""Record the mock's and the loop's reference trajectories (tests/data/reference/*.npz).
+
+    python scripts/record_reference.py [--out tests/data/reference]
+
+Written once with the numpy/Pinocchio code of 2026-12-21 (before the compiled kernels), so that
+the tests can hold the compiled mock and the staged tick to what that code did, to 1e-9:
+
+- ``mock_p01_peg.npz``: patient p01 (seed 101) inserting the peg at chapter 4's target 3 with a
+  plate there, the device under gravity compensation computed from each sample; every motor
+  torque and brake command is stored, so a test replays them open loop and compares the
+  device's and the patient's joint states, the sensor readings and the EMG;
+- ``mock_p03_manual.npz``: p03 (left arm), motors off, the enable switch releasing the brakes;
+- ``loop_p01_modes.npz``: the whole closed loop (``SimRunner``, ``LoopCore``) through
+  gravity -> hold -> manual mid-reach: every tick row.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from controller.decoupling import Decoupler
+from controller.gravity import GravityModel
+from protocols import targets
+from server.clock import SimClock
+from server.devices.mock import MockDevice, Move, Plate
+
+RECORD_EVERY = 10  # states every 10 ms
+
+
+def _sample_row(dev: MockDevice, s) -> np.ndarray:
+    w = dev.world
+    return np.concatenate([[s.t_s], w.q, w.v, s.angle_motor_rad, s.velocity_motor_radps, s.wrenches_in_sensor.ravel(),
+                           [float(s.enable), float(s.brakes_engaged)]])
+
+
+def mock_reference(patient: str, seconds: float, controller: str, plate_target: int | None) -> dict:
+    clock = SimClock()
+    dev = MockDevice(patient, clock=clock)
+    cfg = dev.cfg
+    dec, grav = Decoupler(dev.arm), GravityModel(dev.arm)
+    if plate_target is not None:
+        face = targets.peg_target(plate_target, cfg.device_height_m, cfg.side)
+        axis = -face[:3, 2]  # the peg (the tool's -z) points into the hole
+        dev.plates.append(Plate(center=face[:3, 3].copy(), axis=axis))
+        pre = targets.peg_target(plate_target, cfg.device_height_m, cfg.side, 0.04)
+        deep = targets.peg_target(plate_target, cfg.device_height_m, cfg.side, -0.02)
+        moves = [Move(pre, dwell_s=0.2), Move(deep, duration_s=0.8, dwell_s=0.3), Move(pre, duration_s=0.6), Move(None)]
+    else:
+        moves = [Move(targets.peg_target(1, cfg.device_height_m, cfg.side, 0.03)), Move(None)]
+    torques, brakes, states, emg, act = [], [], [], [], []
+    n = int(round(seconds * 1000))
+    for k in range(n):
+        if k == 200:
+            dev.perform(moves)
+        clock.advance(0.001)
+        s = dev.read()
+        b = not s.enable
+        tau = dec.motor_torques(grav.torque(dec.joint_angles(s.angle_motor_rad))) if controller == "gravity" \
+            else np.zeros(7)
+        dev.set_brakes(b)
+        dev.write(tau)
+        torques.append(tau)
+        brakes.append(b)
+        emg.append(s.emg_v.sum(axis=0))  # per-ms sums: every sample enters
+        if k % RECORD_EVERY == 0:
+            states.append(_sample_row(dev, s))
+            act.append(dev.patient.activation.copy())
+    return {"patient": patient, "seconds": seconds, "torque_motor_nm": np.array(torques), "brakes": np.array(brakes),
+            "states": np.array(states), "emg_sum_v": np.array(emg), "activation": np.array(act),
+            "record_every": RECORD_EVERY, "plate_target": -1 if plate_target is None else plate_target}
+
+
+def loop_reference(seconds: float) -> dict:
+    from server.loop import TICK_LAYOUT, LoopConfig, LoopCore, SetMode, SimRunner
+
+    clock = SimClock()
+    dev = MockDevice("p01_mild", clock=clock)
+    core = LoopCore(dev.arm, LoopConfig(initial_mode="gravity"))
+    runner = SimRunner(core, dev, clock)
+    cfg = dev.cfg
+    runner.run(0.2)
+    dev.perform([Move(targets.peg_target(2, cfg.device_height_m, cfg.side, 0.03), dwell_s=0.5), Move(None)])
+    rows = []
+    schedule = {800: SetMode("hold", {"stiffness": 0.6}), 1600: SetMode("manual", {"gravity_support": 0.8,
+                                                                                     "friction_comp": 0.3})}
+    for k in range(int(round(seconds * 1000))):
+        if k in schedule:
+            runner.send(schedule[k])
+        runner.step()
+        row = runner.latest.copy()
+        row[[TICK_LAYOUT.slices[k] for k in ("compute_s", "io_s")]] = 0.0  # wall-clock figures, not results
+        rows.append(row)
+    return {"rows": np.array(rows), "seconds": seconds}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", default="tests/data/reference")
+    a = p.parse_args()
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(out / "mock_p01_peg.npz", **mock_reference("p01_mild", 8.0, "gravity", 3))
+    np.savez_compressed(out / "mock_p03_manual.npz", **mock_reference("p03_left_small", 2.5, "manual", None))
+    np.savez_compressed(out / "loop_p01_modes.npz", **loop_reference(3.0))
+    for f in sorted(out.glob("*.npz")):
+        print(f, f.stat().st_size)
+
+
+if __name__ == "__main__":
+    main()
