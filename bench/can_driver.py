@@ -18,10 +18,10 @@ import time
 
 import numpy as np
 
-from server.clock import SimClock
+from server.devices.clock import SimClock
 from server.devices.can import DEFAULT_CHANNELS, DEFAULT_COUNTS_PER_RAD, DEFAULT_RATED_TORQUE_NM, CanDevice
 from server.devices.can.emulator import EmulatedExo
-from server.devices.mock import MockDevice
+from server.sim import MockDevice
 
 FRAMES_PER_CYCLE = 7 * 2 + 4 * 2 + 1
 

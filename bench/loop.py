@@ -23,12 +23,12 @@ import time
 
 import numpy as np
 
-from server import recording
-from server.app import ClinicServer, ServerConfig
+from server.storage import recording
+from server.app.clinic import ClinicServer, ServerConfig
 
 
 def kernel_threads_off(user_tasks: bool = False) -> dict:
-    """Move every movable kernel thread allowed on the loop's CPU (the last, ``server.process``)
+    """Move every movable kernel thread allowed on the loop's CPU (the last, ``server.realtime.process``)
     to the other CPUs, as a real-time deployment isolates that CPU (root only; per-CPU kernel
     threads refuse). ``user_tasks``: every other thread of the machine too, as ``isolcpus``
     does at boot (on this VM its own agent processes run there). Affinity is per thread, so

@@ -17,9 +17,9 @@ import numpy as np
 
 from controller.decoupling import Decoupler
 from controller.gravity import GravityModel
-from protocols import targets
-from server.clock import SimClock
-from server.devices.mock import MockDevice, Move
+from protocols import spec
+from server.devices.clock import SimClock
+from server.sim import MockDevice, Move
 
 
 def cost_us(dev: MockDevice, clock: SimClock, seconds: float, torque=None) -> float:
@@ -52,7 +52,7 @@ def main() -> None:
     clock = SimClock()
     dev = MockDevice("p01_mild", clock=clock)
     dec, grav = Decoupler(dev.arm), GravityModel(dev.arm)
-    dev.perform([Move(targets.peg_target(1, dev.cfg.device_height_m, dev.cfg.side, 0.03)), Move(None)])
+    dev.perform([Move(spec.peg_target(1, dev.cfg.device_height_m, dev.cfg.side, 0.03)), Move(None)])
 
     def gravity_on(s):
         dev.set_brakes(not s.enable)

@@ -14,9 +14,9 @@ import json
 import tempfile
 import time
 
-from protocols import targets
-from server.app import ClinicServer, ServerConfig
-from server.devices.mock import Move
+from protocols import spec
+from server.app.clinic import ClinicServer, ServerConfig
+from server.sim import Move
 
 
 async def run(minutes: float, patient: bool) -> dict:
@@ -31,7 +31,7 @@ async def run(minutes: float, patient: bool) -> dict:
         n = int(minutes * 3)
         for k in range(n):
             if patient:
-                srv.device_call("perform", [Move(targets.peg_target(1 + k % 6, 0.86, "right", 0.03)), Move(None)])
+                srv.device_call("perform", [Move(spec.peg_target(1 + k % 6, 0.86, "right", 0.03)), Move(None)])
             await srv.run_for(20.0, chunk_s=0.5)
         ticks = srv.recorder.ticks
     wall = time.perf_counter() - t0

@@ -51,7 +51,7 @@ def session(seconds: float, browser: bool, burner: bool = False) -> dict:
 def whole_life(stats: dict) -> dict:
     """The loop process's whole life (start-up included, unlike the recording's figures): its
     overruns, the time they came late by, and where the CPU's time went meanwhile
-    (server.cpu_accounting): the hypervisor's steal, interrupts, other tasks of the guest."""
+    (server.realtime.cpu_accounting): the hypervisor's steal, interrupts, other tasks of the guest."""
     os_ = stats.get("os", {})
     return {"slow_publish": stats.get("slow_publish"), "life_s": stats.get("wall_s"),
             "life_overruns": stats.get("overruns"), "life_overrun_late_ms": stats.get("overrun_late_ms"),

@@ -3,7 +3,7 @@
 viser accepts any websocket from any page's origin and has no notion of users, so every client
 starts signed out. Signed out, a client may only press the e-stop (anyone may, as on the device
 itself). A therapist or admin signs in with an account from the patient store (PBKDF2 hashes,
-rate-limited attempts: ``server.store``). Of the signed-in clients exactly one controls the
+rate-limited attempts: ``server.storage.store``). Of the signed-in clients exactly one controls the
 device at a time; the others watch. When the controlling client goes away, the device is put
 in a safe hold (the caller does that when ``disconnect`` says so).
 """

@@ -29,7 +29,7 @@ from clinic_ui import electrodes
 from controller import modes as M
 from controller import validate
 from controller.errors import ExoError, InputError
-from server.store import PATIENT_RANGES
+from server.storage.store import PATIENT_RANGES
 
 UPDATE_HZ = 30.0
 MUSCLES = ("biceps", "triceps", "pectoralis sternal", "pectoralis clavicular", "deltoid clavicular",
@@ -477,7 +477,7 @@ class ClinicUI:
                 listing.value = list(paths)[-1]
 
         def do_make(event):
-            from server.headless import write_report_in_child
+            from server.app.headless import write_report_in_child
 
             sid = self.server.session_id
             if sid is None:
@@ -493,7 +493,7 @@ class ClinicUI:
             self._say(c, f"report of session {sid} written (HTML, PDF, CSV in {html.escape(str(out.parent))})")
 
         def do_progress(event):
-            from server.headless import write_report_in_child
+            from server.app.headless import write_report_in_child
 
             pid = self.server.patient_id or c.handles["patient_pick"].value
             out = self.reports_dir / f"progress-{pid}.html"

@@ -17,7 +17,7 @@ import sys
 import tempfile
 
 from clinic_ui.app import ClinicUI
-from server.app import ClinicServer, ServerConfig
+from server.app.clinic import ClinicServer, ServerConfig
 
 PASSWORD = "bench-password-1"
 BROWSER = r"""

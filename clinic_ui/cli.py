@@ -1,4 +1,4 @@
-"""The `exo-clinic` command: server.cli's commands, with `serve` starting the browser UI.
+"""The `exo-clinic` command: server.app.cli's commands, with `serve` starting the browser UI.
 (server/ never imports clinic_ui; this module hands it the UI.)"""
 
 from __future__ import annotations
@@ -6,7 +6,7 @@ from __future__ import annotations
 import sys
 
 from clinic_ui.app import ClinicUI, UiError, port_is_free
-from server import cli
+from server.app import cli
 
 
 def ui_factory(args):

@@ -209,7 +209,7 @@ class SessionAnalysis:
 
 
 def analyse(rec) -> SessionAnalysis:
-    """Segment a recording (``server.recording.RecordingData``) into trials and measure each."""
+    """Segment a recording (``server.storage.recording.RecordingData``) into trials and measure each."""
     sl = TICK_LAYOUT.slices
     session = _session_meta(rec)
     arm = model.arm(session.get("side", "right"))

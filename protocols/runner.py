@@ -17,7 +17,7 @@ import numpy as np
 
 from controller import modes as M
 from protocols.spec import Protocol
-from protocols.targets import Move
+from controller.trial import Move
 
 PRESS_TIMEOUT_S = 15.0
 RELEASE_TIMEOUT_S = 60.0

@@ -125,3 +125,9 @@ def load(name_or_path: str | Path) -> Protocol:
 
 def builtin() -> list[str]:
     return sorted(p.stem for p in BUILTIN_DIR.glob("*.toml"))
+
+
+def peg_target(number: int, device_height_m: float, side: str = "right", standoff_m: float = 0.0) -> np.ndarray:
+    """Chapter 4's target ``number`` (1-6, from protocols/builtin/peg-in-hole.toml) as a tool
+    pose; ``standoff_m`` > 0 stops short of the plate's face along the hole axis, < 0 goes in."""
+    return load("peg-in-hole").target(str(number)).pose(device_height_m, side, standoff_m)

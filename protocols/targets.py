@@ -16,8 +16,6 @@ shoulder within 20-50 degrees and the palm faces down (roll 75-105 degrees).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-
 import numpy as np
 
 from controller import validate
@@ -26,17 +24,6 @@ from controller.model import MIRROR
 # Chapter 6.2.3's T3 is printed with y = -0.575 (behind the patient); with T3 "to the subject's
 # left" and chapter 4's target 5 at (-0.325, 0.575), the sign of y is a typo: protocols/builtin/
 # emg-reach.toml uses +0.575. The targets themselves live in the protocol files.
-
-
-@dataclass(frozen=True)
-class Move:
-    """One part of a trial for the patient: a tool pose to reach (4x4, world) or ``None`` for
-    the rest posture. duration_s: None = the patient's own pace; dwell_s: the stay afterwards.
-    (The mock's virtual patient acts these out; a real patient hears the instruction.)"""
-
-    tool_pose: np.ndarray | None
-    duration_s: float | None = None
-    dwell_s: float = 0.0
 
 
 def relative_to_shoulder(point_floor_m, device_height_m: float, side: str = "right") -> np.ndarray:
@@ -72,11 +59,3 @@ def peg_pose(position_m, axis=(0.0, 1.0, 0.0), roll_rad: float = 0.0, side: str 
     pose[:3, :3] = rz @ rx @ roll
     pose[:3, 3] = validate.vector(position_m, "position_m", 3)
     return pose
-
-
-def peg_target(number: int, device_height_m: float, side: str = "right", standoff_m: float = 0.0) -> np.ndarray:
-    """Chapter 4's target ``number`` (1-6, from protocols/builtin/peg-in-hole.toml) as a tool
-    pose; ``standoff_m`` > 0 stops short of the plate's face along the hole axis, < 0 goes in."""
-    from protocols.spec import load
-
-    return load("peg-in-hole").target(str(number)).pose(device_height_m, side, standoff_m)

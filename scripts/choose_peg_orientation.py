@@ -14,8 +14,8 @@ from controller import kinematics as K
 from controller import model
 from protocols import targets as T
 from protocols.spec import load
-from server.devices.mock import config
-from server.devices.mock.patient import mouth_swivel
+from server.sim import config
+from server.sim.patient import mouth_swivel
 
 
 def main():

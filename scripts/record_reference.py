@@ -23,9 +23,9 @@ import numpy as np
 
 from controller.decoupling import Decoupler
 from controller.gravity import GravityModel
-from protocols import targets
-from server.clock import SimClock
-from server.devices.mock import MockDevice, Move, Plate
+from protocols import spec
+from server.devices.clock import SimClock
+from server.sim import MockDevice, Move, Plate
 
 RECORD_EVERY = 10  # states every 10 ms
 
@@ -42,14 +42,14 @@ def mock_reference(patient: str, seconds: float, controller: str, plate_target: 
     cfg = dev.cfg
     dec, grav = Decoupler(dev.arm), GravityModel(dev.arm)
     if plate_target is not None:
-        face = targets.peg_target(plate_target, cfg.device_height_m, cfg.side)
+        face = spec.peg_target(plate_target, cfg.device_height_m, cfg.side)
         axis = -face[:3, 2]  # the peg (the tool's -z) points into the hole
         dev.plates.append(Plate(center=face[:3, 3].copy(), axis=axis))
-        pre = targets.peg_target(plate_target, cfg.device_height_m, cfg.side, 0.04)
-        deep = targets.peg_target(plate_target, cfg.device_height_m, cfg.side, -0.02)
+        pre = spec.peg_target(plate_target, cfg.device_height_m, cfg.side, 0.04)
+        deep = spec.peg_target(plate_target, cfg.device_height_m, cfg.side, -0.02)
         moves = [Move(pre, dwell_s=0.2), Move(deep, duration_s=0.8, dwell_s=0.3), Move(pre, duration_s=0.6), Move(None)]
     else:
-        moves = [Move(targets.peg_target(1, cfg.device_height_m, cfg.side, 0.03)), Move(None)]
+        moves = [Move(spec.peg_target(1, cfg.device_height_m, cfg.side, 0.03)), Move(None)]
     torques, brakes, states, emg, act = [], [], [], [], []
     n = int(round(seconds * 1000))
     for k in range(n):
@@ -74,7 +74,7 @@ def mock_reference(patient: str, seconds: float, controller: str, plate_target: 
 
 
 def loop_reference(seconds: float) -> dict:
-    from server.loop import TICK_LAYOUT, LoopConfig, LoopCore, SetMode, SimRunner
+    from server.realtime.loop import TICK_LAYOUT, LoopConfig, LoopCore, SetMode, SimRunner
 
     clock = SimClock()
     dev = MockDevice("p01_mild", clock=clock)
@@ -82,7 +82,7 @@ def loop_reference(seconds: float) -> dict:
     runner = SimRunner(core, dev, clock)
     cfg = dev.cfg
     runner.run(0.2)
-    dev.perform([Move(targets.peg_target(2, cfg.device_height_m, cfg.side, 0.03), dwell_s=0.5), Move(None)])
+    dev.perform([Move(spec.peg_target(2, cfg.device_height_m, cfg.side, 0.03), dwell_s=0.5), Move(None)])
     rows = []
     schedule = {800: SetMode("hold", {"stiffness": 0.6}), 1600: SetMode("manual", {"gravity_support": 0.8,
                                                                                      "friction_comp": 0.3})}

@@ -78,13 +78,14 @@ class Device(Protocol):
 
 
 BACKENDS = {
-    "mock": "server.devices.mock:MockDevice",
+    "mock": "server.sim:MockDevice",
+    "mock-process": "server.sim.remote:RemoteMockDevice",  # the mock in a process of its own (real time)
     "can": "server.devices.can:CanDevice",
 }
 
 
 def open_device(name: str, **options) -> Device:
-    """Open the backend called ``name`` (``mock`` or ``can``) with its options."""
+    """Open the backend called ``name`` (``mock``, ``mock-process`` or ``can``) with its options."""
     if name not in BACKENDS:
         raise InputError("device", f"is {name!r}", " or ".join(repr(b) for b in BACKENDS))
     module, cls = BACKENDS[name].split(":")

@@ -8,7 +8,7 @@ import pytest
 from controller import model
 from controller.records import TICK_LAYOUT
 from protocols import metrics, report
-from server import recording
+from server.storage import recording
 
 SL = TICK_LAYOUT.slices
 ARM = model.arm("right")

@@ -37,7 +37,7 @@ roll_deg = 75
 
 
 def cli(*args, data):
-    cmd = [sys.executable, "-m", "server.cli", "--data", str(data)] + list(args)
+    cmd = [sys.executable, "-m", "server.app.cli", "--data", str(data)] + list(args)
     return subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=dict(os.environ, PYTHONPATH=ROOT),
                           timeout=600)
 
@@ -168,7 +168,7 @@ def test_the_pdf_has_every_page_and_the_csv_the_tables(run, written, tmp_path):
 
 
 def test_the_report_is_stored_for_the_patient(run, written):
-    from server.store import Store
+    from server.storage.store import Store
 
     st = Store(run["dir"] / "data" / "clinic.db")
     reps = st.reports("MOCK-P01")
@@ -178,7 +178,7 @@ def test_the_report_is_stored_for_the_patient(run, written):
 
 def test_the_ui_writes_reports_in_a_child_process_the_same_as_the_cli(run, written):
     from controller.errors import ExoError
-    from server.headless import write_report_in_child
+    from server.app.headless import write_report_in_child
 
     data = run["dir"] / "data"
     out = run["dir"] / "report-child" / "session.html"

@@ -13,13 +13,13 @@ import numpy as np
 import pytest
 
 from controller.errors import DeviceFault, InputError
-from server.clock import SimClock
+from server.devices.clock import SimClock
 from server.devices.base import DriveState
 from server.devices.can import DEFAULT_CHANNELS, DEFAULT_COUNTS_PER_RAD, DEFAULT_RATED_TORQUE_NM, CanDevice
 from server.devices.can import cia402
 from server.devices.can import layout as L
 from server.devices.can.emulator import EmulatedExo
-from server.devices.mock import MockDevice
+from server.sim import MockDevice
 
 RATE_HZ = 500.0
 ENCODER_ZERO = np.array([1000, -2000, 3000, 400, -500, 600, 70000])

@@ -11,7 +11,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 
 
 def cli(*args, data=None):
-    cmd = [sys.executable, "-m", "server.cli"] + (["--data", str(data)] if data else []) + list(args)
+    cmd = [sys.executable, "-m", "server.app.cli"] + (["--data", str(data)] if data else []) + list(args)
     return subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=dict(os.environ, PYTHONPATH=ROOT),
                           timeout=120)
 
@@ -38,7 +38,7 @@ def test_patient_add_list_show(tmp_path):
 def test_recording_info_and_recover(tmp_path):
     import asyncio
 
-    from server.app import ClinicServer, ServerConfig
+    from server.app.clinic import ClinicServer, ServerConfig
 
     async def session():
         async with ClinicServer(ServerConfig(realtime=False, data_dir=tmp_path, device_options={"patient": None})) as s:

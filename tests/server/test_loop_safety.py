@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 
 from controller.errors import InputError
-from server.clock import SimClock
-from server.devices.mock import MockDevice, Move
-from server.loop import TICK_LAYOUT, EStop, LoopConfig, LoopCore, Reset, SetMode, SimRunner
-from server.safety import FAULT_BIT
+from server.devices.clock import SimClock
+from server.sim import MockDevice, Move
+from server.realtime.loop import TICK_LAYOUT, EStop, LoopConfig, LoopCore, Reset, SetMode, SimRunner
+from server.realtime.safety import FAULT_BIT
 
 SL = TICK_LAYOUT.slices
 
@@ -112,9 +112,9 @@ def test_joint_velocity_limit_trips():
 
 def test_mode_change_mid_motion_has_no_torque_step_above_the_rate_limit():
     runner, dev = enabled_runner(patient="p01_mild", mode="manual")
-    from protocols import targets
+    from protocols import spec
 
-    dev.perform([Move(targets.peg_target(3, dev.cfg.device_height_m, dev.cfg.side, 0.05)), Move(None)])
+    dev.perform([Move(spec.peg_target(3, dev.cfg.device_height_m, dev.cfg.side, 0.05)), Move(None)])
     runner.run(1.4)  # the patient is moving the device
     assert np.max(np.abs(dev.world.vd)) > 0.2
     runner.send(SetMode("gravity"))

@@ -10,12 +10,12 @@ from controller import emg_filter, kinematics as K
 from controller.decoupling import Decoupler
 from controller.errors import InputError
 from controller.gravity import GravityModel
-from protocols import targets
-from server.clock import SimClock
+from protocols import spec
+from server.devices.clock import SimClock
 from server.devices import open_device
 from server.devices.base import Device, DriveState
-from server.devices.mock import DeviceParams, MockDevice, Move, Plate
-from server.devices.mock import config as patient_config
+from server.sim import DeviceParams, MockDevice, Move, Plate
+from server.sim import config as patient_config
 
 RAISED_Q = np.radians([70, 30, 40, 60, 20, 10, 10])
 
@@ -39,7 +39,7 @@ def test_mock_is_a_device_and_opens_by_name():
     s = dev.read()
     assert s.angle_motor_rad.shape == (7,) and s.wrenches_in_sensor.shape == (4, 6)
     assert all(DriveState.enabled(w) for w in s.drive_status)
-    with pytest.raises(InputError, match="device.*'mock' or 'can'"):
+    with pytest.raises(InputError, match="device.*'mock' or 'mock-process' or 'can'"):
         open_device("serial")
 
 
@@ -107,7 +107,7 @@ def manual_reach():
     cfg = dev.cfg
     rest_emg = []
     run(dev, clock, 2.0, every=lambda s: rest_emg.append(s.emg_v))
-    end = dev.perform([Move(targets.peg_target(1, cfg.device_height_m, cfg.side, standoff_m=0.03)), Move(None)])
+    end = dev.perform([Move(spec.peg_target(1, cfg.device_height_m, cfg.side, standoff_m=0.03)), Move(None)])
     rec = {"force": [], "torque": [], "enable": [], "emg": [], "act": []}
 
     def log(s):
@@ -175,11 +175,11 @@ def test_tip_sensor_reads_the_plate_during_a_peg_insertion():
     dev = MockDevice("p01_mild", clock=clock)
     cfg = dev.cfg
     dec, grav = Decoupler(dev.arm), GravityModel(dev.arm)
-    face = targets.peg_target(3, cfg.device_height_m, cfg.side)
+    face = spec.peg_target(3, cfg.device_height_m, cfg.side)
     axis = face[:3, :3] @ np.array([0.0, 0.0, -1.0])
     dev.plates.append(Plate(center=face[:3, 3], axis=axis))
-    pre = targets.peg_target(3, cfg.device_height_m, cfg.side, standoff_m=0.04)
-    deep = targets.peg_target(3, cfg.device_height_m, cfg.side, standoff_m=-0.05)
+    pre = spec.peg_target(3, cfg.device_height_m, cfg.side, standoff_m=0.04)
+    deep = spec.peg_target(3, cfg.device_height_m, cfg.side, standoff_m=-0.05)
     end = dev.perform([Move(pre, dwell_s=0.3), Move(deep, duration_s=1.0, dwell_s=0.3), Move(pre, duration_s=0.6),
                        Move(None)])
     tip = []
@@ -200,7 +200,7 @@ def test_same_seed_same_run():
     def trial():
         clock = SimClock()
         dev = MockDevice("p02_moderate", clock=clock)
-        dev.perform([Move(targets.peg_target(3, 0.89, "right", 0.05)), Move(None)])
+        dev.perform([Move(spec.peg_target(3, 0.89, "right", 0.05)), Move(None)])
         dev.set_brakes(False)
         return run(dev, clock, 1.5)
     a, b = trial(), trial()

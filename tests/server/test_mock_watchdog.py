@@ -11,11 +11,11 @@ from multiprocessing import shared_memory
 import numpy as np
 import pytest
 
-from protocols import targets
-from server.app import LOOP_SILENT_S, ClinicServer, ServerConfig
+from protocols import spec
+from server.app.clinic import LOOP_SILENT_S, ClinicServer, ServerConfig
 from server.devices.base import DriveState
-from server.devices.mock import Move, remote
-from server.devices.mock.remote import COMMAND_TIMEOUT_S, N_SAMPLE, RemoteMockDevice
+from server.sim import Move, remote
+from server.sim.remote import COMMAND_TIMEOUT_S, N_SAMPLE, RemoteMockDevice
 
 
 def _command(dev, brakes: bool, seconds: float) -> float:
@@ -103,7 +103,7 @@ def test_a_killed_or_hung_loop_leaves_the_device_braked_and_no_mock_behind(tmp_p
                             forearm_m=0.27, device_height_m=0.86)
             srv.select_patient("P-KILL")
             srv.set_mode("gravity")
-            srv.device_call("perform", [Move(targets.peg_target(1, 0.86, "right", 0.03)), Move(None)])
+            srv.device_call("perform", [Move(spec.peg_target(1, 0.86, "right", 0.03)), Move(None)])
             loop_pid = srv.runner.info["pid"]
             mock_pid = next(c for c in _children(loop_pid)
                             if open(f"/proc/{c}/cmdline").read().find("multiprocessing") >= 0

@@ -2,7 +2,7 @@
 existed before the loop's CPU was known, runs on the other CPUs (in a child process, so that
 pytest itself is not pinned). And the loop accounts for its wall time: spinning through its
 periods, it ran, waited for its CPU, or lost the CPU to the hypervisor or to interrupts
-(server.cpu_accounting), so that a benchmark can say where an overrun's time went."""
+(server.realtime.cpu_accounting), so that a benchmark can say where an overrun's time went."""
 
 import json
 import os
@@ -16,7 +16,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 
 SCRIPT = textwrap.dedent("""
     import asyncio, json, os, sys, threading
-    from server.app import ClinicServer, ServerConfig
+    from server.app.clinic import ClinicServer, ServerConfig
 
     def affinity(tid):
         return sorted(os.sched_getaffinity(tid))

@@ -12,10 +12,10 @@ import time
 import numpy as np
 import pytest
 
-from server import recording
-from server.app import ClinicServer, ServerConfig
-from server.loop import TICK_LAYOUT
-from server.store import SCHEMA_VERSION, Store, StoreError
+from server.storage import recording
+from server.app.clinic import ClinicServer, ServerConfig
+from server.realtime.loop import TICK_LAYOUT
+from server.storage.store import SCHEMA_VERSION, Store, StoreError
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 PATIENT = dict(patient_id="P-REC", side="right", height_m=1.74, mass_kg=75, upper_arm_m=0.30, forearm_m=0.27,
@@ -83,7 +83,7 @@ def test_recording_has_foxglove_schemas_and_the_urdf(server):
 
 WRITER = textwrap.dedent("""
     import asyncio, sys
-    from server.app import ClinicServer, ServerConfig
+    from server.app.clinic import ClinicServer, ServerConfig
     async def main():
         srv = ClinicServer(ServerConfig(realtime=False, data_dir=sys.argv[1], device_options={"patient": None}))
         await srv.start()
@@ -131,7 +131,7 @@ def test_sigkill_mid_session_loses_at_most_the_last_second(tmp_path):
 
 KILLER = textwrap.dedent("""
     import sys
-    from server.store import Store
+    from server.storage.store import Store
     s = Store(sys.argv[1])
     i = 0
     while True:
@@ -177,7 +177,7 @@ def test_store_refuses_a_newer_schema_and_a_damaged_file(tmp_path):
 def test_store_migrates_an_old_schema(tmp_path):
     db = tmp_path / "old.db"
     con = sqlite3.connect(db)
-    from server.store import MIGRATIONS
+    from server.storage.store import MIGRATIONS
 
     con.executescript(MIGRATIONS[1] + "; PRAGMA user_version = 1;")
     con.execute("INSERT INTO patients VALUES ('OLD-1', 'left', 1.6, 60, 0.28, 0.25, 0.8, '', 0)")

@@ -44,10 +44,10 @@ from controller import kinematics as K
 from controller import model
 from controller.errors import ExoError
 from controller.urdf import urdf_text
-from server.devices.mock.config import PatientConfig
-from protocols.targets import Move  # noqa: F401  (re-exported: what a trial asks of the patient)
-from server.devices.mock.muscles import MuscleSet
-from server.devices.mock.physics import PatientBody
+from server.sim.config import PatientConfig
+from controller.trial import Move  # noqa: F401  (re-exported: what a trial asks of the patient)
+from server.sim.muscles import MuscleSet
+from server.sim.physics import PatientBody
 
 HEALTHY_MAX_TORQUE_NM = np.array([60.0, 60.0, 40.0, 60.0, 8.0, 10.0, 10.0])
 REST_Q_RAD = np.radians([0.0, 0.0, 0.0, 10.0, 0.0, 0.0, 0.0])
@@ -366,7 +366,7 @@ class VirtualPatient:
             "upper_arm_m": self.cfg.upper_arm_m, "forearm_m": self.cfg.forearm_m,
             "misalignment_m": list(self.cfg.misalignment_m), "strength": list(self.cfg.strength),
             "muscles": [m.__dict__ for m in self.cfg.muscles],
-            "muscle_model": "rigid-tendon Hill, constant shoulder moment arms (server/devices/mock/muscles.py)",
+            "muscle_model": "rigid-tendon Hill, constant shoulder moment arms (server/sim/muscles.py)",
         }
 
 

@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from server.devices.mock.config import PatientConfig
+from server.sim.config import PatientConfig
 
 N_MUSCLE_JOINTS = 4  # shoulder 1-3 and elbow
 MID_POSTURE_RAD = np.radians([40.0, 10.0, 30.0, 50.0])

@@ -1,8 +1,8 @@
 """The clinic server: owns the hardware loop, the recorder and the patient store, and exposes one
 facade (``ClinicServer``) to the UI, the CLI and the protocol runners.
 
-Two ways to run the loop, same code (``server.loop.LoopCore``):
-- real time (``realtime=True``): the loop in its own process (``server.process``), the server
+Two ways to run the loop, same code (``server.realtime.loop.LoopCore``):
+- real time (``realtime=True``): the loop in its own process (``server.realtime.process``), the server
   pumping its batches into the recorder every few ms and beating the loop's heartbeat;
 - simulated time (``realtime=False``, mock only): the loop ticks in-process only while a caller
   awaits ``run_for`` or ``run_until``, so tests and headless protocols run far faster than real
@@ -25,12 +25,12 @@ import numpy as np
 from controller import model
 from controller import modes as M
 from controller.errors import InputError
-from server import recording
-from server.clock import SimClock
-from server.loop import (TICK_LAYOUT, ClientLost, DeviceCall, EStop, LoopConfig, LoopCore, Reset, SetMode,
+from server.storage import recording
+from server.devices.clock import SimClock
+from server.realtime.loop import (TICK_LAYOUT, ClientLost, DeviceCall, EStop, LoopConfig, LoopCore, Reset, SetMode,
                          SimRunner, Tare)
-from server.safety import FAULT_BIT
-from server.store import Store
+from server.realtime.safety import FAULT_BIT
+from server.storage.store import Store
 
 UI_PERIOD_S = 1.0 / 30.0
 
@@ -136,7 +136,7 @@ class ClinicServer:
         self.store = Store(cfg.store_path)
         cfg.recordings_dir.mkdir(parents=True, exist_ok=True)
         if cfg.realtime:
-            from server.process import ProcessRunner
+            from server.realtime.process import ProcessRunner
 
             spec = {"device": cfg.device, "options": cfg.device_options, "rate_hz": cfg.rate_hz}
             self.runner = await asyncio.to_thread(ProcessRunner, spec)
@@ -148,7 +148,7 @@ class ClinicServer:
         else:
             if cfg.device != "mock":
                 raise InputError("device", f"{cfg.device!r} cannot run on simulated time", "'mock'")
-            from server.devices.mock import MockDevice
+            from server.sim import MockDevice
 
             clock = SimClock()
             self.device = MockDevice(clock=clock, **cfg.device_options)

@@ -17,7 +17,7 @@ import math
 import numpy as np
 from scipy import signal
 
-from server.devices.mock.config import PatientConfig
+from server.sim.config import PatientConfig
 
 _HP_HZ, _LP_HZ = 40.0, 150.0
 BLOCK_S = 0.1  # noise is made 0.1 s at a time (small blocks: no long step in a 1 kHz loop)

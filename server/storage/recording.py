@@ -1,7 +1,7 @@
 """Every session to one MCAP file, readable by our tools and by Foxglove.
 
 Channels:
-- ``/exo/tick`` every tick: little-endian float64 rows laid out as ``server.loop.TICK_LAYOUT``
+- ``/exo/tick`` every tick: little-endian float64 rows laid out as ``server.realtime.loop.TICK_LAYOUT``
   (message encoding ``exo.tick.f64``; the layout is in the channel's metadata), up to
   ``TICKS_PER_MESSAGE`` consecutive ticks per message, logged at the first one's time (one
   message per tick cost more than the rest of the recording: mcap's writer is pure Python).
@@ -38,7 +38,7 @@ from controller.errors import ExoError, InputError
 from controller.model import SENSOR_NAMES, Arm
 from controller.urdf import urdf_text
 from controller.records import TickLayout
-from server.loop import MODE_INDEX, TICK_LAYOUT
+from server.realtime.loop import MODE_INDEX, TICK_LAYOUT
 
 CHUNK_BYTES = 64 * 1024
 FLUSH_EVERY_S = 0.25

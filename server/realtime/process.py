@@ -24,7 +24,7 @@ import traceback
 
 import numpy as np
 
-from server.loop import TICK_LAYOUT, LoopConfig, LoopCore, Stop, realtime_setup, run_realtime
+from server.realtime.loop import TICK_LAYOUT, LoopConfig, LoopCore, Stop, realtime_setup, run_realtime
 
 
 class _PipeOut:
@@ -87,7 +87,7 @@ def loop_main(spec: dict, cmd_conn, out_conn, heartbeat, stop_event) -> None:
     out_q = _PipeOut(out_conn)
     try:
         from controller import model
-        from server.clock import WallClock
+        from server.devices.clock import WallClock
         from server.devices import open_device
 
         import gc
@@ -106,15 +106,13 @@ def loop_main(spec: dict, cmd_conn, out_conn, heartbeat, stop_event) -> None:
         options = dict(spec.get("options", {}))
         if spec["device"] == "mock":
             # the patient simulation runs beside the loop, in its own process on another CPU
-            from server.devices.mock.remote import RemoteMockDevice
-
-            device = RemoteMockDevice(cpu=0 if cpus > 1 else None, **options)
+            device = open_device("mock-process", cpu=0 if cpus > 1 else None, **options)
         else:
             device = open_device(spec["device"], **options)
         arm = getattr(device, "arm", None) or model.arm(device.side)
         from dataclasses import replace
 
-        from server.safety import SafetyLimits
+        from server.realtime.safety import SafetyLimits
 
         # a device may deliver feedback less regularly than a CAN drive (the simulated patient on
         # a shared CPU): it says how many ticks without new data are still normal
@@ -140,7 +138,7 @@ def loop_main(spec: dict, cmd_conn, out_conn, heartbeat, stop_event) -> None:
             last_status[0] = status
             out_q.put(("batch", rows.astype("<f8").tobytes(), emg, events, status if changed else None))
 
-        from server import cpu_accounting
+        from server.realtime import cpu_accounting
 
         os_before = cpu_accounting.snapshot(setup.get("cpu"))
         stats = run_realtime(core, device, clock, poll, publish, lambda: time.monotonic() - heartbeat.value,

@@ -6,7 +6,7 @@ friction compensation, the safety supervisor, torque decoupling. It knows no clo
 
 - ``SimRunner`` ticks it in-process on a ``SimClock``: tests and headless protocols, as fast as
   the computation goes.
-- ``run_realtime`` (used by ``server.process``) ticks it on wall time with absolute deadlines,
+- ``run_realtime`` (used by ``server.realtime.process``) ticks it on wall time with absolute deadlines,
   sleeping and then spinning the last 200 us, in its own process.
 
 Each tick yields one record row (``TICK_LAYOUT``), the raw EMG block, and events (mode
@@ -27,7 +27,7 @@ from controller.errors import ExoError, InputError
 from controller.gravity import GravityModel
 from controller.joint_control import FrictionModel, PidGains, PidState, pid_step
 from controller.model import SENSOR_NAMES, Arm
-from server.safety import SafetyLimits, Supervisor
+from server.realtime.safety import SafetyLimits, Supervisor
 
 from controller.records import TICK_LAYOUT  # the recording's row layout (re-exported)
 

@@ -19,9 +19,9 @@ from controller.errors import ExoError, InputError
 from protocols import metrics, report
 from protocols.runner import ProtocolRunner
 from protocols.spec import load as load_protocol
-from server import recording
-from server.app import ClinicServer, ServerConfig
-from server.devices.mock import config as patient_config
+from server.storage import recording
+from server.app.clinic import ClinicServer, ServerConfig
+from server.sim import config as patient_config
 
 
 async def run_protocol(name: str, patient: str, seed: int, data_dir: str | Path, device: str = "mock") -> dict:
@@ -53,7 +53,7 @@ async def run_protocol(name: str, patient: str, seed: int, data_dir: str | Path,
 
 def write_report(session_id: int, out: str | Path, data_dir: str | Path) -> dict:
     """Analyse one stored session's recording and write its report (HTML, PDF, CSV)."""
-    from server.store import Store
+    from server.storage.store import Store
 
     store = Store(Path(data_dir) / "clinic.db")
     try:
@@ -67,7 +67,7 @@ def write_report(session_id: int, out: str | Path, data_dir: str | Path) -> dict
 
 
 def write_progress(patient_id: str, out: str | Path, data_dir: str | Path) -> dict:
-    from server.store import Store
+    from server.storage.store import Store
 
     store = Store(Path(data_dir) / "clinic.db")
     try:
@@ -91,7 +91,7 @@ def write_report_in_child(data_dir: str | Path, out: str | Path, session_id: int
     a simulation at speed 1, over 120 s once on CI); in a process of their own they also leave
     the UI's event loop and, on hardware, its loop process alone. A failure raises ``ExoError``
     with the command's own error line."""
-    cmd = [sys.executable, "-m", "server.cli", "--data", str(data_dir), "report", "--out", str(out), "--json"]
+    cmd = [sys.executable, "-m", "server.app.cli", "--data", str(data_dir), "report", "--out", str(out), "--json"]
     cmd += ["--patient", str(patient_id)] if patient_id is not None else [str(int(session_id))]
     root = str(Path(__file__).resolve().parent.parent)  # this checkout, installed or not
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")])))

@@ -20,12 +20,12 @@ import numpy as np
 from controller import model, validate
 from controller.decoupling import Decoupler
 from controller.errors import InputError
-from server.clock import SimClock, WallClock
+from server.devices.clock import SimClock, WallClock
 from server.devices.base import DriveState, Sample
-from server.devices.mock import config as patient_config
-from server.devices.mock.emg import EmgSynth
-from server.devices.mock.patient import GIVE_UP_AFTER_S, REST_Q_RAD, Move, VirtualPatient
-from server.devices.mock.physics import STRAPS, DeviceParams, Outputs, Plate, World
+from server.sim import config as patient_config
+from server.sim.emg import EmgSynth
+from server.sim.patient import GIVE_UP_AFTER_S, REST_Q_RAD, Move, VirtualPatient
+from server.sim.physics import STRAPS, DeviceParams, Outputs, Plate, World
 
 MOTOR_TORQUE_LIMIT_NM = np.array([2.5, 2.5, 1.5, 1.0, 0.15, 0.1, 0.1])
 ENCODER_COUNTS_PER_REV = 4096  # 1024-line encoder, quadrature

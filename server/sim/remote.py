@@ -87,10 +87,10 @@ def mock_process_main(shm_name: str, options: dict, calls, ready, stop, cpu) -> 
     """The mock's process: integrate to wall time, publish samples, apply commands."""
     import signal
 
-    from server.clock import WallClock
+    from server.devices.clock import WallClock
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # stopped by its owner, not by Ctrl-C
-    from server.devices.mock import MockDevice
+    from server.sim import MockDevice
 
     if cpu is not None and hasattr(os, "sched_setaffinity"):
         try:
@@ -104,7 +104,7 @@ def mock_process_main(shm_name: str, options: dict, calls, ready, stop, cpu) -> 
     emg_ring = np.ndarray((EMG_CAPACITY, EMG_CHANNELS), dtype=np.float32, buffer=shm.buf, offset=e_off)
     import gc
 
-    from server.devices.mock import DT_S
+    from server.sim.mock import DT_S
 
     clock = WallClock()
     dev = MockDevice(clock=clock, **options)

@@ -63,7 +63,7 @@ def _cmd_urdf(args) -> int:
 
 # ---------------------------------------------------------------- patients
 def _store(args):
-    from server.store import Store
+    from server.storage.store import Store
 
     return Store(Path(args.data) / "clinic.db")
 
@@ -98,7 +98,7 @@ def _cmd_patient_show(args) -> int:
 
 # ---------------------------------------------------------------- recordings
 def _cmd_recording_info(args) -> int:
-    from server import recording
+    from server.storage import recording
 
     info = recording.info(args.file)
     text = (f"{info['path']}: {'complete' if info['complete'] else 'CUT SHORT (run: exo-clinic recording recover)'}, "
@@ -109,7 +109,7 @@ def _cmd_recording_info(args) -> int:
 
 
 def _cmd_recording_recover(args) -> int:
-    from server import recording
+    from server.storage import recording
 
     out = recording.recover(args.input, args.output)
     _print(out, args.json, f"recovered {out['messages']} messages into {out['out']}")
@@ -128,7 +128,7 @@ def _cmd_protocol_list(args) -> int:
 
 
 def _cmd_protocol_run(args) -> int:
-    from server.headless import run_protocol
+    from server.app.headless import run_protocol
 
     summary = asyncio.run(run_protocol(args.name, args.patient, args.seed, args.data, args.device))
     lines = [f"{summary['protocol']} on {summary['session']['patient_id']}, seed {summary['seed']}: "
@@ -149,7 +149,7 @@ def _cmd_protocol_run(args) -> int:
 
 
 def _cmd_report(args) -> int:
-    from server.headless import write_progress, write_report
+    from server.app.headless import write_progress, write_report
 
     if args.patient:
         out = write_progress(args.patient, args.out, args.data)
@@ -164,7 +164,7 @@ def _cmd_report(args) -> int:
 
 # ---------------------------------------------------------------- serve
 def _cmd_serve(args) -> int:
-    from server.app import ClinicServer, ServerConfig
+    from server.app.clinic import ClinicServer, ServerConfig
 
     if not args.mock:
         device, options = "can", {"config": args.device_config} if args.device_config else {}
