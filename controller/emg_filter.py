@@ -17,7 +17,7 @@ import math
 import numpy as np
 from scipy import signal
 
-from controller import validate
+from controller import jit, validate
 from controller.errors import InputError
 
 HIGH_PASS_HZ = 20.0
@@ -59,8 +59,32 @@ def envelope(raw_v: np.ndarray, rate_hz: float, mvc_v=None) -> np.ndarray:
     return env
 
 
+@jit.kernel
+def envelope_kernel(pre, post, zi_pre, zi_post, block, inv_mvc, out) -> None:
+    """Steps 1-5 on a block (samples x channels) with carried state: each second-order section
+    in scipy's direct form II transposed (``sosfilt``: y = b0 x + z0; z0 = b1 x - a1 y + z1;
+    z1 = b2 x - a2 y), rectification between the two cascades, 1 / MVC after. Writes the
+    envelope of the block's samples into ``out`` (samples x channels)."""
+    for i in range(block.shape[0]):
+        for c in range(block.shape[1]):
+            x = block[i, c]
+            for k in range(pre.shape[0]):
+                y = pre[k, 0] * x + zi_pre[k, 0, c]
+                zi_pre[k, 0, c] = pre[k, 1] * x - pre[k, 4] * y + zi_pre[k, 1, c]
+                zi_pre[k, 1, c] = pre[k, 2] * x - pre[k, 5] * y
+                x = y
+            x = abs(x)
+            for k in range(post.shape[0]):
+                y = post[k, 0] * x + zi_post[k, 0, c]
+                zi_post[k, 0, c] = post[k, 1] * x - post[k, 4] * y + zi_post[k, 1, c]
+                zi_post[k, 1, c] = post[k, 2] * x - post[k, 5] * y
+                x = y
+            out[i, c] = x * inv_mvc[c]
+
+
 class Envelope:
-    """The cascade on consecutive blocks (steps 1-5), state carried between calls."""
+    """The cascade on consecutive blocks (steps 1-5), state carried between calls (compiled:
+    ``envelope_kernel``; equal to ``envelope`` on the whole signal, tests)."""
 
     def __init__(self, rate_hz: float, channels: int, mvc_v=None):
         self.pre, self.post = cascade(rate_hz)
@@ -69,7 +93,9 @@ class Envelope:
         self.zi_pre = np.zeros((self.pre.shape[0], 2, channels))
         self.zi_post = np.zeros((self.post.shape[0], 2, channels))
         self.mvc = np.ones(channels) if mvc_v is None else validate.vector(mvc_v, "mvc_v", channels)
+        self.inv_mvc = 1.0 / self.mvc
         self.last = np.zeros(channels)
+        self._out = np.zeros((64, channels))
 
     def push(self, block_v: np.ndarray) -> np.ndarray:
         """Filter a block (samples x channels); returns the envelope of its samples."""
@@ -78,13 +104,30 @@ class Envelope:
             return np.zeros((0, self.channels))
         if block.ndim != 2 or block.shape[1] != self.channels:
             raise InputError("block_v", f"has shape {block.shape}", f"(samples, {self.channels})")
-        x, self.zi_pre = signal.sosfilt(self.pre, block, axis=0, zi=self.zi_pre)
-        y, self.zi_post = signal.sosfilt(self.post, np.abs(x), axis=0, zi=self.zi_post)
-        y = y / self.mvc
+        y = np.empty(block.shape)
+        envelope_kernel(self.pre, self.post, self.zi_pre, self.zi_post, np.ascontiguousarray(block), self.inv_mvc, y)
         self.last = y[-1]
         return y
+
+    def push_last(self, block_v: np.ndarray) -> None:
+        """``push`` for the loop: a block (samples x channels, float64) in, only ``last`` updated
+        (no new array). Blocks longer than 64 samples go through ``push``."""
+        n = len(block_v)
+        if n == 0:
+            return
+        if n > len(self._out) or block_v.ndim != 2 or block_v.shape[1] != self.channels:
+            self.push(block_v)
+            return
+        out = self._out[:n]
+        envelope_kernel(self.pre, self.post, self.zi_pre, self.zi_post, block_v, self.inv_mvc, out)
+        self.last[:] = out[-1]
 
 
 def mean_abs_gain() -> float:
     """E|x| / rms(x) of Gaussian noise, sqrt(2/pi): the envelope of unit-RMS EMG."""
     return math.sqrt(2.0 / math.pi)
+
+
+@jit.warms
+def _warm() -> None:
+    Envelope(2000.0, 7).push_last(np.zeros((2, 7)))

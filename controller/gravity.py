@@ -18,13 +18,37 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from controller import validate
+from controller import jit, validate
 from controller.errors import InputError
 from controller.model import GRAVITY_MPS2, N_JOINTS, Arm
 from controller.urdf import urdf_text
 
 N_PARAMS = 4 * N_JOINTS
 _PARAM_COLUMNS = np.array([10 * k + c for k in range(N_JOINTS) for c in range(4)])
+
+
+@jit.kernel
+def gravity_torque(links, axes_world, params, gravity, out) -> None:
+    """tau_g (7,) = Y(q) pi from the link poses (7, 4, 4) and world axes (7, 3) of
+    ``controller.frames``: the joint torques that hold the arm against gravity ``gravity`` (3,).
+
+    Link k's first moment about joint j's point o_j is m_k (o_k - o_j) + R_k h_k, with h_k = m_k c_k
+    its first moment in its own frame (the parameters, per link [m, h_x, h_y, h_z]); gravity's torque
+    on joint j is w_j . sum_{k >= j} (m_k (o_k - o_j) + R_k h_k) x g, and the holding torque its
+    negative. Pinocchio's regressor (``GravityModel.regressor``) is the oracle (tests, to 1e-10)."""
+    n = links.shape[0]
+    gx, gy, gz = gravity[0], gravity[1], gravity[2]
+    for j in range(n):
+        ox, oy, oz = links[j, 0, 3], links[j, 1, 3], links[j, 2, 3]
+        sx = sy = sz = 0.0
+        for k in range(j, n):
+            m, hx, hy, hz = params[4 * k], params[4 * k + 1], params[4 * k + 2], params[4 * k + 3]
+            lk = links[k]
+            sx += m * (lk[0, 3] - ox) + lk[0, 0] * hx + lk[0, 1] * hy + lk[0, 2] * hz
+            sy += m * (lk[1, 3] - oy) + lk[1, 0] * hx + lk[1, 1] * hy + lk[1, 2] * hz
+            sz += m * (lk[2, 3] - oz) + lk[2, 0] * hx + lk[2, 1] * hy + lk[2, 2] * hz
+        tx, ty, tz = sy * gz - sz * gy, sz * gx - sx * gz, sx * gy - sy * gx
+        out[j] = -(axes_world[j, 0] * tx + axes_world[j, 1] * ty + axes_world[j, 2] * tz)
 
 
 def pinocchio_model(a: Arm) -> pin.Model:
@@ -52,6 +76,8 @@ class GravityModel:
         self._zero = np.zeros(N_JOINTS)
         self._params_full = np.zeros(self.model.nv * 10)  # params over all of Pinocchio's regressor columns
         self._params_full[_PARAM_COLUMNS] = self.params
+        self._frames = None  # a FrameSet, made on first use
+        self._g = np.array([0.0, 0.0, -GRAVITY_MPS2])
 
     def regressor(self, q) -> np.ndarray:
         """Y(q), 7 x 28: joint torque per unit of each parameter, at rest."""
@@ -60,7 +86,20 @@ class GravityModel:
         return full[:, _PARAM_COLUMNS]
 
     def torque(self, q) -> np.ndarray:
-        """Joint torques (N m) that hold the arm still against gravity at ``q``."""
+        """Joint torques (N m) that hold the arm still against gravity at ``q`` (the compiled
+        ``gravity_torque``; ``torque_pinocchio`` is its oracle)."""
+        q = validate.vector(q, "q", N_JOINTS)
+        if self._frames is None:
+            from controller.frames import FrameSet
+
+            self._frames = FrameSet(self.arm)
+        self._frames.update(q)
+        out = np.empty(N_JOINTS)
+        gravity_torque(self._frames.links, self._frames.axes, self.params, self._g, out)
+        return out
+
+    def torque_pinocchio(self, q) -> np.ndarray:
+        """The same from Pinocchio's joint-torque regressor: Y(q) pi (the oracle)."""
         q = validate.vector(q, "q", N_JOINTS)
         y = pin.computeJointTorqueRegressor(self.model, self.data, q, self._zero, self._zero)
         return y @ self._params_full  # Y(q) pi, without selecting Y's columns first
@@ -100,3 +139,10 @@ def identify(a: Arm, q_poses, torque_poses_nm, noise_std_nm=None) -> GravityFit:
     resid = (y @ params - tau.ravel()).reshape(tau.shape)
     return GravityFit(params=params, rank=int(rank), residual_rms_nm=np.sqrt(np.mean(resid ** 2, axis=0)),
                       n_poses=len(q_poses))
+
+
+@jit.warms
+def _warm() -> None:
+    from controller.model import arm
+
+    GravityModel(arm("right")).torque(np.zeros(N_JOINTS))

@@ -208,9 +208,8 @@ def _pinocchio(a: Arm):
 _pin_data = threading.local()  # a pin.Data per thread and arm: Data is scratch space
 
 
-def forward(a: Arm, q) -> Forward:
-    """Eq. 2.4 evaluated by Pinocchio on the exported URDF (the same poses as ``forward_poe`` to
-    1e-15 m, tests/controller/test_kinematics.py; about twice as fast, and the loop calls it every tick)."""
+def forward_pinocchio(a: Arm, q) -> Forward:
+    """Eq. 2.4 evaluated by Pinocchio on the exported URDF: the oracle of ``forward`` (tests)."""
     a = _check_arm(a)
     q = validate.vector(q, "q", N_JOINTS)
     c = _consts(a)
@@ -223,6 +222,23 @@ def forward(a: Arm, q) -> Forward:
     # frame by frame: indexing d.oMi from Python costs more than computing a frame's placement
     poses = [pin.updateFramePlacement(m, d, i).homogeneous for i in frame_ids]
     return _result(c, q, np.array(poses[:N_JOINTS]), poses[N_JOINTS:])
+
+
+def forward(a: Arm, q) -> Forward:
+    """Eq. 2.4 by the compiled kernel of ``controller.frames`` (the same poses as Pinocchio's and
+    ``forward_poe``'s to 1e-15 m, tests/controller/test_frames.py): fresh arrays per call, for
+    callers off the loop (the loop keeps a ``FrameSet``)."""
+    from controller.frames import FrameSet
+
+    a = _check_arm(a)
+    q = validate.vector(q, "q", N_JOINTS)
+    c = _consts(a)
+    sets = _pin_data.__dict__.setdefault("frame_sets", {})
+    fs = sets.get(a)
+    if fs is None:
+        fs = sets[a] = FrameSet(a)
+    fs.update(q)
+    return _result(c, q.copy(), fs.links.copy(), list(fs.frames.copy()))
 
 
 def jacobian(a: Arm, q, frame: str) -> np.ndarray:

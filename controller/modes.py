@@ -1,10 +1,19 @@
-"""Treatment modes as pure step functions, and the registry the server and the UI list them from.
+"""Treatment modes as step functions, and the registry the server and the UI list them from.
 
-A mode turns the tick's inputs (joint state, kinematics, wrenches, EMG) into a ``ModeOutput``:
-desired joint angles for the joint PID (or none), feed-forward torque, and how much gravity
-support and friction compensation to add. Later modes (admittance, swivel, EMG, mirror) register
-themselves the same way; the UI shows every registered mode with its parameters and their
-bounds, without knowing them in advance.
+A mode reads the arm's estimate of the tick (``controller.estimate.Estimate``: joint state,
+frames and sensor Jacobians, world wrenches, gravity torque, swivel, EMG envelopes, the enable
+switch and its edges, the brakes) and fills a ``ModeCommand``: desired joint angles for the
+joint PID (or none), feed-forward torque, how much gravity support and friction compensation to
+add, the PID's stiffness scale. ``init(est, params, data) -> state`` runs at the mode's first
+tick; ``step(state, est, params, data, cmd) -> state`` every tick after, writing ``cmd`` (reset
+to "no effort" before each call). A mode keeps what it integrates in its state, and should reset
+it at a press of the enable switch (``est.pressed``) and hold it while braked (``est.brakes``).
+
+Parameters come in two kinds, both declared in the registry entry so that the UI and the server
+know them without knowing the mode: scalar ``Param`` with bounds (the UI generates a control for
+each), and ``DataParam``: arrays that do not fit a number field, such as a patient's fitted
+mouth point or muscle parameters, which the server takes from the patient store (``source``: the
+kind of fit) and sends with the mode command to the loop's process.
 
 Modes here (section 1.5):
 - ``manual``: no control effort beyond the configured gravity support and friction
@@ -15,13 +24,15 @@ Modes here (section 1.5):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
 
 from controller import validate
 from controller.errors import InputError
+
+N_JOINTS = 7
 
 
 @dataclass(frozen=True)
@@ -37,26 +48,62 @@ class Param:
         return validate.scalar(value, self.name, self.lower, self.upper, f" {self.unit}" if self.unit else "")
 
 
-@dataclass(frozen=True, eq=False)
-class ModeInput:
-    t_s: float
-    dt_s: float
-    q: np.ndarray
-    qd: np.ndarray
-    fk: Any  # controller.kinematics.Forward
-    wrenches_world: np.ndarray  # (4, 6) [f; tau] at each sensor origin, world frame
-    emg_v: np.ndarray
-    arm: Any
+@dataclass(frozen=True)
+class DataParam:
+    """An array parameter: ``shape`` (a dimension of -1 takes any length), finite values within
+    [lower, upper]; ``source``: the kind of a patient's fit in the store that provides it."""
+
+    name: str
+    shape: tuple
+    lower: float = -np.inf
+    upper: float = np.inf
+    unit: str = ""
+    description: str = ""
+    source: str = ""
+    required: bool = True
+
+    def check(self, value) -> np.ndarray:
+        try:
+            arr = np.array(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise InputError(self.name, f"is not numeric ({type(value).__name__})", self._allowed()) from None
+        if arr.ndim != len(self.shape) or any(s != -1 and s != n for s, n in zip(self.shape, arr.shape)):
+            raise InputError(self.name, f"has shape {arr.shape}", self._allowed())
+        if not np.all(np.isfinite(arr)) or np.any(arr < self.lower) or np.any(arr > self.upper):
+            raise InputError(self.name, "has a value outside its range or not finite", self._allowed())
+        arr.flags.writeable = False
+        return arr
+
+    def _allowed(self) -> str:
+        shape = " x ".join("n" if s == -1 else str(s) for s in self.shape)
+        return f"an array of shape ({shape}) with finite values in [{self.lower:g}, {self.upper:g}]{self.unit and ' ' + self.unit}"
 
 
-@dataclass(frozen=True, eq=False)
-class ModeOutput:
-    q_des: np.ndarray | None = None
-    qd_des: np.ndarray | None = None
-    tau_ff_nm: np.ndarray = field(default_factory=lambda: np.zeros(7))
-    gravity_support: float = 0.0
-    friction_comp: float = 0.0
-    stiffness_scale: float = 1.0
+class ModeCommand:
+    """What a mode asks of the joint control this tick (a preallocated, reused buffer)."""
+
+    def __init__(self):
+        self.q_des = np.zeros(N_JOINTS)
+        self.qd_des = np.zeros(N_JOINTS)
+        self.tau_ff = np.zeros(N_JOINTS)
+        self.reset()
+
+    def reset(self) -> None:
+        """No effort: no desired pose, no feed-forward, no support."""
+        self.has_q_des = False
+        self.has_qd_des = False
+        self.tau_ff[:] = 0.0
+        self.gravity_support = 0.0
+        self.friction_comp = 0.0
+        self.stiffness_scale = 1.0
+
+    def hold_at(self, q_des, qd_des=None) -> None:
+        """Track q_des (and qd_des, else zero velocity) with the joint PID."""
+        self.q_des[:] = q_des
+        self.has_q_des = True
+        if qd_des is not None:
+            self.qd_des[:] = qd_des
+            self.has_qd_des = True
 
 
 @dataclass(frozen=True)
@@ -65,8 +112,9 @@ class Mode:
     title: str
     description: str
     params: tuple
-    init: Callable[[ModeInput, dict], Any]
-    step: Callable[[Any, ModeInput, dict], tuple]
+    init: Callable[..., Any]
+    step: Callable[..., Any]
+    data: tuple = ()  # of DataParam
 
     def defaults(self) -> dict:
         return {p.name: p.default for p in self.params}
@@ -81,9 +129,28 @@ class Mode:
                                  ", ".join(known) or "no parameters")
         return {p.name: p.check(values.get(p.name, p.default)) for p in self.params}
 
+    def check_data(self, values: dict | None) -> dict:
+        """The array parameters, each checked; a required one that is missing is refused."""
+        values = dict(values or {})
+        known = {d.name: d for d in self.data}
+        for k in values:
+            if k not in known:
+                raise InputError(f"{self.name}.{k}", "is not a data parameter of this mode",
+                                 ", ".join(known) or "no data parameters")
+        out = {}
+        for d in self.data:
+            if d.name in values and values[d.name] is not None:
+                out[d.name] = d.check(values[d.name])
+            elif d.required:
+                raise InputError(f"{self.name}.{d.name}", "is missing" + (
+                    f" (no accepted '{d.source}' fit for this patient)" if d.source else ""), d._allowed())
+        return out
+
     def describe(self) -> dict:
         return {"name": self.name, "title": self.title, "description": self.description,
-                "params": [p.__dict__ for p in self.params]}
+                "params": [p.__dict__ for p in self.params],
+                "data": [{"name": d.name, "shape": list(d.shape), "unit": d.unit, "description": d.description,
+                          "source": d.source, "required": d.required} for d in self.data]}
 
 
 REGISTRY: dict[str, Mode] = {}
@@ -104,27 +171,38 @@ _GRAVITY = Param("gravity_support", 0.0, 0.0, 1.0, "", "fraction of the device's
 _FRICTION = Param("friction_comp", 0.0, 0.0, 1.0, "", "fraction of the modelled joint friction compensated")
 
 
-def _manual_step(state, inp: ModeInput, p: dict):
-    return state, ModeOutput(gravity_support=p["gravity_support"], friction_comp=p["friction_comp"])
+def _no_state(est, p: dict, data: dict):
+    return None
 
 
-def _hold_init(inp: ModeInput, p: dict):
-    return inp.q.copy()
+def _manual_step(state, est, p: dict, data: dict, cmd: ModeCommand):
+    cmd.gravity_support = p["gravity_support"]
+    cmd.friction_comp = p["friction_comp"]
+    return state
 
 
-def _hold_step(state, inp: ModeInput, p: dict):
-    return state, ModeOutput(q_des=state, qd_des=np.zeros(7), gravity_support=1.0,
-                             friction_comp=0.0, stiffness_scale=p["stiffness"])
+def _hold_init(est, p: dict, data: dict):
+    return est.q.copy()
 
+
+def _hold_step(state, est, p: dict, data: dict, cmd: ModeCommand):
+    cmd.hold_at(state, _ZERO)
+    cmd.gravity_support = 1.0
+    cmd.stiffness_scale = p["stiffness"]
+    return state
+
+
+_ZERO = np.zeros(N_JOINTS)
+_ZERO.flags.writeable = False
 
 register(Mode("manual", "Manual (back-driven)",
               "No control effort: the patient moves the device, optionally with some of its weight and friction "
-              "taken by the motors.", (_GRAVITY, _FRICTION), lambda inp, p: None, _manual_step))
+              "taken by the motors.", (_GRAVITY, _FRICTION), _no_state, _manual_step))
 register(Mode("gravity", "Gravity compensation",
               "The motors carry the device's weight; the patient moves it against friction and inertia only.",
               (Param("gravity_support", 1.0, 0.5, 1.0, "", "fraction of the device's weight the motors carry"),
                Param("friction_comp", 0.5, 0.0, 1.0, "", "fraction of the modelled joint friction compensated")),
-              lambda inp, p: None, _manual_step))
+              _no_state, _manual_step))
 register(Mode("hold", "Hold pose",
               "The device holds the pose it had when the mode started (joint PID, gravity compensated).",
               (Param("stiffness", 1.0, 0.1, 1.0, "", "scale of the joint PID gains"),), _hold_init, _hold_step))

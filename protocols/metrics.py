@@ -26,10 +26,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import signal
 
-from controller import kinematics as K
+from controller import frames as F
 from controller import model
 from controller.model import SENSOR_NAMES
-from controller.records import TICK_LAYOUT
 
 SENSOR_LABELS = {"upper_sensor": "Upper arm", "forearm_sensor": "Forearm", "handle_sensor": "Handle",
                  "tip_sensor": "Tip"}
@@ -101,17 +100,14 @@ class TrialMetrics:
 
 
 def sensor_kinematics(arm: model.Arm, q: np.ndarray):
-    """Positions (n, 4, 3) and rotations (n, 4, 3, 3) of the four sensors, tool and elbow (n, 3)."""
-    n = len(q)
-    pos, rot = np.empty((n, 4, 3)), np.empty((n, 4, 3, 3))
-    tool, elbow = np.empty((n, 3)), np.empty((n, 3))
-    for i in range(n):
-        fk = K.forward(arm, q[i])
-        for k, name in enumerate(SENSOR_NAMES):
-            pose = fk.frames[name]
-            pos[i, k], rot[i, k] = pose[:3, 3], pose[:3, :3]
-        tool[i], elbow[i] = fk.tool[:3, 3], fk.elbow
-    return pos, rot, tool, elbow
+    """Positions (n, 4, 3) and rotations (n, 4, 3, 3) of the four sensors, tool and elbow (n, 3)
+    (``controller.frames.batch``: every configuration in one compiled call)."""
+    links, frames, _, _ = F.batch(arm, q)
+    names = tuple(arm.frames0)
+    idx = [names.index(n) for n in SENSOR_NAMES]
+    sensors = frames[:, idx]
+    pos, rot = sensors[:, :, :3, 3], sensors[:, :, :3, :3]
+    return pos, rot, frames[:, names.index("tool"), :3, 3], links[:, 3, :3, 3]
 
 
 def interaction_power(t: np.ndarray, pos: np.ndarray, rot: np.ndarray, wrench_sensor: np.ndarray) -> np.ndarray:
@@ -210,28 +206,28 @@ class SessionAnalysis:
 
 def analyse(rec) -> SessionAnalysis:
     """Segment a recording (``server.storage.recording.RecordingData``) into trials and measure each."""
-    sl = TICK_LAYOUT.slices
     session = _session_meta(rec)
     arm = model.arm(session.get("side", "right"))
     issues = []
     if not rec.complete:
-        end = float(rec.ticks[-1, sl["t_s"]]) if len(rec.ticks) else 0.0
+        end = float(rec.column("t_s")[-1]) if len(rec.ticks) else 0.0
         issues.append(f"the recording was cut short (its last tick is at {end:.2f} s); trials after that are missing")
     if len(rec.ticks) == 0:
         issues.append("the tick stream is missing: no joint, force or switch data")
         return SessionAnalysis(session, [], issues, [], None)
     if len(rec.emg) == 0:
         issues.append("the EMG stream is missing or empty")
-    seq = rec.ticks[:, sl["seq"]]
+    seq = rec.column("seq")
     gaps = int(np.sum(np.diff(seq) > 1))
     if gaps:
         issues.append(f"{gaps} gaps in the device's sample sequence (samples the loop never saw)")
     if not rec.events:
         issues.append("the event stream is missing: trials are labelled by the enable switch alone")
-    t = rec.ticks[:, sl["t_s"]]
-    enable = rec.ticks[:, sl["enable"]] > 0.5
-    q = rec.ticks[:, sl["q_rad"]]
-    wrench = rec.ticks[:, sl["wrench"]].reshape(-1, 4, 6)
+    t = rec.column("t_s")
+    enable = rec.column("enable") > 0.5
+    q = rec.column("q_rad")
+    wrench = rec.column("wrench").reshape(-1, 4, 6)
+    fault_bits = rec.column("faults")
     events = sorted(rec.events, key=lambda e: e.get("t_s", 0.0))
     starts = [e for e in events if e.get("kind") == "trial_start"]
     mode_events = [e for e in events if e.get("kind") == "mode"]
@@ -257,7 +253,7 @@ def analyse(rec) -> SessionAnalysis:
                           "released; its completion time is undefined and it is left out of the time statistics")
         else:
             labels.update(status="complete", t_release_s=float(t[rel]), duration_s=float(t[rel] - tp))
-            faults = int(np.max(rec.ticks[p:rel, sl["faults"]])) if rel > p else 0
+            faults = int(np.max(fault_bits[p:rel])) if rel > p else 0
             if faults:
                 labels["status"] = "fault"
                 issues.append(f"trial at {tp:.2f} s (target {labels['target']}, {mode}): a safety fault stopped the "

@@ -27,8 +27,9 @@ from controller import modes as M
 from controller.errors import InputError
 from server.storage import recording
 from server.devices.clock import SimClock
-from server.realtime.loop import (TICK_LAYOUT, ClientLost, DeviceCall, EStop, LoopConfig, LoopCore, Reset, SetMode,
-                         SimRunner, Tare)
+from controller.records import TICK_LAYOUT, TickLayout
+from server.realtime.commands import ClientLost, DeviceCall, EStop, Reset, SetMode, Tare
+from server.realtime.loop import LoopConfig, LoopCore, SimRunner
 from server.realtime.safety import FAULT_BIT
 from server.storage.store import Store
 
@@ -52,13 +53,22 @@ class ServerConfig:
         return Path(self.data_dir) / "recordings"
 
 
-def decode_row(row: np.ndarray) -> dict:
-    """A tick row as named values (lists for vectors)."""
+def decode_row(row: np.ndarray, layout: TickLayout = TICK_LAYOUT) -> dict:
+    """A tick row as named values (lists for vectors); the first arm's fields by their plain
+    names, the others' as ``side.name``; fault bits as fault codes."""
     out = {}
-    for name, width in TICK_LAYOUT.fields:
-        v = row[TICK_LAYOUT.slices[name]]
+    for name, width in layout.fields:
+        v = row[layout.slices[name]]
         out[name] = float(v) if width == 1 else np.asarray(v).tolist()
-    out["faults"] = [c for c, bit in FAULT_BIT.items() if int(out["faults"]) & bit]
+    for i, side in enumerate(layout.sides):
+        fields = layout.arm(i)
+        key = "faults" if i == 0 else f"{side}.faults"
+        bits = int(row[fields["faults"]])
+        out[key] = [c for c, bit in FAULT_BIT.items() if bits & bit]
+        if i == 0 and len(layout.sides) > 1:
+            for name, sl in fields.items():
+                v = row[sl]
+                out[name] = out[key] if name == "faults" else (float(v) if np.ndim(v) == 0 else np.asarray(v).tolist())
     return out
 
 
@@ -121,6 +131,8 @@ class ClinicServer:
         self.listeners: list = []
         self.tick_hooks: list = []  # callables(row) on every tick row (protocol runners)
         self.patient_truth: dict | None = None
+        self.layout: TickLayout = TICK_LAYOUT  # the loop's row layout (from the loop at start)
+        self.record_info: dict | None = None  # the loop's layout, arms and mode names, for recordings
         self._cpus_before: set | None = None  # real time: the process's CPUs before the loop's was left to it
         self._tasks: list[asyncio.Task] = []
         self._last_ui = 0.0
@@ -143,6 +155,7 @@ class ClinicServer:
             self._cpus_before = _keep_off_cpu(self.runner.info["setup"].get("cpu"))
             self.arm = model.arm(self.runner.info["side"])
             self.patient_truth = self.runner.info.get("patient_truth")
+            self.layout, self.record_info = self.runner.layout, self.runner.info["record"]
             self._last_batch = time.monotonic()  # the loop ticks from now on
             self._tasks = [asyncio.create_task(self._pump()), asyncio.create_task(self._heartbeat())]
         else:
@@ -155,6 +168,7 @@ class ClinicServer:
             self.arm = self.device.arm
             core = LoopCore(self.arm, LoopConfig(rate_hz=cfg.rate_hz))
             self.runner = SimRunner(core, self.device, clock)
+            self.layout, self.record_info = core.layout, core.describe()
             self.patient_truth = self.device.patient.ground_truth() if self.device.patient else None
             self.status = core.status()
         self.started = True
@@ -216,9 +230,8 @@ class ClinicServer:
             self.recorder.write(rows, emg, events)
         if len(rows):
             self.latest = rows[-1]
-            sl = TICK_LAYOUT.slices
             self.health["ticks"] += len(rows)
-            self.health["overruns"] += int(np.sum(rows[:, sl["lateness_s"]] >= 1.0 / self.config.rate_hz))
+            self.health["overruns"] += int(np.sum(rows[:, self.layout.slices["lateness_s"]] >= 1.0 / self.config.rate_hz))
             for hook in self.tick_hooks:
                 for row in rows:
                     hook(row)
@@ -241,7 +254,7 @@ class ClinicServer:
                 pass
 
     def _t(self) -> float:
-        return float(self.latest[TICK_LAYOUT.slices["t_s"]]) if self.latest is not None else 0.0
+        return float(self.latest[self.layout.slices["t_s"]]) if self.latest is not None else 0.0
 
     # ------------------------------------------------------------------ simulated time
     def drive(self, speed: float = 1.0, chunk_s: float = 0.02) -> None:
@@ -326,7 +339,8 @@ class ClinicServer:
         if self.patient_truth is not None:
             extra["patient_truth"] = self.patient_truth
         emg_names = tuple(m["name"] for m in self.patient_truth["muscles"]) if self.patient_truth else ()
-        self.recorder = recording.Recorder(path, self.arm, session, extra, emg_channels=emg_names)
+        self.recorder = recording.Recorder(path, self.arm, session, extra, emg_channels=emg_names,
+                                           record=self._record_info())
         self.patient_id = patient.id
         self.recorder.event(self._t(), "session_start", session_id=self.session_id, patient_id=patient.id)
         return self.session_id
@@ -344,7 +358,7 @@ class ClinicServer:
         """Record an event (protocol runners: trials, instructions)."""
         ev = {"t_s": self._t(), "kind": kind, **data}
         if self.recorder is not None:
-            self.recorder.write(np.zeros((0, TICK_LAYOUT.size)), [], [ev])
+            self.recorder.write(np.zeros((0, self.layout.size)), [], [ev])
         self.events = (self.events + [ev])[-200:]
         self._notify(force=True)
 
@@ -352,10 +366,30 @@ class ClinicServer:
     def modes(self) -> list[dict]:
         return [m.describe() for m in M.REGISTRY.values()]
 
-    def set_mode(self, name: str, **params) -> dict:
-        """Switch treatment mode (bumpless); returns the checked parameters."""
-        checked = M.get(name).check_params(params)
-        self.runner.send(SetMode(name, checked))
+    def _record_info(self) -> dict:
+        if isinstance(self.runner, SimRunner):  # in-process: modes registered since the start count too
+            return self.runner.core.describe()
+        return self.record_info
+
+    def mode_data(self, mode: M.Mode, given: dict | None = None) -> dict:
+        """A mode's array parameters: those ``given``, else the current patient's accepted fits
+        (``DataParam.source`` = "kind.key" of a fit in the store); checked."""
+        values = dict(given or {})
+        for d in mode.data:
+            if d.name in values or not d.source:
+                continue
+            kind, _, key = d.source.partition(".")
+            fit = self.store.accepted_fit(self.patient_id, kind) if self.patient_id else None
+            if fit is not None and key in fit["params"]:
+                values[d.name] = fit["params"][key]
+        return mode.check_data(values)
+
+    def set_mode(self, name: str, data: dict | None = None, **params) -> dict:
+        """Switch treatment mode (bumpless); returns the checked parameters. A mode's array
+        parameters (``data``) travel with the command, by default from the patient's fits."""
+        mode = M.get(name)
+        checked = mode.check_params(params)
+        self.runner.send(SetMode(name, checked, self.mode_data(mode, data)))
         return checked
 
     def estop(self, source: str = "ui") -> None:
@@ -376,7 +410,7 @@ class ClinicServer:
         self.runner.send(DeviceCall(method, args))
 
     def snapshot(self) -> dict:
-        snap = decode_row(self.latest) if self.latest is not None else {}
+        snap = decode_row(self.latest, self.layout) if self.latest is not None else {}
         snap.update({"status": self.status, "session_id": self.session_id, "patient_id": self.patient_id,
                      "events": self.events[-20:], "loop_error": self.loop_error,
                      "realtime": self.config.realtime, "sim_speed": self.sim_speed})

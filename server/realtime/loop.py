@@ -1,84 +1,48 @@
 """The hardware loop's tick (DESIGN.md, "One tick, as data") and its two runners.
 
-``LoopCore.tick`` is the whole pipeline for one sample: decoupling, kinematics, the treatment
-mode (with a bumpless cross-fade on every mode or gain change), joint PID with gravity and
-friction compensation, the safety supervisor, torque decoupling. It knows no clock and no I/O.
+``LoopCore.tick`` runs the staged pipeline on one device sample per arm, each stage a function
+over buffers allocated once:
+
+1. sample in and estimate (``controller.estimate``): validated once, decoupled, every frame and
+   sensor Jacobian, world wrenches (tared), gravity torque, swivel, EMG envelopes, enable edges;
+2. mode (``controller.modes``): the treatment mode fills its command from the estimate (with a
+   bumpless cross-fade after every mode or gain change: the old mode keeps running meanwhile);
+3. joint control (``controller.joint_control``): PID, friction and gravity compensation;
+4. safety (``server.realtime.safety``): one compiled pass over every limit, then the torque and
+   rate limits; a fault on any arm puts every arm in the safe state;
+5. command out: joint to motor torques through the cable coupling, and the tick's record row.
+
+The decoupler, gravity model, supervisor, estimate and the mode's state are per arm
+(``ArmChannel``); a two-arm device is two channels and a wider row (``controller.records``).
+The estimator's state survives mode and gain changes. The core knows no clock and no I/O.
 
 - ``SimRunner`` ticks it in-process on a ``SimClock``: tests and headless protocols, as fast as
   the computation goes.
-- ``run_realtime`` (used by ``server.realtime.process``) ticks it on wall time with absolute deadlines,
-  sleeping and then spinning the last 200 us, in its own process.
+- ``run_realtime`` (used by ``server.realtime.process``) ticks it on wall time with absolute
+  deadlines, in its own process.
 
-Each tick yields one record row (``TICK_LAYOUT``), the raw EMG block, and events (mode
+Each tick yields one record row (``LoopCore.layout``), the raw EMG block, and events (mode
 changes, faults, commands) for the recorder and the UI.
 """
 
 from __future__ import annotations
 
+import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from controller import kinematics as K
 from controller import modes as M
 from controller.decoupling import Decoupler
 from controller.errors import ExoError, InputError
+from controller.estimate import Estimate
 from controller.gravity import GravityModel
-from controller.joint_control import FrictionModel, PidGains, PidState, pid_step
-from controller.model import SENSOR_NAMES, Arm
+from controller.joint_control import FrictionModel, PidGains, gain_table, joint_torque_kernel
+from controller.model import Arm
+from controller.records import TICK_LAYOUT, TickLayout
+from server.realtime.commands import ClientLost, DeviceCall, EStop, Reset, SetMode, Stop, Tare
 from server.realtime.safety import SafetyLimits, Supervisor
-
-from controller.records import TICK_LAYOUT  # the recording's row layout (re-exported)
-
-MODE_INDEX: dict[str, int] = {}
-
-
-def mode_index(name: str) -> int:
-    if name not in MODE_INDEX:
-        MODE_INDEX[name] = len(MODE_INDEX)
-    return MODE_INDEX[name]
-
-
-# ---------------------------------------------------------------- commands (server -> loop)
-@dataclass(frozen=True)
-class SetMode:
-    name: str
-    params: dict = field(default_factory=dict)
-
-
-@dataclass(frozen=True)
-class EStop:
-    source: str = "server"
-
-
-@dataclass(frozen=True)
-class Reset:
-    pass
-
-
-@dataclass(frozen=True)
-class Tare:
-    """Zero the force sensors: their present reading becomes the offset."""
-
-
-@dataclass(frozen=True)
-class ClientLost:
-    """The controlling UI client went away: a moving device goes to a safe hold."""
-
-
-@dataclass(frozen=True)
-class Stop:
-    pass
-
-
-@dataclass(frozen=True)
-class DeviceCall:
-    """A call on the device itself (mock-only extras such as ``perform`` or ``inject``), made
-    between ticks in the process that owns the device."""
-
-    method: str
-    args: tuple = ()
 
 
 def apply_command(core: "LoopCore", device, cmd) -> None:
@@ -109,31 +73,86 @@ class LoopConfig:
 
 
 class _ModeRun:
-    def __init__(self, mode: M.Mode, params: dict):
-        self.mode, self.params, self.state, self.pid = mode, params, None, PidState()
-        self.started = False
+    """One mode with its parameters on one arm: its state, command, PID integral and torque."""
+
+    __slots__ = ("mode", "params", "data", "state", "started", "cmd", "integral", "tau")
+
+    def __init__(self, mode: M.Mode, params: dict, data: dict):
+        self.mode, self.params, self.data = mode, params, data
+        self.state, self.started = None, False
+        self.cmd = M.ModeCommand()
+        self.integral = np.zeros(7)
+        self.tau = np.zeros(7)
+
+
+class ArmChannel:
+    """Everything the tick keeps for one arm. Its estimate and command buffers are views of the
+    core's record row, so that the row fills as the stages run."""
+
+    def __init__(self, a: Arm, config: LoopConfig, gravity: GravityModel, row: np.ndarray, fields: dict, index: int):
+        self.arm, self.index = a, index
+        self.decoupler = Decoupler(a)
+        self.torque_inv = np.ascontiguousarray(self.decoupler.torque_inv)
+        self.gravity = gravity
+        self.supervisor = Supervisor(np.array(a.joint_limits_rad), config.limits)
+        self.fields = fields
+        view = {name: row[sl] for name, sl in fields.items() if isinstance(sl, slice)}
+        self.est = Estimate(a, gravity.params, self.decoupler.position_inv, buffers={
+            "q": view["q_rad"], "qd": view["qd_radps"], "wrench_sensor": view["wrench"].reshape(4, 6),
+            "points": row[fields["elbow_m"].start:fields["tool_m"].stop].reshape(3, 3)})
+        self.q_des, self.tau_joint, self.tau_motor = view["q_des_rad"], view["tau_joint_nm"], view["tau_motor_nm"]
+        self.current: _ModeRun | None = None
+        self.previous: _ModeRun | None = None
+        self.brakes = True
 
 
 class LoopCore:
-    """One tick of the pipeline. ``apply`` takes commands between ticks."""
+    """One tick of the pipeline for one or more arms. ``apply`` takes commands between ticks."""
 
-    def __init__(self, arm: Arm, config: LoopConfig | None = None, gravity: GravityModel | None = None):
-        self.arm = arm
+    def __init__(self, arm: Arm | tuple, config: LoopConfig | None = None, gravity=None):
+        arms = (arm,) if isinstance(arm, Arm) else tuple(arm)
+        if len({a.side for a in arms}) != len(arms):
+            raise InputError("arms", f"are {[a.side for a in arms]}", "one arm per side")
+        self.arms, self.arm = arms, arms[0]
         self.config = config or LoopConfig()
         self.dt = 1.0 / self.config.rate_hz
-        self.decoupler = Decoupler(arm)
-        self.gravity = gravity or GravityModel(arm)
-        self.supervisor = Supervisor(np.array(arm.joint_limits_rad), self.config.limits)
-        self.current = _ModeRun(M.get(self.config.initial_mode), M.get(self.config.initial_mode).check_params({}))
-        self.previous: _ModeRun | None = None
+        self.layout = TickLayout.for_arms(tuple(a.side for a in arms))
+        self.row = np.zeros(self.layout.size)
+        gravities = gravity if isinstance(gravity, (tuple, list)) else (gravity,) * len(arms)
+        self.channels = [ArmChannel(a, self.config, g or GravityModel(a), self.row, self.layout.arm(i), i)
+                         for i, (a, g) in enumerate(zip(arms, gravities))]
+        self._table = gain_table(self.config.gains, self.config.friction)
+        self._eps = float(self.config.friction.eps_radps)
+        self.mode_names = list(M.REGISTRY)  # the row's mode index -> name (recorded with every session)
+        initial = M.get(self.config.initial_mode)
+        self.mode = initial
+        self.params, self.data = initial.check_params({}), {}
+        for ch in self.channels:
+            ch.current = _ModeRun(initial, self.params, self.data)
+        self.mode_number = self._index(initial.name)
         self.blend_t = 0.0
-        self.wrench_offset = np.zeros((4, 6))
+        self.blending = False
         self.events: list[dict] = []
         self.t_s = 0.0
-        self.last_q = np.zeros(7)
-        self.last_wrenches = np.zeros((4, 6))
         self.stopped = False
         self._tare_pending = False
+        sl = self.layout.slices
+        self._i_t, self._i_period, self._i_late, self._i_compute, self._i_mode = (
+            sl["t_s"], sl["period_s"], sl["lateness_s"], sl["compute_s"], sl["mode"])
+
+    @property
+    def supervisor(self) -> Supervisor:
+        """The first arm's supervisor (the only one on a one-arm device)."""
+        return self.channels[0].supervisor
+
+    @property
+    def wrench_offset(self) -> np.ndarray:
+        return self.channels[0].est.tare
+
+    def _index(self, name: str) -> int:
+        if name not in self.mode_names:
+            self.mode_names.append(name)  # a mode registered after the core was made
+        return self.mode_names.index(name)
 
     # ------------------------------------------------------------------ commands
     def apply(self, cmd) -> None:
@@ -143,20 +162,24 @@ class LoopCore:
             if isinstance(cmd, SetMode):
                 mode = M.get(cmd.name)
                 params = mode.check_params(cmd.params)
-                if self.supervisor.faulted and mode.name != self.current.mode.name:
-                    pass  # a mode may be chosen while faulted; the device stays safe until reset
-                self.previous, self.current = self.current, _ModeRun(mode, params)
-                self.blend_t = 0.0
-                self._event("mode", mode=mode.name, params=params)
+                data = mode.check_data(cmd.data)
+                self.mode, self.params, self.data = mode, params, data
+                for ch in self.channels:
+                    ch.previous, ch.current = ch.current, _ModeRun(mode, params, data)
+                self.blend_t, self.blending = 0.0, True
+                self.mode_number = self._index(mode.name)
+                self._event("mode", mode=mode.name, params=params, index=self.mode_number,
+                            data={k: v.tolist() for k, v in data.items()})
             elif isinstance(cmd, EStop):
-                self.supervisor.trip("estop", self.t_s, f"emergency stop pressed ({cmd.source})")
+                for ch in self.channels:
+                    ch.supervisor.trip("estop", self.t_s, f"emergency stop pressed ({cmd.source})")
             elif isinstance(cmd, Reset):
-                left = self.supervisor.reset(self.t_s)
+                left = sorted({c for ch in self.channels for c in ch.supervisor.reset(self.t_s)})
                 self._event("reset", remaining=left)
             elif isinstance(cmd, Tare):
                 self._tare_pending = True
             elif isinstance(cmd, ClientLost):
-                if self.current.mode.name not in ("hold",):
+                if self.mode.name != "hold":
                     self.apply(SetMode("hold"))
                 self._event("client_lost")
             elif isinstance(cmd, Stop):
@@ -171,89 +194,100 @@ class LoopCore:
 
     # ------------------------------------------------------------------ the tick
     def tick(self, sample, period_s: float = 0.0, lateness_s: float = 0.0, server_age_s: float | None = None):
-        """One tick: returns (motor torques, brakes engaged, record row)."""
+        """One tick. One arm: ``sample`` -> (motor torques, brakes engaged, record row); several:
+        a sequence of samples -> (list of motor torques, list of brakes, row). The row is the
+        core's own buffer, overwritten by the next tick: copy what you keep."""
         t0 = time.perf_counter()
+        single = len(self.channels) == 1
+        samples = (sample,) if single else sample
         dt = self.dt
-        self.t_s = sample.t_s
-        dec = self.decoupler
-        q = dec.position_inv @ sample.angle_motor_rad
-        qd = dec.position_inv @ sample.velocity_motor_radps
-        finite = bool(np.all(np.isfinite(q)))
-        if self._tare_pending and np.all(np.isfinite(sample.wrenches_in_sensor)):
-            self.wrench_offset = sample.wrenches_in_sensor.copy()
-            self._tare_pending = False
-            self._event("tare", offset=self.wrench_offset.tolist())
-        wrenches = sample.wrenches_in_sensor - self.wrench_offset
-        fk = K.forward(self.arm, q if finite else self.last_q)
-        world = np.empty((4, 6))
-        for k, name in enumerate(SENSOR_NAMES):
-            rot = fk.frames[name][:3, :3]
-            world[k, :3] = rot @ wrenches[k, :3]
-            world[k, 3:] = rot @ wrenches[k, 3:]
-        inp = M.ModeInput(t_s=sample.t_s, dt_s=dt, q=q, qd=qd, fk=fk, wrenches_world=world, emg_v=sample.emg_v,
-                          arm=self.arm)
-        tau_g = self.gravity.torque(q) if finite else np.zeros(7)
-        tau, q_des = self._mode_torque(self.current, inp, tau_g)
-        if self.previous is not None:
+        row = self.row
+        self.t_s = samples[0].t_s
+        # 1. sample in and estimate
+        for ch, s in zip(self.channels, samples):
+            if self._tare_pending and np.isfinite(s.wrenches_in_sensor).all():
+                ch.est.set_tare(s.wrenches_in_sensor)
+                self._event("tare", arm=ch.arm.side, offset=ch.est.tare.tolist())
+                if ch is self.channels[-1]:
+                    self._tare_pending = False
+            ch.est.update(s, dt)
+        # 2-3. mode and joint control (cross-fading from the previous mode after a change)
+        beta = 1.0
+        if self.blending:
             self.blend_t += dt
             beta = min(1.0, self.blend_t / self.config.transition_s)
-            tau_prev, _ = self._mode_torque(self.previous, inp, tau_g)
-            tau = beta * tau + (1.0 - beta) * tau_prev
-            if beta >= 1.0:
-                self.previous = None
-        tau_safe, brakes = self.supervisor.check(sample, q, qd, tau, sample.t_s, dt, period_s, server_age_s)
-        for f in self.supervisor.events:  # faults tripped by this check or by a command (e-stop)
-            self._event("fault", code=f.code, message=f.message, t_fault_s=f.t_s)
-        del self.supervisor.events[:]
-        tau_motor = dec.torque_inv @ tau_safe
-        compute = time.perf_counter() - t0
-        row = np.empty(TICK_LAYOUT.size)
-        sl = TICK_LAYOUT.slices
-        row[sl["t_s"]] = sample.t_s
-        row[sl["seq"]] = sample.seq
-        row[sl["period_s"]] = period_s
-        row[sl["lateness_s"]] = lateness_s
-        row[sl["compute_s"]] = compute
-        row[sl["io_s"]] = 0.0
-        row[sl["q_rad"]] = q
-        row[sl["qd_radps"]] = qd
-        row[sl["q_des_rad"]] = q_des if q_des is not None else np.nan
-        row[sl["tau_joint_nm"]] = tau_safe
-        row[sl["tau_motor_nm"]] = tau_motor
-        row[sl["wrench"]] = wrenches.ravel()
-        row[sl["enable"]] = float(sample.enable)
-        row[sl["brakes"]] = float(brakes)
-        row[sl["mode"]] = mode_index(self.current.mode.name)
-        row[sl["faults"]] = self.supervisor.fault_bits
-        row[sl["elbow_m"]] = fk.elbow
-        row[sl["wrist_m"]] = fk.wrist
-        row[sl["tool_m"]] = fk.tool[:3, 3]
-        if finite:
-            self.last_q = q
-        self.last_wrenches = wrenches
-        return tau_motor, brakes, row
+        any_fault = False
+        for ch, s in zip(self.channels, samples):
+            run = ch.current
+            tau = self._run(run, ch.est)
+            if ch.previous is not None:
+                tau_prev = self._run(ch.previous, ch.est)
+                tau *= beta
+                tau += (1.0 - beta) * tau_prev
+                if beta >= 1.0:
+                    ch.previous = None
+            if run.cmd.has_q_des:
+                ch.q_des[:] = run.cmd.q_des
+            else:
+                ch.q_des[:] = math.nan
+            # 4. safety
+            tau_safe, ch.brakes = ch.supervisor.check(s, ch.est, tau, s.t_s, dt, period_s, server_age_s)
+            any_fault |= ch.supervisor.faulted
+        if beta >= 1.0:
+            self.blending = False
+        # 5. command out
+        for ch, s in zip(self.channels, samples):
+            sup = ch.supervisor
+            if any_fault and not ch.brakes:  # a fault on one arm stops every arm
+                sup.tau[:] = 0.0
+                ch.brakes = True
+            for f in sup.events:  # faults tripped by this check or by a command (e-stop)
+                self._event("fault", code=f.code, message=f.message, t_fault_s=f.t_s,
+                            **({} if single else {"arm": ch.arm.side}))
+            del sup.events[:]
+            ch.tau_joint[:] = sup.tau
+            np.dot(ch.torque_inv, ch.tau_joint, out=ch.tau_motor)
+            fl = ch.fields
+            row[fl["seq"]] = s.seq
+            row[fl["enable"]] = ch.est.enable
+            row[fl["brakes"]] = ch.brakes
+            row[fl["faults"]] = sup.fault_bits
+            row[fl["swivel_rad"]] = ch.est.swivel_rad
+        row[self._i_t] = self.t_s
+        row[self._i_period] = period_s
+        row[self._i_late] = lateness_s
+        row[self._i_mode] = self.mode_number
+        row[self._i_compute] = time.perf_counter() - t0
+        if single:
+            ch = self.channels[0]
+            return ch.tau_motor, ch.brakes, row
+        return [ch.tau_motor for ch in self.channels], [ch.brakes for ch in self.channels], row
 
-    def _mode_torque(self, run: _ModeRun, inp: M.ModeInput, tau_g: np.ndarray):
+    def _run(self, run: _ModeRun, est) -> np.ndarray:
+        """The mode's step and the joint control for one arm; returns the run's torque buffer."""
+        cmd = run.cmd
+        cmd.reset()
         if not run.started:
-            run.state = run.mode.init(inp, run.params)
+            run.state = run.mode.init(est, run.params, run.data)
             run.started = True
-        run.state, out = run.mode.step(run.state, inp, run.params)
-        tau = out.tau_ff_nm + out.gravity_support * tau_g
-        if out.friction_comp:
-            ref = out.qd_des if out.qd_des is not None else inp.qd
-            tau = tau + out.friction_comp * self.config.friction.torque(ref)
-        if out.q_des is not None:
-            qd_des = out.qd_des if out.qd_des is not None else np.zeros(7)
-            run.pid, tau_pid = pid_step(run.pid, out.q_des, qd_des, inp.q, inp.qd, self.config.gains, inp.dt_s,
-                                        out.stiffness_scale)
-            tau = tau + tau_pid
-        return tau, out.q_des
+        if est.pressed:
+            run.integral[:] = 0.0  # a press starts the PID afresh
+        run.state = run.mode.step(run.state, est, run.params, run.data, cmd)
+        joint_torque_kernel(cmd.q_des, cmd.qd_des, cmd.tau_ff, cmd.has_q_des, cmd.has_qd_des, cmd.gravity_support,
+                            cmd.friction_comp, cmd.stiffness_scale, est.q, est.qd, est.tau_gravity, self._table,
+                            self._eps, run.integral, self.dt, est.enable and not est.brakes, run.tau)
+        return run.tau
 
     def status(self) -> dict:
-        return {"mode": self.current.mode.name, "params": self.current.params,
-                "faults": [{"code": f.code, "t_s": f.t_s, "message": f.message}
-                           for f in self.supervisor.state.faults.values()],
-                "enabled": self.supervisor.state.enabled}
+        single = len(self.channels) == 1
+        faults = [dict({"code": f.code, "t_s": f.t_s, "message": f.message}, **({} if single else {"arm": ch.arm.side}))
+                  for ch in self.channels for f in ch.supervisor.state.faults.values()]
+        return {"mode": self.mode.name, "params": self.params, "faults": faults,
+                "enabled": all(ch.supervisor.state.enabled for ch in self.channels)}
+
+    def describe(self) -> dict:
+        """What a recording needs to decode this core's rows: layout, arms, mode index -> name."""
+        return {"layout": self.layout.describe(), "arms": list(self.layout.sides), "modes": list(self.mode_names)}
 
 
 # ---------------------------------------------------------------- in-process runner (simulated time)
@@ -264,7 +298,9 @@ class SimRunner:
     def __init__(self, core: LoopCore, device, clock):
         self.core, self.device, self.clock = core, device, clock
         self.period = core.dt
-        self.records: list[np.ndarray] = []
+        self._rows = np.empty((1024, core.layout.size))
+        self._n = 0
+        self._io = core.layout.slices["io_s"]
         self.emg: list[tuple[float, np.ndarray]] = []
         self.events: list[dict] = []
         self.commands: list = []
@@ -280,32 +316,41 @@ class SimRunner:
             self.step()
 
     def step(self) -> None:
+        core, device = self.core, self.device
         while self.commands:
-            apply_command(self.core, self.device, self.commands.pop(0))
+            apply_command(core, device, self.commands.pop(0))
         self.clock.advance(self.period)
         t_io = time.perf_counter()
-        sample = self.device.read()
+        sample = device.read()
         io = time.perf_counter() - t_io
-        tau, brakes, row = self.core.tick(sample, period_s=self.period)
+        tau, brakes, row = core.tick(sample, period_s=self.period)
         t_io = time.perf_counter()
-        self.device.set_brakes(brakes)
-        self.device.write(tau)
-        row[TICK_LAYOUT.slices["io_s"]] = io + time.perf_counter() - t_io
-        self.records.append(row)
-        if len(sample.emg_v):
-            self.emg.append((sample.t_s, sample.emg_v))
-        if self.core.events:
-            self.events.extend(self.core.events)
-            self.core.events = []
-        self.latest = row
+        device.set_brakes(brakes)
+        device.write(tau)
+        if self._n == len(self._rows):
+            self._rows = np.concatenate([self._rows, np.empty_like(self._rows)])
+        out = self._rows[self._n]
+        out[:] = row
+        out[self._io] = io + time.perf_counter() - t_io
+        self._n += 1
+        emg = sample.emg_v if len(core.channels) == 1 else sample[0].emg_v
+        if len(emg):
+            self.emg.append((core.t_s, emg))
+        if core.events:
+            self.events.extend(core.events)
+            core.events = []
+        self.latest = out
         self.ticks += 1
         for hook in self.tick_hooks:
-            hook(sample, row)
+            hook(sample, out)
 
     def drain(self):
-        rec, emg, ev = self.records, self.emg, self.events
-        self.records, self.emg, self.events = [], [], []
-        return (np.array(rec) if rec else np.zeros((0, TICK_LAYOUT.size))), emg, ev
+        rows = self._rows[:self._n].copy()
+        emg, ev = self.emg, self.events
+        self._n, self.emg, self.events = 0, [], []
+        if len(rows):
+            self.latest = rows[-1]
+        return rows, emg, ev
 
 
 def realtime_setup(cpu: int | None = None) -> dict:
@@ -339,14 +384,19 @@ def run_realtime(core: LoopCore, device, clock, poll_commands, publish, server_a
     """Tick on wall time with absolute deadlines until ``should_stop()``; returns statistics.
 
     poll_commands() -> list of commands; publish(rows, emg, events) every ``publish_every``
-    ticks; server_age() -> seconds since the server's last heartbeat (or None)."""
+    ticks (rows: a fresh (n, size) array); server_age() -> seconds since the server's last
+    heartbeat (or None)."""
     period = core.dt
-    rows, emg, events = [], [], []
+    size = core.layout.size
+    rows = np.empty((publish_every, size))
+    n = 0
+    emg, events = [], []
     deadline = clock.now() + period
     started = last_wake = clock.now()
     ticks = overruns = slow_publish = 0
     overrun_late_s = 0.0  # the time overrunning ticks came late by, in all
-    slices = TICK_LAYOUT.slices
+    i_io = core.layout.slices["io_s"]
+    single = len(core.channels) == 1
     while not should_stop() and not core.stopped:
         lateness = clock.sleep_until(deadline)
         wake = clock.now()
@@ -360,10 +410,12 @@ def run_realtime(core: LoopCore, device, clock, poll_commands, publish, server_a
         t_io = time.perf_counter()
         device.set_brakes(brakes)
         device.write(tau)
-        row[slices["io_s"]] = io + time.perf_counter() - t_io
-        rows.append(row)
-        if len(sample.emg_v):
-            emg.append((sample.t_s, sample.emg_v))
+        rows[n] = row
+        rows[n, i_io] = io + time.perf_counter() - t_io
+        n += 1
+        block = sample.emg_v if single else sample[0].emg_v
+        if len(block):
+            emg.append((core.t_s, block))
         if core.events:
             events.extend(core.events)
             core.events = []
@@ -371,21 +423,23 @@ def run_realtime(core: LoopCore, device, clock, poll_commands, publish, server_a
         if period_s > core.config.limits.overrun_period_s:
             overruns += 1
             overrun_late_s += period_s - period
-        if len(rows) >= publish_every:
+        if n >= publish_every:
             t_pub = time.perf_counter()
-            publish(np.array(rows), emg, events)
+            publish(rows[:n], emg, events)
             slow_publish += time.perf_counter() - t_pub > 0.5 * period
-            rows, emg, events = [], [], []
+            n, emg, events = 0, [], []
         deadline += period
         if clock.now() > deadline + 10 * period:  # far behind (a stall): skip, do not burst
             deadline = clock.now() + period
-    if rows or events:
-        publish(np.array(rows) if rows else np.zeros((0, TICK_LAYOUT.size)), emg, events)
-    device.set_brakes(True)
-    device.write(np.zeros(7))
+    if n or events:
+        publish(rows[:n], emg, events)
+    for ch in core.channels:
+        ch.brakes = True
+    device.set_brakes(True if single else [True] * len(core.channels))
+    device.write(np.zeros(7) if single else [np.zeros(7)] * len(core.channels))
     return {"ticks": ticks, "wall_s": round(clock.now() - started, 3), "overruns": overruns,
             "overrun_late_ms": round(overrun_late_s * 1e3, 3), "slow_publish": slow_publish}
 
 
-__all__ = ["LoopCore", "LoopConfig", "SimRunner", "run_realtime", "TICK_LAYOUT", "SetMode", "EStop", "Reset",
-           "Tare", "ClientLost", "Stop", "DeviceCall", "realtime_setup", "mode_index", "MODE_INDEX"]
+__all__ = ["LoopCore", "LoopConfig", "ArmChannel", "SimRunner", "run_realtime", "TICK_LAYOUT", "SetMode", "EStop",
+           "Reset", "Tare", "ClientLost", "Stop", "DeviceCall", "realtime_setup", "apply_command"]

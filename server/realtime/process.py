@@ -24,7 +24,8 @@ import traceback
 
 import numpy as np
 
-from server.realtime.loop import TICK_LAYOUT, LoopConfig, LoopCore, Stop, realtime_setup, run_realtime
+from controller.records import TickLayout
+from server.realtime.loop import LoopConfig, LoopCore, Stop, realtime_setup, run_realtime
 
 
 class _PipeOut:
@@ -118,11 +119,18 @@ def loop_main(spec: dict, cmd_conn, out_conn, heartbeat, stop_event) -> None:
         # a shared CPU): it says how many ticks without new data are still normal
         limits = replace(SafetyLimits(), stale_ticks=getattr(device, "max_feedback_gap_ticks", SafetyLimits.stale_ticks))
         core = LoopCore(arm, LoopConfig(rate_hz=spec.get("rate_hz", 1000.0), limits=limits))
+        # every compiled kernel compiled (or loaded from the cache) before the first tick
+        from controller import jit
+
+        t_warm = time.perf_counter()
+        warm = jit.warm_up(("server.realtime.safety",))
+        setup["kernels_warm_s"] = round(time.perf_counter() - t_warm, 3)
+        setup["kernels"] = warm
         patient = getattr(device, "patient", None)
         gc.collect()
         gc.freeze()  # what exists now is never scanned again
         gc.disable()  # no collector pauses inside ticks; the tick allocates no reference cycles
-        out_q.put(("ready", {"setup": setup, "side": device.side, "pid": os.getpid(),
+        out_q.put(("ready", {"setup": setup, "side": device.side, "pid": os.getpid(), "record": core.describe(),
                              "patient_truth": patient.ground_truth() if patient is not None else None}))
         last_status = [None]
 
@@ -168,6 +176,7 @@ class ProcessRunner:
         self.info: dict = {}
         self.error: str | None = None
         self.stats: dict | None = None
+        self.layout = None  # the loop's record layout, from its "ready" message
         deadline = time.monotonic() + start_timeout_s
         while True:
             self.beat()
@@ -178,6 +187,8 @@ class ProcessRunner:
             msg = self.out_recv.recv()
             if msg[0] == "ready":
                 self.info = msg[1]
+                rec = self.info["record"]
+                self.layout = TickLayout(rec["layout"], tuple(rec["arms"]))
                 break
             if msg[0] == "error":
                 raise RuntimeError(f"the hardware loop failed to start: {msg[1]}")
@@ -199,7 +210,7 @@ class ProcessRunner:
             except (EOFError, OSError):
                 return out
             if msg[0] == "batch":
-                rows = np.frombuffer(msg[1], "<f8").reshape(-1, TICK_LAYOUT.size)
+                rows = np.frombuffer(msg[1], "<f8").reshape(-1, self.layout.size)
                 out.append((rows, msg[2], msg[3], msg[4]))
             elif msg[0] == "error":
                 self.error = msg[1]

@@ -1,8 +1,11 @@
 """Every session to one MCAP file, readable by our tools and by Foxglove.
 
 Channels:
-- ``/exo/tick`` every tick: little-endian float64 rows laid out as ``server.realtime.loop.TICK_LAYOUT``
-  (message encoding ``exo.tick.f64``; the layout is in the channel's metadata), up to
+- ``/exo/tick`` every tick: little-endian float64 rows laid out as the writing loop's
+  ``controller.records.TickLayout`` (message encoding ``exo.tick.f64``); the channel's metadata
+  holds the layout, the arms and the mode index -> name map (``modes``), so that a file decodes
+  with no knowledge of the process that wrote it (files from before 2026-12-21 have no map:
+  ``RecordingData.mode_names`` is then inferred from their mode events). Up to
   ``TICKS_PER_MESSAGE`` consecutive ticks per message, logged at the first one's time (one
   message per tick cost more than the rest of the recording: mcap's writer is pure Python).
 - ``/exo/emg``: raw EMG, float32 (samples x channels), the consecutive blocks of up to
@@ -33,12 +36,12 @@ from mcap.stream_reader import StreamReader
 from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
-from controller import kinematics as K
+from controller import modes as M
 from controller.errors import ExoError, InputError
+from controller.frames import FrameSet
 from controller.model import SENSOR_NAMES, Arm
+from controller.records import TICK_LAYOUT, TickLayout
 from controller.urdf import urdf_text
-from controller.records import TickLayout
-from server.realtime.loop import MODE_INDEX, TICK_LAYOUT
 
 CHUNK_BYTES = 64 * 1024
 FLUSH_EVERY_S = 0.25
@@ -58,10 +61,15 @@ class Recorder:
     the session's start plus the device time since the first tick."""
 
     def __init__(self, path: str | Path, arm: Arm, session: dict, extra_metadata: dict | None = None,
-                 emg_channels: tuple = ()):
+                 emg_channels: tuple = (), record: dict | None = None):
+        """``record``: the loop's ``LoopCore.describe()`` (layout, arms, mode names); by default a
+        one-arm layout and the mode registry's order."""
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.arm = arm
+        record = record or {"layout": TICK_LAYOUT.describe(), "arms": [arm.side], "modes": list(M.REGISTRY)}
+        self.layout = TickLayout(record["layout"], tuple(record["arms"]))
+        self._frames = FrameSet(arm)
         self.file = open(self.path, "wb")
         self.writer = Writer(self.file, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD)
         self.writer.start(profile="", library="exo-clinic")
@@ -72,7 +80,9 @@ class Recorder:
         self.last_view = self.last_scene = -math.inf
         self.finished = False
         w = self.writer
-        self.ch_tick = w.register_channel("/exo/tick", TICK_ENCODING, 0, {"layout": json.dumps(TICK_LAYOUT.describe())})
+        self.ch_tick = w.register_channel("/exo/tick", TICK_ENCODING, 0, {
+            "layout": json.dumps(self.layout.describe()), "arms": json.dumps(list(self.layout.sides)),
+            "modes": json.dumps(list(record["modes"]))})
         self.ch_emg = w.register_channel("/exo/emg", EMG_ENCODING, 0, {"channels": json.dumps(list(emg_channels))})
         ev_schema = w.register_schema("exo.Event", "jsonschema", json.dumps({"type": "object"}).encode())
         self.ch_event = w.register_channel("/exo/events", "json", ev_schema)
@@ -102,8 +112,8 @@ class Recorder:
         if self.finished:
             raise RecordingError(f"{self.path}: the recording is finished; start a new session")
         w = self.writer
-        sl = TICK_LAYOUT.slices
-        rows = np.asarray(rows, "<f8").reshape(-1, TICK_LAYOUT.size)
+        sl = self.layout.slices
+        rows = np.asarray(rows, "<f8").reshape(-1, self.layout.size)
         times = rows[:, sl["t_s"]].tolist()
         for start in range(0, len(rows), TICKS_PER_MESSAGE):
             part = rows[start:start + TICKS_PER_MESSAGE]
@@ -130,7 +140,7 @@ class Recorder:
             self.last_flush = last_t
 
     def event(self, t_s: float, kind: str, **data) -> None:
-        self.write(np.zeros((0, TICK_LAYOUT.size)), [], [{"t_s": t_s, "kind": kind, **data}])
+        self.write(np.zeros((0, self.layout.size)), [], [{"t_s": t_s, "kind": kind, **data}])
 
     def flush(self) -> None:
         self.writer.flush()
@@ -146,30 +156,35 @@ class Recorder:
         return fm.Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
 
     def _view(self, row: np.ndarray, ns: int) -> None:
-        sl = TICK_LAYOUT.slices
+        sl = self.layout.arm(0)
         q, qd, tau = row[sl["q_rad"]], row[sl["qd_radps"]], row[sl["tau_joint_nm"]]
         stamp = self._stamp(ns)
         joints = fm.JointStates(timestamp=stamp, joints=[
             fm.JointState(name=f"joint{k + 1}", position=float(q[k]), velocity=float(qd[k]), effort=float(tau[k]))
             for k in range(7)])
         self.writer.add_message(self.ch_joints, ns, joints.encode(), ns)
-        fk = K.forward(self.arm, q)
-        tfs = [_transform(stamp, "world", f"link{k + 1}", fk.links[k]) for k in range(7)]
-        tfs += [_transform(stamp, "world", name, pose) for name, pose in fk.frames.items()]
+        fs = self._frames
+        if np.all(np.isfinite(q)):
+            fs.update(np.ascontiguousarray(q))
+        tfs = [_transform(stamp, "world", f"link{k + 1}", fs.links[k]) for k in range(7)]
+        tfs += [_transform(stamp, "world", name, fs.frames[i]) for i, name in enumerate(fs.c.names)]
         self.writer.add_message(self.ch_tf, ns, fm.FrameTransforms(transforms=tfs).encode(), ns)
 
     def _scene(self, row: np.ndarray, ns: int) -> None:
-        sl = TICK_LAYOUT.slices
-        fk = K.forward(self.arm, row[sl["q_rad"]])
+        sl = self.layout.arm(0)
+        fs = self._frames
+        q = row[sl["q_rad"]]
+        if np.all(np.isfinite(q)):
+            fs.update(np.ascontiguousarray(q))
         stamp = self._stamp(ns)
-        pts = [np.zeros(3), fk.elbow, fk.wrist, fk.tool[:3, 3]]
+        pts = [np.zeros(3), fs.links[3, :3, 3], fs.links[4, :3, 3], fs.pose("tool")[:3, 3]]
         lines = fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineStrip, thickness=0.03, scale_invariant=False,
                                  points=[fm.Point3(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in pts],
                                  color=fm.Color(r=0.6, g=0.6, b=0.65, a=1.0))
         arrows = []
         wr = row[sl["wrench"]].reshape(4, 6)
         for k, name in enumerate(SENSOR_NAMES):
-            pose = fk.frames[name]
+            pose = fs.pose(name)
             f_world = pose[:3, :3] @ wr[k, :3]
             n = float(np.linalg.norm(f_world))
             if n < 0.5:
@@ -236,9 +251,27 @@ class RecordingData:
     metadata: dict
     complete: bool  # the file ended with a valid summary (not cut short)
     layout: list
+    arms: tuple = ("right",)
+    mode_names: tuple = ()  # the mode column's index -> name
+    mode_names_inferred: bool = False  # an old file without the map: inferred from its mode events
 
-    def column(self, name: str) -> np.ndarray:
-        return self.ticks[:, TICK_LAYOUT.slices[name]]
+    def __post_init__(self):
+        self.tick_layout = TickLayout([tuple(f) for f in self.layout], tuple(self.arms))
+
+    def column(self, name: str, arm: int = 0) -> np.ndarray:
+        """A field's column(s): a tick field by name, or an arm's field (``q_rad``) of arm ``arm``."""
+        sl = self.tick_layout.slices.get(name)
+        if sl is None:
+            sl = self.tick_layout.arm(arm).get(name)
+        if sl is None:
+            raise RecordingError(f"{self.path}: the recording has no field {name!r}")
+        return self.ticks[:, sl]
+
+    def modes(self) -> list:
+        """The mode of every tick, by name (decoded with the file's own map)."""
+        idx = self.column("mode").astype(int)
+        names = list(self.mode_names)
+        return [names[i] if 0 <= i < len(names) else f"mode#{i}" for i in idx]
 
 
 def read(path: str | Path) -> RecordingData:
@@ -249,6 +282,7 @@ def read(path: str | Path) -> RecordingData:
     channels, ticks, times, emg, emg_t, events, meta = {}, [], [], [], [], [], {}
     complete = False
     layout = TICK_LAYOUT.describe()
+    arms, mode_names = None, None
     with open(path, "rb") as f:
         try:
             for record in StreamReader(f, skip_magic=False).records:
@@ -256,6 +290,8 @@ def read(path: str | Path) -> RecordingData:
                     channels[record.id] = record
                     if record.topic == "/exo/tick" and "layout" in record.metadata:
                         layout = json.loads(record.metadata["layout"])
+                        arms = json.loads(record.metadata["arms"]) if "arms" in record.metadata else None
+                        mode_names = json.loads(record.metadata["modes"]) if "modes" in record.metadata else None
                 elif isinstance(record, Message):
                     ch = channels.get(record.channel_id)
                     if ch is None:
@@ -290,8 +326,25 @@ def read(path: str | Path) -> RecordingData:
     n_ch = len(json.loads(next((c.metadata.get("channels", "[]") for c in channels.values()
                                 if c.topic == "/exo/emg"), "[]"))) or 7
     emg_arr = np.concatenate(emg).reshape(-1, n_ch) if emg else np.zeros((0, n_ch))
+    if arms is None:  # before per-arm layouts: one arm, its side in the session's metadata
+        side = meta.get("session", {}).get("side", "right")
+        arms = [json.loads(side) if side.startswith('"') else side]
+    inferred = mode_names is None
+    if inferred:
+        mode_names = _infer_mode_names(events)
     return RecordingData(path=path, ticks=tick_arr, tick_times_ns=tick_ns, emg=emg_arr,
-                         emg_message_times_ns=np.array(emg_t), events=events, metadata=meta, complete=complete, layout=layout)
+                         emg_message_times_ns=np.array(emg_t), events=events, metadata=meta, complete=complete,
+                         layout=layout, arms=tuple(arms), mode_names=tuple(mode_names), mode_names_inferred=inferred)
+
+
+def _infer_mode_names(events: list) -> list:
+    """A file written before the map was recorded: the writing process numbered modes in the
+    order it first met them, starting with its initial mode (manual); mode events name them."""
+    names = ["manual"]
+    for ev in sorted(events, key=lambda e: e.get("t_s", 0.0)):
+        if ev.get("kind") == "mode" and ev.get("mode") not in names:
+            names.append(ev["mode"])
+    return names
 
 
 def info(path: str | Path) -> dict:
@@ -315,7 +368,10 @@ def info(path: str | Path) -> dict:
     return {"path": str(path), "complete": data.complete, "ticks": int(len(data.ticks)),
             "duration_s": float(t[-1] - t[0]) if len(t) > 1 else 0.0, "messages": counts,
             "metadata": data.metadata, "events": len(data.events), "emg_samples": int(len(data.emg)),
-            "modes": sorted({ev["mode"] for ev in data.events if ev.get("kind") == "mode"})}
+            "modes": sorted({ev["mode"] for ev in data.events if ev.get("kind") == "mode"}),
+            "mode_index": {str(i): name for i, name in enumerate(data.mode_names)},
+            "mode_index_inferred": data.mode_names_inferred, "arms": list(data.arms),
+            "layout": data.layout}
 
 
 def recover(src: str | Path, dst: str | Path) -> dict:
@@ -358,4 +414,4 @@ def recover(src: str | Path, dst: str | Path) -> dict:
             "metadata": metas, "attachments": attachments}
 
 
-__all__ = ["Recorder", "read", "info", "recover", "RecordingData", "RecordingError", "MODE_INDEX"]
+__all__ = ["Recorder", "read", "info", "recover", "RecordingData", "RecordingError"]

@@ -1,0 +1,183 @@
+"""The estimate stage of the tick (DESIGN.md, "One tick, as data"): from one arm's device sample
+to everything a treatment mode reads, in a preallocated workspace (``Estimate``).
+
+In order, for one arm:
+- the sample, validated once here: motor angles and velocities finite, wrenches finite (the
+  supervisor reads the flags instead of checking again);
+- joint angles and velocities from the motor's through the cable coupling, theta_J = (D^P)^-1
+  theta_M (eq. 3.1-3.9);
+- every link and sensor frame and the sensors' Jacobians (``controller.frames``, eq. 2.4, 4.25-4.29);
+- the wrenches minus the tare offset, in the sensor frames and rotated into the world frame,
+  each about its sensor's origin (eq. 4.1-4.5: the sensors' rotations R_k from the frames);
+- the gravity torque of the arm's model (``controller.gravity``, section 1.5.2);
+- the measured swivel angle (eq. 1.10, ``controller.swivel``; NaN at a straight elbow);
+- the EMG envelopes of the raw block (section 6.1.1 steps 1-5, ``controller.emg_filter``),
+  whose filter state carries over from tick to tick;
+- the enable switch and its edges (pressed, released this tick) and the brakes.
+
+The estimator's state (the tare offset, the EMG filters) belongs to the estimate, not to a mode:
+it survives mode and gain changes.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from controller import emg_filter, jit
+from controller.frames import FrameSet
+from controller.model import GRAVITY_MPS2, N_JOINTS, SENSOR_NAMES, Arm
+from controller.gravity import gravity_torque
+from controller.swivel import swivel_kernel
+
+N_SENSORS = len(SENSOR_NAMES)
+
+
+@jit.kernel
+def ingest_kernel(position_inv, angle_motor, velocity_motor, wrench_raw, tare, q, qd, wrench) -> int:
+    """q = P^-1 theta_M, qd = P^-1 dtheta_M, wrench = raw - tare. Returns bit 1 if an angle or
+    velocity is not finite, bit 2 if a wrench is not finite (then nothing is written)."""
+    bad = 0
+    for i in range(angle_motor.shape[0]):
+        if not (math.isfinite(angle_motor[i]) and math.isfinite(velocity_motor[i])):
+            bad |= 1
+    for i in range(wrench_raw.shape[0]):
+        for j in range(wrench_raw.shape[1]):
+            if not math.isfinite(wrench_raw[i, j]):
+                bad |= 2
+    if bad & 1 == 0:
+        n = q.shape[0]
+        for i in range(n):
+            a = 0.0
+            v = 0.0
+            for j in range(n):
+                a += position_inv[i, j] * angle_motor[j]
+                v += position_inv[i, j] * velocity_motor[j]
+            q[i] = a
+            qd[i] = v
+    if bad & 2 == 0:
+        for i in range(wrench_raw.shape[0]):
+            for j in range(wrench_raw.shape[1]):
+                wrench[i, j] = wrench_raw[i, j] - tare[i, j]
+    return bad
+
+
+@jit.kernel
+def world_kernel(links, frames, axes_world, sensor_index, tool_index, wrench, params, gravity, wrench_world,
+                 tau_gravity, points) -> float:
+    """Wrenches into the world frame (eq. 4.1-4.5), the gravity torque (section 1.5.2; as
+    ``controller.gravity.gravity_kernel``), the elbow, wrist and tool points (3, 3); returns the
+    swivel angle of eq. 1.10 with joint 1's axis as reference (NaN where undefined)."""
+    for k in range(sensor_index.shape[0]):
+        r = frames[sensor_index[k]]
+        for i in range(3):
+            wrench_world[k, i] = r[i, 0] * wrench[k, 0] + r[i, 1] * wrench[k, 1] + r[i, 2] * wrench[k, 2]
+            wrench_world[k, 3 + i] = r[i, 0] * wrench[k, 3] + r[i, 1] * wrench[k, 4] + r[i, 2] * wrench[k, 5]
+    gravity_torque(links, axes_world, params, gravity, tau_gravity)
+    tool = frames[tool_index]
+    for i in range(3):
+        points[0, i] = links[3, i, 3]  # elbow: on joint 4's axis
+        points[1, i] = links[4, i, 3]  # wrist: on joints 5-7's axes
+        points[2, i] = tool[i, 3]
+    return swivel_kernel(links[0, 0, 3], links[0, 1, 3], links[0, 2, 3], points[0, 0], points[0, 1], points[0, 2],
+                         points[1, 0], points[1, 1], points[1, 2], axes_world[0, 0], axes_world[0, 1], axes_world[0, 2])
+
+
+class Estimate:
+    """One arm's estimate at the current tick (read by the mode, the joint control, the safety
+    supervisor and the record). Arrays are owned here and overwritten each tick; a mode reads them
+    and keeps copies of what it needs beyond the tick."""
+
+    def __init__(self, a: Arm, gravity_params: np.ndarray, position_inv: np.ndarray, emg_channels: int = 7,
+                 emg_rate_hz: float = 2000.0, buffers: dict | None = None):
+        """``buffers``: arrays to use for q, qd (7,), wrench_sensor (4, 6) and points (3, 3)
+        instead of its own (the loop passes views of its record row)."""
+        b = buffers or {}
+        self.arm = a
+        self.frames = FrameSet(a)
+        self.sensor_index = np.array([self.frames.c.index[n] for n in SENSOR_NAMES], dtype=np.int64)
+        self.tool_index = self.frames.c.index["tool"]
+        self.gravity_params = np.ascontiguousarray(gravity_params, dtype=np.float64)
+        self.gravity_vector = np.array([0.0, 0.0, -GRAVITY_MPS2])
+        self.position_inv = np.ascontiguousarray(position_inv, dtype=np.float64)
+        self.t_s = 0.0
+        self.dt_s = 0.001
+        self.q = b.get("q", np.zeros(N_JOINTS))
+        self.qd = b.get("qd", np.zeros(N_JOINTS))
+        self.wrench_sensor = b.get("wrench_sensor", np.zeros((N_SENSORS, 6)))  # tared, each sensor's frame [f; tau]
+        self.wrench_world = np.zeros((N_SENSORS, 6))  # the same, world frame, about each sensor's origin
+        self.tare = np.zeros((N_SENSORS, 6))
+        self.tau_gravity = np.zeros(N_JOINTS)
+        self.points = b.get("points", np.zeros((3, 3)))  # elbow, wrist, tool (m, world)
+        for name, arr in (("q", self.q), ("qd", self.qd), ("wrench_sensor", self.wrench_sensor), ("points", self.points)):
+            if not arr.flags.c_contiguous or arr.dtype != np.float64:
+                raise ValueError(f"Estimate buffer {name}: a C-contiguous float64 array is needed")
+            arr[...] = 0.0
+        self.swivel_rad = math.nan
+        self.angles_finite = True
+        self.wrenches_finite = True
+        self.enable = False
+        self.pressed = False  # the enable switch went down this tick
+        self.released = False
+        self.brakes = True
+        self.emg = emg_filter.Envelope(emg_rate_hz, emg_channels)
+
+    @property
+    def elbow(self) -> np.ndarray:
+        return self.points[0]
+
+    @property
+    def wrist(self) -> np.ndarray:
+        return self.points[1]
+
+    @property
+    def tool(self) -> np.ndarray:
+        return self.points[2]
+
+    def jacobian(self, sensor: str) -> np.ndarray:
+        """The 6 x 7 Jacobian of a sensor (or the handle, the tool) origin, world frame."""
+        return self.frames.jacobian(sensor)
+
+    def update(self, sample, dt_s: float) -> None:
+        """The whole stage for one sample (``server.devices.base.Sample``)."""
+        self.t_s, self.dt_s = sample.t_s, dt_s
+        if sample.angle_motor_rad.shape != (N_JOINTS,) or sample.wrenches_in_sensor.shape != (N_SENSORS, 6):
+            raise ValueError(f"a device sample has angles {sample.angle_motor_rad.shape} and wrenches "
+                             f"{sample.wrenches_in_sensor.shape}: (7,) and (4, 6) are needed")
+        bad = ingest_kernel(self.position_inv, sample.angle_motor_rad, sample.velocity_motor_radps,
+                            sample.wrenches_in_sensor, self.tare, self.q, self.qd, self.wrench_sensor)
+        self.angles_finite, self.wrenches_finite = not bad & 1, not bad & 2
+        enable = bool(sample.enable)
+        self.pressed, self.released = enable and not self.enable, self.enable and not enable
+        self.enable, self.brakes = enable, bool(sample.brakes_engaged)
+        fs = self.frames
+        if self.angles_finite:  # otherwise the last finite pose stands (the supervisor faults)
+            fs.update(self.q)
+        self.swivel_rad = world_kernel(fs.links, fs.frames, fs.axes, self.sensor_index, self.tool_index,
+                                       self.wrench_sensor, self.gravity_params, self.gravity_vector,
+                                       self.wrench_world, self.tau_gravity, self.points)
+        block = sample.emg_v
+        if len(block) and block.ndim == 2 and block.shape[1] == self.emg.channels:
+            self.emg.push_last(block)
+
+    def set_tare(self, wrench_raw: np.ndarray) -> None:
+        """The raw reading of a still, untouched device becomes the offset (finite only)."""
+        self.tare[:] = wrench_raw
+
+
+@jit.warms
+def _warm() -> None:
+    from controller.decoupling import Decoupler
+    from controller.gravity import table_parameters
+    from controller.model import arm
+
+    a = arm("right")
+    est = Estimate(a, table_parameters(a), Decoupler(a).position_inv)
+    z = np.zeros(N_JOINTS)
+    bad = ingest_kernel(est.position_inv, z, z, np.zeros((N_SENSORS, 6)), est.tare, est.q, est.qd, est.wrench_sensor)
+    fs = est.frames
+    world_kernel(fs.links, fs.frames, fs.axes, est.sensor_index, est.tool_index, est.wrench_sensor,
+                 est.gravity_params, est.gravity_vector, est.wrench_world, est.tau_gravity, est.points)
+    est.emg.push_last(np.zeros((2, 7)))
+    del bad

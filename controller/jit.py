@@ -1,0 +1,52 @@
+"""Compiled kernels: one implementation in plain Python over numpy arrays, compiled by numba.
+
+A kernel is written as scalar loops over the arrays it is given and writes its results into
+buffers it is given (allocation and tiny numpy calls, not arithmetic, are what a tick costs;
+DESIGN.md). ``@kernel`` compiles it on first use and keeps the machine code in numba's on-disk
+cache (``__pycache__`` beside the module, or ``NUMBA_CACHE_DIR``), so only the first run on a
+machine pays for the compilation. ``NUMBA_DISABLE_JIT=1`` runs the very same source as plain
+Python: the kernels' tests run both ways, against Pinocchio and the numpy code as oracles.
+
+``warm_up()`` compiles (or loads) every registered kernel by calling each module's warm-up
+function once: the loop's process does it before it enables the loop, so that no first tick
+waits for a compiler and trips a watchdog.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import time
+
+import numba
+
+DISABLED = os.environ.get("NUMBA_DISABLE_JIT", "0") not in ("", "0")
+_WARM: dict = {}  # module name -> its warm-up function
+
+# The modules that hold kernels, imported by ``warm_up`` (a process may not have imported them yet).
+KERNEL_MODULES = ("controller.frames", "controller.gravity", "controller.joint_control", "controller.swivel",
+                  "controller.estimate", "controller.emg_filter")
+
+
+def kernel(fn):
+    """Compile ``fn`` with numba (nopython, cached on disk; the GIL released while it runs)."""
+    return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
+
+
+def warms(fn):
+    """Register a module's warm-up function: it calls the module's kernels once, on small inputs."""
+    _WARM[fn.__module__] = fn
+    return fn
+
+
+def warm_up(extra_modules: tuple = ()) -> dict:
+    """Compile or load every kernel of ``KERNEL_MODULES`` and ``extra_modules``; returns the
+    seconds each module took (seconds of compiling on a cold cache, milliseconds on a warm one)."""
+    for name in KERNEL_MODULES + tuple(extra_modules):
+        importlib.import_module(name)
+    took = {}
+    for name, fn in list(_WARM.items()):
+        t0 = time.perf_counter()
+        fn()
+        took[name] = round(time.perf_counter() - t0, 3)
+    return took
