@@ -25,12 +25,9 @@ from controller.model import N_JOINTS, Arm
 
 
 @jit.kernel
-def frames_kernel(axes, points, frame_parent, frame_pose0, q, links, frames, axes_world, jac):
-    """Writes links (7, 4, 4), frames (F, 4, 4), axes_world (7, 3) and jac (F, 6, 7) for q (7,).
-
-    axes, points (7, 3): joint axes and a point on each at q = 0; frame_parent (F,): the 0-based
-    link of each frame; frame_pose0 (F, 4, 4): each frame's pose at q = 0."""
-    # cumulative G = T_1 ... T_k as rotation g (3x3) and translation gt (3)
+def links_kernel(axes, points, q, links, axes_world):
+    """Only the link poses (7, 4, 4) and world axes (7, 3) of ``frames_kernel`` (the mock's
+    dynamics need no named frames or Jacobians at its intermediate stages)."""
     g00, g01, g02, g10, g11, g12, g20, g21, g22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
     gt0, gt1, gt2 = 0.0, 0.0, 0.0
     for k in range(axes.shape[0]):
@@ -41,11 +38,9 @@ def frames_kernel(axes, points, frame_parent, frame_pose0, q, links, frames, axe
         r00, r01, r02 = c + w0 * w0 * v, w0 * w1 * v - w2 * s, w0 * w2 * v + w1 * s
         r10, r11, r12 = w1 * w0 * v + w2 * s, c + w1 * w1 * v, w1 * w2 * v - w0 * s
         r20, r21, r22 = w2 * w0 * v - w1 * s, w2 * w1 * v + w0 * s, c + w2 * w2 * v
-        # t_k = (I - R_k) p_k
         t0 = p0 - (r00 * p0 + r01 * p1 + r02 * p2)
         t1 = p1 - (r10 * p0 + r11 * p1 + r12 * p2)
         t2 = p2 - (r20 * p0 + r21 * p1 + r22 * p2)
-        # G <- G T_k
         n0 = g00 * t0 + g01 * t1 + g02 * t2 + gt0
         n1 = g10 * t0 + g11 * t1 + g12 * t2 + gt1
         n2 = g20 * t0 + g21 * t1 + g22 * t2 + gt2
@@ -65,6 +60,15 @@ def frames_kernel(axes, points, frame_parent, frame_pose0, q, links, frames, axe
         axes_world[k, 0] = g00 * w0 + g01 * w1 + g02 * w2
         axes_world[k, 1] = g10 * w0 + g11 * w1 + g12 * w2
         axes_world[k, 2] = g20 * w0 + g21 * w1 + g22 * w2
+
+
+@jit.kernel
+def frames_kernel(axes, points, frame_parent, frame_pose0, q, links, frames, axes_world, jac):
+    """Writes links (7, 4, 4), frames (F, 4, 4), axes_world (7, 3) and jac (F, 6, 7) for q (7,).
+
+    axes, points (7, 3): joint axes and a point on each at q = 0; frame_parent (F,): the 0-based
+    link of each frame; frame_pose0 (F, 4, 4): each frame's pose at q = 0."""
+    links_kernel(axes, points, q, links, axes_world)
     for f in range(frame_parent.shape[0]):
         n = frame_parent[f]
         lk, p0f, out = links[n], frame_pose0[f], frames[f]

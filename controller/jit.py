@@ -22,6 +22,7 @@ import numba
 
 DISABLED = os.environ.get("NUMBA_DISABLE_JIT", "0") not in ("", "0")
 _WARM: dict = {}  # module name -> its warm-up function
+_WARMED: set = set()  # modules warmed (or being warmed) in this process
 
 # The modules that hold kernels, imported by ``warm_up`` (a process may not have imported them yet).
 KERNEL_MODULES = ("controller.frames", "controller.gravity", "controller.joint_control", "controller.swivel",
@@ -40,12 +41,16 @@ def warms(fn):
 
 
 def warm_up(extra_modules: tuple = ()) -> dict:
-    """Compile or load every kernel of ``KERNEL_MODULES`` and ``extra_modules``; returns the
-    seconds each module took (seconds of compiling on a cold cache, milliseconds on a warm one)."""
+    """Compile or load every kernel of ``KERNEL_MODULES`` and ``extra_modules`` (once per
+    process); returns the seconds each module took this time (seconds of compiling on a cold
+    cache, milliseconds on a warm one)."""
     for name in KERNEL_MODULES + tuple(extra_modules):
         importlib.import_module(name)
     took = {}
     for name, fn in list(_WARM.items()):
+        if name in _WARMED:
+            continue
+        _WARMED.add(name)
         t0 = time.perf_counter()
         fn()
         took[name] = round(time.perf_counter() - t0, 3)

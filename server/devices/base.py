@@ -8,8 +8,7 @@ newtons first, then torques in newton-metres. Drive status words are CiA 402 sta
 from __future__ import annotations
 
 import importlib
-from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -39,8 +38,7 @@ class DriveState:
         return bool(int(word) & DriveState.FAULT)
 
 
-@dataclass(frozen=True, eq=False)
-class Sample:
+class Sample(NamedTuple):
     """One reading of the whole device.
 
     t_s: the device's monotonic timestamp (s). seq: increments by one per new reading; a repeat
@@ -48,6 +46,7 @@ class Sample:
     per sensor in its own frame. emg_v: (n, channels) raw amplifier output (V) since the last
     read, at emg_rate_hz. enable: the patient's enable (dead-man) switch is pressed.
     drive_status: (7,) CiA 402 statuswords. brakes_engaged: the brakes hold the joints.
+    (A named tuple: immutable, and made in a fraction of a frozen dataclass's time, once a tick.)
     """
 
     t_s: float

@@ -17,6 +17,7 @@ import math
 import numpy as np
 from scipy import signal
 
+from controller import jit
 from server.sim.config import PatientConfig
 
 _HP_HZ, _LP_HZ = 40.0, 150.0
@@ -53,8 +54,27 @@ class EmgSynth:
 
     def samples(self, activation: np.ndarray, k: int) -> np.ndarray:
         """``k`` raw samples (k, channels) at the given activation (held over the samples)."""
-        t = (self.sample_index + np.arange(k))[:, None] / self.rate_hz
+        start = self.sample_index
         self.sample_index += k
-        hum = self.hum_v * np.sin(2 * math.pi * 60.0 * t + self.phase)
-        base = self.baseline_v * self.rng.standard_normal((k, self.n))
-        return self.mvc_v * activation * self._noise(k) + hum + base
+        base = self.rng.standard_normal((k, self.n))  # drawn before a new noise block, as always
+        out = np.empty((k, self.n))
+        emg_kernel(self.mvc_v, activation, self._noise(k), self.hum_v, self.phase, float(start), self.rate_hz,
+                   self.baseline_v, base, out)
+        return out
+
+
+@jit.kernel
+def emg_kernel(mvc_v, activation, noise, hum_v, phase, start, rate_hz, baseline_v, base, out) -> None:
+    """v = A_mvc a n + hum + baseline, per sample and channel (the module's model)."""
+    w = 2 * math.pi * 60.0
+    for i in range(out.shape[0]):
+        t = (start + i) / rate_hz
+        for c in range(out.shape[1]):
+            out[i, c] = mvc_v[c] * activation[c] * noise[i, c] + hum_v[c] * math.sin(w * t + phase[c]) + \
+                baseline_v * base[i, c]
+
+
+@jit.warms
+def _warm() -> None:
+    z = np.zeros(2)
+    emg_kernel(z, z, np.zeros((1, 2)), z, z, 0.0, 2000.0, 0.0, np.zeros((1, 2)), np.zeros((1, 2)))

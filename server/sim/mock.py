@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller import model, validate
+from controller import jit, model, validate
 from controller.decoupling import Decoupler
 from controller.errors import InputError
 from server.devices.clock import SimClock, WallClock
@@ -31,6 +31,7 @@ MOTOR_TORQUE_LIMIT_NM = np.array([2.5, 2.5, 1.5, 1.0, 0.15, 0.1, 0.1])
 ENCODER_COUNTS_PER_REV = 4096  # 1024-line encoder, quadrature
 VELOCITY_NOISE_RADPS = 0.002
 DT_S = 0.001
+_QUANTUM = 2 * math.pi / ENCODER_COUNTS_PER_REV
 _ENABLED_STATUS = np.full(7, DriveState.ENABLED_WORD, dtype=np.uint16)
 
 __all__ = ["MockDevice", "Move", "Plate", "DeviceParams", "MOTOR_TORQUE_LIMIT_NM"]
@@ -50,6 +51,7 @@ class MockDevice:
 
     def __init__(self, patient="p01_mild", side: str | None = None, clock=None, seed: int | None = None,
                  params: DeviceParams | None = None, start_q=None, arm: model.Arm | None = None):
+        jit.warm_up(("server.sim.mock",))  # the first mock of a process compiles (or loads) its kernels here
         cfg = patient_config.load(patient) if isinstance(patient, str) else patient
         if cfg is not None and side is not None and side != cfg.side:
             raise InputError("side", f"is {side!r} but patient {cfg.id} uses the {cfg.side} arm", repr(cfg.side))
@@ -89,8 +91,14 @@ class MockDevice:
         self.enable_override: bool | None = None
         self.faults = _Faults(drive=set())
         self._emg_chunks: list[np.ndarray] = []
+        self._emg_per_step = int(round(self.emg.rate_hz * DT_S)) if self.patient is not None else 0
         self._last: Sample | None = None
-        self._last_outputs: Outputs | None = None
+        self._out = Outputs(frame_index=self.world.frame_index)
+        self._stepped = False
+        idx = self.world.frame_index
+        self._sensor_frames = np.array([idx[n] for n in model.SENSOR_NAMES] + [idx["handle"], idx["tool"]],
+                                       dtype=np.int64)
+        self._position = np.ascontiguousarray(self.decoupler.position)
         self.closed = False
         self.steps = 0
         self._braked_s = 0.0
@@ -109,9 +117,14 @@ class MockDevice:
         return self._last
 
     def write(self, torque_motor_nm) -> None:
-        tau = validate.vector(torque_motor_nm, "torque_motor_nm", 7)
+        tau = torque_motor_nm
+        if type(tau) is not np.ndarray or tau.dtype != np.float64 or tau.shape != (7,):
+            tau = validate.vector(tau, "torque_motor_nm", 7)
+        clipped = np.empty(7)
+        if not clip_kernel(tau, MOTOR_TORQUE_LIMIT_NM, clipped):
+            validate.vector(tau, "torque_motor_nm", 7)  # raises, naming the field and what is allowed
         if not self.commands_lost:  # latched drives refuse torque until reset
-            self.tau_motor = np.clip(tau, -MOTOR_TORQUE_LIMIT_NM, MOTOR_TORQUE_LIMIT_NM)
+            self.tau_motor = clipped
 
     def set_brakes(self, engaged: bool) -> None:
         self.world.brakes = bool(engaged) or self.commands_lost
@@ -155,44 +168,30 @@ class MockDevice:
             else:
                 self._braked_s = 0.0
             self.tau_patient = pt.step(self.t, DT_S, w.qh.copy(), w.vh.copy())
-            k = int(round(self.emg.rate_hz * DT_S))
-            self._emg_chunks.append(self.emg.samples(self.patient.activation, k))
-        out = Outputs()
-        w.step(DT_S, self._active(tau_joint), out)
-        self._last_outputs = out
+            self._emg_chunks.append(self.emg.samples(self.patient.activation, self._emg_per_step))
+        w.step(DT_S, self._active(tau_joint), self._out)
+        self._stepped = True
         if self.patient is not None:
-            self.patient.seen_tool_m = out.device_pose["tool"][:3, 3]
+            self.patient.seen_tool_m = self._out.pose("tool")[:3, 3].copy()
         self.t += DT_S
         self.steps += 1
 
     def _sample(self) -> Sample:
         w = self.world
-        out = self._last_outputs
-        if out is None:  # nothing integrated yet: evaluate the present state once
+        out = self._out
+        if not self._stepped:  # nothing integrated yet: evaluate the present state once
             out = w.outputs(self._active(self._joint_torque_from_motors()))
-            self._last_outputs = out
-        # world-frame force and torque at each sensor's origin, then into the sensor frames
-        pose = out.device_pose
-        fw = np.zeros((4, 3, 2))  # [sensor, axis, force | torque]
-        for k, strap in ((0, "upper_sensor"), (1, "forearm_sensor"), (2, "handle")):
-            wr = out.strap_wrench.get(strap)
-            if wr is not None:
-                fw[k, :, 0], fw[k, :, 1] = wr[:3], wr[3:]
-        fw[3, :, 0] = out.contact_force
-        # the handle's grip wrench acts at the handle, the plate's force at the tool point
-        fw[2, :, 1] += _cross3(pose["handle"][:3, 3] - pose["handle_sensor"][:3, 3], fw[2, :, 0])
-        fw[3, :, 1] = _cross3(pose["tool"][:3, 3] - pose["tip_sensor"][:3, 3], fw[3, :, 0])
-        rot_t = np.array([pose[name][:3, :3].T for name in model.SENSOR_NAMES])
-        wrenches = (rot_t @ fw).transpose(0, 2, 1).reshape(4, 6)
-        wrenches += self.sensor_bias + self.sensor_noise * self.rng.standard_normal((4, 6))
+            self._out, self._stepped = out, True
+        noise = self.rng.standard_normal(31)  # the sensors' (24) then the velocities' (7), in one draw
+        wrenches = np.empty((4, 6))
+        sensor_kernel(out.strap_wrench, out.contact_force, out.device_frames, self._sensor_frames, self.sensor_bias,
+                      self.sensor_noise, noise, wrenches)
         if self.faults.nan_sensor is not None:
             wrenches[self.faults.nan_sensor] = np.nan
         if self.faults.saturate_sensor is not None:
             wrenches[self.faults.saturate_sensor] = 1e4
-        angle_motor = self.decoupler.position @ w.qd
-        quantum = 2 * math.pi / ENCODER_COUNTS_PER_REV
-        angle_motor = np.round(angle_motor / quantum) * quantum
-        velocity_motor = self.decoupler.position @ w.vd + VELOCITY_NOISE_RADPS * self.rng.standard_normal(7)
+        angle_motor, velocity_motor = np.empty(7), np.empty(7)
+        encoder_kernel(self._position, w.q, w.v, _QUANTUM, VELOCITY_NOISE_RADPS, noise, angle_motor, velocity_motor)
         status = _ENABLED_STATUS.copy()
         for j in (range(7) if self.commands_lost else self.faults.drive):
             status[j] = DriveState.FAULT | DriveState.VOLTAGE_ENABLED
@@ -235,17 +234,68 @@ class MockDevice:
     def truth(self) -> dict:
         """Ground truth now: joint states of device and patient, activations, strap forces."""
         w = self.world
-        out = self._last_outputs
+        out = self._out if self._stepped else None
         return {
             "t_s": self.t, "q_rad": w.qd.copy(), "v_radps": w.vd.copy(),
             "patient_q_rad": w.qh.copy() if self.patient else None,
             "activation": self.patient.activation.copy() if self.patient else None,
-            "strap_force_n": {k: float(np.linalg.norm(v[:3])) for k, v in out.strap_wrench.items()} if out else {},
+            "strap_force_n": {k: float(np.linalg.norm(out.strap_wrench[i, :3])) for i, k in enumerate(STRAPS)}
+            if out is not None and self.patient is not None else {},
         }
 
 
-def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+@jit.kernel
+def clip_kernel(x, limit, out) -> bool:
+    """out = x clipped to +-limit; False if x holds a NaN or an infinity."""
+    ok = True
+    for i in range(x.shape[0]):
+        if not math.isfinite(x[i]):
+            ok = False
+        out[i] = min(max(x[i], -limit[i]), limit[i])
+    return ok
+
+
+@jit.kernel
+def sensor_kernel(strap_wrench, contact_force, device_frames, frames, bias, noise_scale, noise, out) -> None:
+    """What the four force/torque sensors read (4, 6) [f; tau], each in its own frame: the
+    cuffs' strap wrenches at the sensor origins, the grip's (which acts at the handle) and the
+    plate's force (at the tool point) moved to their sensors' origins (tau += r x f), rotated by
+    R^T, plus the bias and the noise (``noise[:24]``, unit normal). ``frames``: the indices of
+    upper, forearm, handle and tip sensor, the handle and the tool in ``device_frames``."""
+    for k in range(4):
+        f0 = f1 = f2 = t0 = t1 = t2 = 0.0
+        if k < 3:
+            f0, f1, f2 = strap_wrench[k, 0], strap_wrench[k, 1], strap_wrench[k, 2]
+            t0, t1, t2 = strap_wrench[k, 3], strap_wrench[k, 4], strap_wrench[k, 5]
+        else:
+            f0, f1, f2 = contact_force[0], contact_force[1], contact_force[2]
+        if k >= 2:  # the force acts at the handle (grip) or the tool point (plate)
+            at = device_frames[frames[4] if k == 2 else frames[5]]
+            sen = device_frames[frames[k]]
+            r0, r1, r2 = at[0, 3] - sen[0, 3], at[1, 3] - sen[1, 3], at[2, 3] - sen[2, 3]
+            t0 += r1 * f2 - r2 * f1
+            t1 += r2 * f0 - r0 * f2
+            t2 += r0 * f1 - r1 * f0
+        rot = device_frames[frames[k]]
+        for a in range(3):
+            fa = rot[0, a] * f0 + rot[1, a] * f1 + rot[2, a] * f2
+            ta = rot[0, a] * t0 + rot[1, a] * t1 + rot[2, a] * t2
+            out[k, a] = fa + (bias[k, a] + noise_scale[a] * noise[6 * k + a])
+            out[k, 3 + a] = ta + (bias[k, 3 + a] + noise_scale[3 + a] * noise[6 * k + 3 + a])
+
+
+@jit.kernel
+def encoder_kernel(position, q, v, quantum, velocity_noise, noise, angle_out, velocity_out) -> None:
+    """Motor angles theta_M = D^P theta_J quantised to the encoder's counts, and motor velocities
+    with noise (``noise[24:31]``)."""
+    for i in range(7):
+        a = 0.0
+        w = 0.0
+        for j in range(7):
+            a += position[i, j] * q[j]
+            w += position[i, j] * v[j]
+        angle_out[i] = np.rint(a / quantum) * quantum
+        velocity_out[i] = w + velocity_noise * noise[24 + i]
 
 
 def wall_clock_mock(**kwargs) -> MockDevice:
@@ -254,3 +304,14 @@ def wall_clock_mock(**kwargs) -> MockDevice:
 
 
 __all__ += ["wall_clock_mock", "STRAPS"]
+
+
+@jit.warms
+def _warm() -> None:
+    """Compile the mock's kernels (physics, patient, muscles, EMG, sensors) on a short run."""
+    dev = MockDevice("p01_mild", clock=SimClock())
+    dev.set_brakes(False)
+    for _ in range(12):
+        dev.clock.advance(DT_S)
+        dev.write(np.zeros(7))
+        dev.read()

@@ -20,6 +20,7 @@ import math
 
 import numpy as np
 
+from controller import jit
 from server.sim.config import PatientConfig
 
 N_MUSCLE_JOINTS = 4  # shoulder 1-3 and elbow
@@ -42,8 +43,11 @@ class MuscleSet:
         self.l_opt_m = np.array([m.optimal_fiber_m for m in cfg.muscles])
         self.l_slack_m = np.array([m.tendon_slack_m for m in cfg.muscles])
         self.v_max_mps = np.array([m.v_max_per_s for m in cfg.muscles]) * self.l_opt_m
-        self._mid = MID_POSTURE_RAD
+        self._mid = np.ascontiguousarray(MID_POSTURE_RAD, dtype=np.float64)
         self.n = n
+        self._geometry = np.ascontiguousarray(np.column_stack([
+            self.shoulder_arm_m, self.elbow_ab_m, self.f_max_n, self.l_opt_m, self.l_slack_m, self.v_max_mps]))
+        self._work = np.zeros((n, 6))
 
     def moment_arms(self, q: np.ndarray) -> np.ndarray:
         """(n, 4): r_mj = -dL_m/dq_j for joints 1-4."""
@@ -60,20 +64,11 @@ class MuscleSet:
         return self.l_slack_m + self.l_opt_m - self.shoulder_arm_m @ dq - elbow
 
     def curves(self, q: np.ndarray, qd: np.ndarray):
-        """Active factor f_l f_v and passive factor f_pe per muscle, and the moment arms.
-
-        Per-muscle scalar math (seven muscles: cheaper than a dozen numpy calls)."""
-        r = self.moment_arms(q)
-        fibres = ((self.lengths(q) - self.l_slack_m) / self.l_opt_m).tolist()
-        speeds = (-(r @ qd[:4]) / self.v_max_mps).tolist()  # normalised fibre velocity, > 0 lengthening
-        active, passive = [], []
-        pe_scale = 1.0 / (math.exp(_KPE) - 1.0)
-        for fibre, v in zip(fibres, speeds):
-            f_l = math.exp(-((fibre - 1.0) ** 2) / _GAMMA)
-            f_v = max(0.0, (1.0 + v) / (1.0 - v / 0.25)) if v <= 0.0 else 1.0 + 0.8 * v / (v + 0.18)
-            active.append(f_l * f_v)
-            passive.append((math.exp(_KPE * (fibre - 1.0) / _EPS0) - 1.0) * pe_scale if fibre > 1.0 else 0.0)
-        return np.array(active), np.array(passive), r
+        """Active factor f_l f_v and passive factor f_pe per muscle, and the moment arms."""
+        active, passive, r = np.empty(self.n), np.empty(self.n), np.empty((self.n, N_MUSCLE_JOINTS))
+        curves_kernel(self._geometry, self._mid, np.ascontiguousarray(q, dtype=np.float64),
+                      np.ascontiguousarray(qd, dtype=np.float64), active, passive, r)
+        return active, passive, r
 
     def forces(self, activation: np.ndarray, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         active, passive, _ = self.curves(q, qd)
@@ -81,30 +76,141 @@ class MuscleSet:
 
     def joint_torques(self, activation: np.ndarray, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """Torques on joints 1-4 (N m), eq. 6.11's sum of F_j b_ij for this model."""
-        active, passive, r = self.curves(q, qd)
-        return r.T @ (self.f_max_n * (activation * active + passive))
+        out = np.empty(N_MUSCLE_JOINTS)
+        torques_kernel(self._geometry, self._mid, activation, q, qd, self._work, out)
+        return out
 
     def activations_for(self, torque_nm: np.ndarray, q: np.ndarray, qd: np.ndarray, upper: np.ndarray,
                         start: np.ndarray):
         """Static optimisation: activations in [0, upper] whose torque on joints 1-4 best matches
         ``torque_nm``, with a small penalty on sum(a^2). Returns (activations, unmet torque)."""
-        active, passive, r = self.curves(q, qd)
-        gain = r.T * (self.f_max_n * active)  # (4, n)
-        target = torque_nm - r.T @ (self.f_max_n * passive)
-        act = _box_least_squares(gain / 10.0, target / 10.0, 0.05, np.maximum(upper, 1e-6), start)
-        return act, target - gain @ act
+        act, unmet = np.empty(self.n), np.empty(N_MUSCLE_JOINTS)
+        static_optimisation_kernel(self._geometry, self._mid, np.ascontiguousarray(q[:4], dtype=np.float64),
+                                   np.ascontiguousarray(qd[:4], dtype=np.float64),
+                                   np.ascontiguousarray(torque_nm, dtype=np.float64), upper, start, self._work, act,
+                                   unmet)
+        return act, unmet
 
 
-def _box_least_squares(a: np.ndarray, b: np.ndarray, reg: float, upper: np.ndarray, start: np.ndarray,
-                       iterations: int = 60) -> np.ndarray:
+@jit.kernel
+def curves_kernel(geometry, mid, q, qd, active, passive, r) -> None:
+    """Per muscle: the moment arms r (n, 4), the active factor f_l f_v and the passive f_pe.
+    ``geometry`` (n, 9): shoulder moment arms (3), elbow a, b, F_max, l_opt, l_slack, v_max."""
+    pe_scale = 1.0 / (math.exp(_KPE) - 1.0)
+    for m in range(geometry.shape[0]):
+        g = geometry[m]
+        a, b = g[3], g[4]
+        r[m, 0], r[m, 1], r[m, 2] = g[0], g[1], g[2]
+        r[m, 3] = a + b * math.sin(q[3])
+        elbow = a * (q[3] - mid[3]) - b * (math.cos(q[3]) - math.cos(mid[3]))
+        length = g[7] + g[6] - (g[0] * (q[0] - mid[0]) + g[1] * (q[1] - mid[1]) + g[2] * (q[2] - mid[2])) - elbow
+        fibre = (length - g[7]) / g[6]
+        v = -(r[m, 0] * qd[0] + r[m, 1] * qd[1] + r[m, 2] * qd[2] + r[m, 3] * qd[3]) / g[8]
+        f_l = math.exp(-((fibre - 1.0) ** 2) / _GAMMA)
+        f_v = max(0.0, (1.0 + v) / (1.0 - v / 0.25)) if v <= 0.0 else 1.0 + 0.8 * v / (v + 0.18)
+        active[m] = f_l * f_v
+        passive[m] = (math.exp(_KPE * (fibre - 1.0) / _EPS0) - 1.0) * pe_scale if fibre > 1.0 else 0.0
+
+
+@jit.kernel
+def torques_kernel(geometry, mid, activation, q, qd, work, out) -> None:
+    """Joint torques (4,) = r^T F_max (a f_l f_v + f_pe). ``work``: (n, 6) scratch."""
+    n = geometry.shape[0]
+    active, passive, r = work[:, 0], work[:, 1], work[:, 2:6]
+    curves_kernel(geometry, mid, q, qd, active, passive, r)
+    for j in range(4):
+        out[j] = 0.0
+    for m in range(n):
+        f = geometry[m, 5] * (activation[m] * active[m] + passive[m])
+        for j in range(4):
+            out[j] += r[m, j] * f
+
+
+@jit.kernel
+def static_optimisation_kernel(geometry, mid, q, qd, torque, upper, start, work, act, unmet) -> None:
+    """``MuscleSet.activations_for``: with G = r^T diag(F_max f_l f_v) (4 x n) and the passive
+    torque subtracted from the target, min |G a - b|^2 + reg^2 |a|^2 over 0 <= a <= upper by
+    projected gradient (``_box_least_squares``, scaled by 1/10 as it was); unmet = b - G a."""
+    n = geometry.shape[0]
+    active, passive, r = work[:, 0], work[:, 1], work[:, 2:6]
+    curves_kernel(geometry, mid, q, qd, active, passive, r)
+    gain = np.empty((4, n))
+    target = np.empty(4)
+    for j in range(4):
+        acc = 0.0
+        for m in range(n):
+            gain[j, m] = r[m, j] * (geometry[m, 5] * active[m])
+            acc += r[m, j] * (geometry[m, 5] * passive[m])
+        target[j] = torque[j] - acc
+    box_least_squares(gain / 10.0, target / 10.0, 0.05, np.maximum(upper, 1e-6), start, 60, act)
+    for j in range(4):
+        acc = 0.0
+        for m in range(n):
+            acc += gain[j, m] * act[m]
+        unmet[j] = target[j] - acc
+
+
+@jit.kernel
+def largest_eigenvalue(h) -> float:
+    """The largest eigenvalue of the symmetric matrix h, by cyclic Jacobi rotations to machine
+    precision (a LAPACK call costs ~40 us on a 7 x 7 here; this ~2 us; equal to 1e-15 relative)."""
+    n = h.shape[0]
+    a = h.copy()
+    for _ in range(50):
+        off = 0.0
+        for i in range(n):
+            for j in range(i + 1, n):
+                off += a[i, j] * a[i, j]
+        if off < 1e-30 * max(1e-300, np.sum(a * a)):
+            break
+        for p in range(n):
+            for q in range(p + 1, n):
+                if a[p, q] == 0.0:
+                    continue
+                theta = (a[q, q] - a[p, p]) / (2.0 * a[p, q])
+                t = (1.0 if theta >= 0.0 else -1.0) / (abs(theta) + math.sqrt(theta * theta + 1.0))
+                c = 1.0 / math.sqrt(t * t + 1.0)
+                s = t * c
+                for k in range(n):  # A <- J^T A J on rows/columns p, q
+                    akp, akq = a[k, p], a[k, q]
+                    a[k, p], a[k, q] = c * akp - s * akq, s * akp + c * akq
+                for k in range(n):
+                    apk, aqk = a[p, k], a[q, k]
+                    a[p, k], a[q, k] = c * apk - s * aqk, s * apk + c * aqk
+    best = a[0, 0]
+    for i in range(1, n):
+        best = max(best, a[i, i])
+    return best
+
+
+@jit.kernel
+def box_least_squares(a, b, reg, upper, start, iterations, x) -> None:
     """min |a x - b|^2 + reg^2 |x|^2 over 0 <= x <= upper, by projected gradient from ``start``
-    (the previous solution: excitations change little in 10 ms)."""
-    h = a.T @ a + reg * reg * np.eye(a.shape[1])
-    step = 1.0 / float(np.linalg.eigvalsh(h)[-1])
-    # x - step (h x - a^T b) = m x + c, clipped to the box (ufuncs: np.clip costs twice as much)
-    m = np.eye(a.shape[1]) - step * h
+    (the previous solution: excitations change little in 10 ms), the step 1 / (the largest
+    eigenvalue of the Hessian); the result into x."""
+    n = a.shape[1]
+    h = a.T @ a + reg * reg * np.eye(n)
+    step = 1.0 / largest_eigenvalue(h)
+    # x - step (h x - a^T b) = m x + c, clipped to the box
+    m = np.eye(n) - step * h
     c = step * (a.T @ b)
-    x = np.minimum(np.maximum(start, 0.0), upper)
+    for i in range(n):
+        x[i] = min(max(start[i], 0.0), upper[i])
+    y = np.empty(n)
     for _ in range(iterations):
-        x = np.minimum(np.maximum(m @ x + c, 0.0), upper)
-    return x
+        for i in range(n):
+            acc = c[i]
+            for j in range(n):
+                acc += m[i, j] * x[j]
+            y[i] = acc
+        for i in range(n):
+            x[i] = min(max(y[i], 0.0), upper[i])
+
+
+@jit.warms
+def _warm() -> None:
+    g = np.ones((2, 9))
+    z = np.zeros(4)
+    torques_kernel(g, z, np.zeros(2), z, z, np.zeros((2, 6)), np.zeros(4))
+    curves_kernel(g, z, z, z, np.zeros(2), np.zeros(2), np.zeros((2, 4)))
+    static_optimisation_kernel(g, z, z, z, z, np.ones(2), np.zeros(2), np.zeros((2, 6)), np.zeros(2), np.zeros(4))

@@ -40,14 +40,15 @@ from dataclasses import dataclass, replace
 import numpy as np
 import pinocchio as pin
 
-from controller import kinematics as K
+from controller import jit, kinematics as K
 from controller import model
 from controller.errors import ExoError
 from controller.urdf import urdf_text
 from server.sim.config import PatientConfig
 from controller.trial import Move  # noqa: F401  (re-exported: what a trial asks of the patient)
-from server.sim.muscles import MuscleSet
-from server.sim.physics import PatientBody
+from controller.frames import ArmConsts, links_kernel
+from server.sim.muscles import MuscleSet, static_optimisation_kernel, torques_kernel
+from server.sim.physics import SCRATCH, PatientBody, _dynamics, rnea_chain
 
 HEALTHY_MAX_TORQUE_NM = np.array([60.0, 60.0, 40.0, 60.0, 8.0, 10.0, 10.0])
 REST_Q_RAD = np.radians([0.0, 0.0, 0.0, 10.0, 0.0, 0.0, 0.0])
@@ -148,6 +149,11 @@ class VirtualPatient:
             name=f"patient_{cfg.id}", visuals=False, prefix="patient_"))
         self.model.gravity.linear = np.array([0.0, 0.0, -model.GRAVITY_MPS2])
         self.data = self.model.createData()
+        self._consts = ArmConsts(self.arm)  # the arm's geometry and dynamics for the compiled control
+        self._dyn = np.ascontiguousarray(_dynamics(self.model, np.zeros(7)))
+        self._gravity = np.array([0.0, 0.0, -model.GRAVITY_MPS2])
+        self._gains = np.ascontiguousarray([KP, KD, KI, np.full(7, INTEGRAL_LEAK_PER_S)], dtype=np.float64)
+        self._links, self._axes, self._scratch = np.zeros((7, 4, 4)), np.zeros((7, 3)), np.zeros((7, SCRATCH))
         self.muscles = MuscleSet(cfg, model.arm("right").axes)
         self.mouth_m = np.array(cfg.mouth_m) + self.arm.shoulder_m
         self.max_torque = HEALTHY_MAX_TORQUE_NM * np.array(cfg.strength)
@@ -158,8 +164,10 @@ class VirtualPatient:
         self.excitation = np.zeros(self.muscles.n)
         self.activation = np.zeros(self.muscles.n)
         delay_steps = max(1, int(round(cfg.emd_s / 0.001)))
-        self._act_delay = deque([np.zeros(self.muscles.n)] * delay_steps, maxlen=delay_steps)
-        self._tau_delay = deque([np.zeros(7)] * delay_steps, maxlen=delay_steps)
+        # the electromechanical delay as ring buffers: the oldest entry is the one due now
+        self._act_delay = np.zeros((delay_steps, self.muscles.n))
+        self._tau_delay = np.zeros((delay_steps, 7))
+        self._delay_at = np.zeros(1, dtype=np.int64)
         self._tau_extra = np.zeros(7)  # residual + wrist torque (for t + delay)
         self.error_integral = np.zeros(7)
         self._eq_queue: deque = deque()  # (time, q, v): the commanded posture, for intrinsic impedance
@@ -316,45 +324,36 @@ class VirtualPatient:
             self.hold_q = q.copy()
             self.error_integral *= 0.9
             q0 = q1 = q2 = self.hold_q.copy()
-        v_plan = (q2 - q0) / (2 * h)
-        a_plan = (q2 - 2 * q1 + q0) / (h * h)
-        self._eq_queue.append((t + d, q1.copy(), v_plan.copy()))
-        tau_id = pin.rnea(self.model, self.data, q1, v_plan, a_plan)
-        q_pred = q + qd * d
-        err = q1 - q_pred
-        self.error_integral += (err - INTEGRAL_LEAK_PER_S * self.error_integral) * h
-        # anti-windup: the integral can only ask for what the patient's strength allows
-        limit = self.max_torque / KI
-        self.error_integral = np.clip(self.error_integral, -limit, limit)
-        tau = tau_id + KP * err + KD * (v_plan - qd) + KI * self.error_integral
-        tau = np.clip(tau, -self.max_torque, self.max_torque)
-        u, unmet = self.muscles.activations_for(tau[:4], q, qd, self.u_max, self.excitation)
+        v_plan, extra, unmet = np.empty(7), np.empty(7), np.empty(7)
+        u = np.empty(self.muscles.n)
+        m = self.muscles
+        control_kernel(q0, q1, q2, q, qd, h, d, self._consts.axes, self._consts.points, self._dyn, self._gravity,
+                       self._gains, self.max_torque, RESIDUAL_FRACTION, self.error_integral, m._geometry, m._mid,
+                       m._work, self.u_max, self.excitation, self._links, self._axes, self._scratch, v_plan, u, extra,
+                       unmet)
+        self._eq_queue.append((t + d, q1.copy(), v_plan))
         self.excitation = u
-        extra = tau.copy()
-        extra[:4] = np.clip(unmet, -RESIDUAL_FRACTION * self.max_torque[:4], RESIDUAL_FRACTION * self.max_torque[:4])
         self._tau_extra = extra
-        self.unmet_torque_nm = np.concatenate([unmet - extra[:4], np.zeros(3)])
+        self.unmet_torque_nm = unmet
 
     def step(self, t: float, dt: float, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """Advance activation and delays by ``dt``; return the patient's active joint torques now."""
         if t >= self.next_control_s:
             self.control(t, q, qd)
             self.next_control_s = t + CONTROL_PERIOD_S
-        self.activation += (self.excitation - self.activation) * (dt / self.cfg.activation_tau_s)
-        delayed_a = self._act_delay[0]
-        self._act_delay.append(self.activation.copy())
-        delayed_tau = self._tau_delay[0]
-        self._tau_delay.append(self._tau_extra)
         while self._eq_queue and self._eq_queue[0][0] <= t:
             _, q_eq, v_eq = self._eq_queue.popleft()
             self._eq = (q_eq, v_eq)
-        out = delayed_tau + K_INTRINSIC * (self._eq[0] - q) + B_INTRINSIC * (self._eq[1] - qd)
-        out[:4] += self.muscles.joint_torques(delayed_a, q, qd)
+        out = np.empty(7)
+        m = self.muscles
+        step_kernel(self.excitation, self.activation, dt / self.cfg.activation_tau_s, self._act_delay,
+                    self._tau_delay, self._delay_at, self._tau_extra, self._eq[0], self._eq[1], K_INTRINSIC,
+                    B_INTRINSIC, q, qd, m._geometry, m._mid, m._work, out)
         return out
 
     def body(self, strap: dict) -> PatientBody:
         """The patient's arm for the physics: its joint damping and soft end-of-range stiffness."""
-        return PatientBody(model=self.model, limits_rad=np.array(self.arm.joint_limits_rad),
+        return PatientBody(arm=self.arm, model=self.model, limits_rad=np.array(self.arm.joint_limits_rad),
                            damping_nms=PASSIVE_DAMPING, limit_stiffness_nm_per_rad=20.0, strap=strap)
 
     def ground_truth(self) -> dict:
@@ -375,3 +374,61 @@ def _link_zero(a: model.Arm, parent: int) -> np.ndarray:
     pose[:3, 3] = a.axis_points_m[parent - 1]
     return pose
 
+
+@jit.kernel
+def step_kernel(excitation, activation, dt_over_tau, act_delay, tau_delay, delay_at, tau_extra, q_eq, v_eq,
+                k_intrinsic, b_intrinsic, q, qd, geometry, mid, work, out) -> None:
+    """One millisecond of the patient's output: activation follows excitation (first order);
+    the force of the activation one EMD ago through the muscles, the delayed residual and wrist
+    torques, and the muscles' intrinsic impedance about the commanded posture, at once."""
+    for m in range(activation.shape[0]):
+        activation[m] += (excitation[m] - activation[m]) * dt_over_tau
+    i = delay_at[0]
+    delayed_a = np.empty(activation.shape[0])  # the oldest entries, due now, before they are overwritten
+    for m in range(activation.shape[0]):
+        delayed_a[m] = act_delay[i, m]
+        act_delay[i, m] = activation[m]
+    for j in range(7):
+        out[j] = tau_delay[i, j] + k_intrinsic[j] * (q_eq[j] - q[j]) + b_intrinsic[j] * (v_eq[j] - qd[j])
+        tau_delay[i, j] = tau_extra[j]
+    delay_at[0] = (i + 1) % act_delay.shape[0]
+    muscle = np.empty(4)
+    torques_kernel(geometry, mid, delayed_a, q, qd, work, muscle)
+    for j in range(4):
+        out[j] += muscle[j]
+
+
+@jit.kernel
+def control_kernel(q0, q1, q2, q, qd, h, emd, axes, points, dyn, gravity, gains, max_torque, residual_fraction,
+                   integral, geometry, mid, work, u_max, excitation, links, axes_world, scratch, v_plan, u, extra,
+                   unmet) -> None:
+    """The numeric part of ``VirtualPatient.control``: the planned velocity and acceleration
+    from three samples of the plan (q0, q1, q2, h apart), its inverse dynamics (``rnea_chain``),
+    PD on the state predicted one EMD ahead plus the leaky integral (clamped to what the strength
+    allows), the torque clamped to the strength, the muscles' share by static optimisation and
+    what is left to "other muscles" (at most ``residual_fraction`` of each joint's strength).
+    ``gains`` (4, 7): KP, KD, KI, the integral's leak rate in row 3, column 0."""
+    a_plan = np.empty(7)
+    for j in range(7):
+        v_plan[j] = (q2[j] - q0[j]) / (2 * h)
+        a_plan[j] = (q2[j] - 2 * q1[j] + q0[j]) / (h * h)
+    links_kernel(axes, points, q1, links, axes_world)
+    tau = np.empty(7)
+    rnea_chain(links, axes_world, dyn, v_plan, a_plan, gravity, tau, scratch)
+    leak = gains[3, 0]
+    for j in range(7):
+        err = q1[j] - (q[j] + qd[j] * emd)
+        integral[j] += (err - leak * integral[j]) * h
+        lim = max_torque[j] / gains[2, j]
+        integral[j] = min(max(integral[j], -lim), lim)
+        t = tau[j] + gains[0, j] * err + gains[1, j] * (v_plan[j] - qd[j]) + gains[2, j] * integral[j]
+        tau[j] = min(max(t, -max_torque[j]), max_torque[j])
+    static_optimisation_kernel(geometry, mid, q[:4], qd[:4], tau[:4], u_max, excitation, work, u, unmet[:4])
+    for j in range(7):
+        extra[j] = tau[j]
+    for j in range(4):
+        r = residual_fraction[j] * max_torque[j]
+        extra[j] = min(max(unmet[j], -r), r)
+        unmet[j] = unmet[j] - extra[j]
+    for j in range(4, 7):
+        unmet[j] = 0.0

@@ -1,8 +1,8 @@
 """Rigid-body physics of the mock: the exoskeleton and the patient's arm, coupled by straps.
 
-Both are chains of one Pinocchio model (articulated-body forward dynamics, ``pin.aba``): the
-device from its exported URDF with the motors' reflected rotor inertia as armature, the patient
-from its own arm (``patient.py``). Forces on the device: motor torques through the cables (the caller passes
+Two chains of seven revolute joints (the device from its exported URDF with the motors'
+reflected rotor inertia as armature, the patient from its own arm, ``patient.py``); they meet
+only through the straps. Forces on the device: motor torques through the cables (the caller passes
 D^tau tau_M), viscous and Coulomb joint friction (Coulomb smoothed by tanh over
 ``coulomb_eps_radps``, a few mrad/s), hard stops (spring-damper past each joint limit), the straps and the tip's
 contact with a target plate. Brakes, when engaged, hold the device still.
@@ -19,6 +19,13 @@ Integration: classic RK4 with the strap and contact geometry linearised about th
 stage), with the 1 ms step split into n substeps, n = ceil(max |v| dt / 0.01 rad)
 (1 in ordinary motion, more when something spins fast): without friction and damping the free
 device keeps its energy within 0.05 % over 10 s (tests/server/test_mock_device.py).
+
+The whole step is one compiled kernel (``world_step``): the frames of both chains
+(``controller.frames``), the straps, the contact, the losses and the articulated-body forward
+dynamics (Featherstone's ABA in world coordinates, ``aba_chain``). Its oracles: Pinocchio's
+``aba`` and the numpy form of this module as it was (tests/oracles/numpy_physics.py), to 1e-10
+on random states (tests/server/test_physics_kernels.py), and the mock's reference trajectories
+(tests/server/test_reference.py).
 """
 
 from __future__ import annotations
@@ -29,13 +36,15 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
+from controller import jit
+from controller.frames import ArmConsts, frames_kernel, links_kernel
 from controller.gravity import pinocchio_model
-from controller.model import Arm
+from controller.model import GRAVITY_MPS2, Arm
 
-LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 STRAPS = ("upper_sensor", "forearm_sensor", "handle")
 MAX_SUBSTEPS = 64
 SUBSTEP_ANGLE_RAD = 0.01
+N = 7  # joints per chain
 
 
 @dataclass(frozen=True)
@@ -75,46 +84,413 @@ class Plate:
     stiffness_n_per_m: float = 20000.0
     damping_ns_per_m: float = 40.0
 
+    def packed(self) -> np.ndarray:
+        """The plate as 12 numbers for ``plate_force``."""
+        return np.array([*self.center, *self.axis, self.hole_radius_m, self.hole_depth_m, self.half_size_m,
+                         self.thickness_m, self.stiffness_n_per_m, self.damping_ns_per_m], dtype=np.float64)
+
     def force(self, tip: np.ndarray, velocity: np.ndarray) -> np.ndarray:
         """Contact force on the peg tip (world frame, N)."""
-        rel = tip - self.center
-        depth = float(rel @ self.axis)
-        if depth <= 0.0 or depth > self.thickness_m:
-            return np.zeros(3)
-        radial = rel - depth * self.axis
-        r = math.sqrt(float(radial @ radial))
-        if r > self.half_size_m:
-            return np.zeros(3)
-        vn = float(velocity @ self.axis)
-        if r > self.hole_radius_m:  # on the face: pushed back out
-            return -(self.stiffness_n_per_m * depth + self.damping_ns_per_m * max(vn, 0.0)) * self.axis
-        f = np.zeros(3)
-        if depth > self.hole_depth_m:  # the bottom of the hole
-            f -= (self.stiffness_n_per_m * (depth - self.hole_depth_m) + self.damping_ns_per_m * max(vn, 0.0)) * self.axis
-        wall = self.hole_radius_m * 0.6  # the peg's radius: the tip point meets the wall here
+        out = np.zeros(3)
+        plate_force(self.packed()[None, :], np.asarray(tip, float), np.asarray(velocity, float), out)
+        return out
+
+
+@jit.kernel
+def plate_force(plates, tip, velocity, out) -> None:
+    """Sum of the plates' contact forces on the peg tip into ``out`` (3,): pushed back out on a
+    plate's face, the hole's bottom and wall (the peg's radius is 0.6 of the hole's) inside it."""
+    out[0] = out[1] = out[2] = 0.0
+    for p in range(plates.shape[0]):
+        pl = plates[p]
+        ax, ay, az = pl[3], pl[4], pl[5]
+        rx, ry, rz = tip[0] - pl[0], tip[1] - pl[1], tip[2] - pl[2]
+        depth = rx * ax + ry * ay + rz * az
+        if depth <= 0.0 or depth > pl[9]:
+            continue
+        qx, qy, qz = rx - depth * ax, ry - depth * ay, rz - depth * az
+        r = math.sqrt(qx * qx + qy * qy + qz * qz)
+        if r > pl[8]:
+            continue
+        vn = velocity[0] * ax + velocity[1] * ay + velocity[2] * az
+        k, d = pl[10], pl[11]
+        if r > pl[6]:  # on the face
+            f = -(k * depth + d * max(vn, 0.0))
+            out[0] += f * ax
+            out[1] += f * ay
+            out[2] += f * az
+            continue
+        if depth > pl[7]:  # the bottom of the hole
+            f = -(k * (depth - pl[7]) + d * max(vn, 0.0))
+            out[0] += f * ax
+            out[1] += f * ay
+            out[2] += f * az
+        wall = pl[6] * 0.6
         if r > wall:
-            f -= self.stiffness_n_per_m * (r - wall) * radial / r
-        return f
+            f = -k * (r - wall) / r
+            out[0] += f * qx
+            out[1] += f * qy
+            out[2] += f * qz
+
+
+SCRATCH = 74  # floats per body for aba_chain
+
+
+@jit.kernel
+def aba_chain(links, axes_world, dyn, qd, tau, gravity, qdd, scratch) -> None:
+    """Articulated-body forward dynamics of one chain of revolute joints (Featherstone's ABA),
+    every spatial quantity in world coordinates about the world origin, ordered [angular; linear]:
+    joint i's motion subspace S_i = [a_i; o_i x a_i] (a_i its world axis, o_i its point, from
+    ``controller.frames``), body i's spatial inertia from its mass m, its centre of mass
+    c = o_i + R_i lever and its rotational inertia about c, R_i I R_i^T:
+    [[R I R^T + m (|c|^2 1 - c c^T), m [c]x], [-m [c]x, m 1]]. ``dyn`` (n, 15) per joint: m, lever
+    (3), I (9, row-major, in the joint's frame, as Pinocchio's ``model.inertias``), armature (added
+    to D_i), isotropic flag. The base accelerates at -gravity. Writes qdd (n,); ``scratch`` (n, SCRATCH)."""
+    n = links.shape[0]
+    # scratch per body: 0:36 IA (6x6), 36:42 pA, 42:48 c, 48:54 S, 54:60 v, 60:66 U, 66 D, 67 u, 68:74 I v
+    for i in range(n):
+        sc = scratch[i]
+        ax, ay, az = axes_world[i, 0], axes_world[i, 1], axes_world[i, 2]
+        ox, oy, oz = links[i, 0, 3], links[i, 1, 3], links[i, 2, 3]
+        sc[48], sc[49], sc[50] = ax, ay, az
+        sc[51], sc[52], sc[53] = oy * az - oz * ay, oz * ax - ox * az, ox * ay - oy * ax
+        for k in range(6):  # v_i = v_parent + S_i qd_i
+            sc[54 + k] = (scratch[i - 1, 54 + k] if i > 0 else 0.0) + sc[48 + k] * qd[i]
+        w0, w1, w2, l0, l1, l2 = sc[54], sc[55], sc[56], sc[57], sc[58], sc[59]
+        s0, s1, s2 = sc[48] * qd[i], sc[49] * qd[i], sc[50] * qd[i]
+        t0, t1, t2 = sc[51] * qd[i], sc[52] * qd[i], sc[53] * qd[i]
+        # c_i = v_i x (S_i qd_i): (w, l) x (s, t) = (w x s, w x t + l x s)
+        sc[42], sc[43], sc[44] = w1 * s2 - w2 * s1, w2 * s0 - w0 * s2, w0 * s1 - w1 * s0
+        sc[45] = w1 * t2 - w2 * t1 + l1 * s2 - l2 * s1
+        sc[46] = w2 * t0 - w0 * t2 + l2 * s0 - l0 * s2
+        sc[47] = w0 * t1 - w1 * t0 + l0 * s1 - l1 * s0
+        _body_inertia(links[i], dyn[i], sc)
+        for a in range(6):  # I v
+            acc = 0.0
+            for b in range(6):
+                acc += sc[6 * a + b] * sc[54 + b]
+            sc[68 + a] = acc
+        h0, h1, h2, h3, h4, h5 = sc[68], sc[69], sc[70], sc[71], sc[72], sc[73]
+        # pA = v x* (I v): (w, l) x* (n, f) = (w x n + l x f, w x f)
+        sc[36] = w1 * h2 - w2 * h1 + l1 * h5 - l2 * h4
+        sc[37] = w2 * h0 - w0 * h2 + l2 * h3 - l0 * h5
+        sc[38] = w0 * h1 - w1 * h0 + l0 * h4 - l1 * h3
+        sc[39] = w1 * h5 - w2 * h4
+        sc[40] = w2 * h3 - w0 * h5
+        sc[41] = w0 * h4 - w1 * h3
+    for i in range(n - 1, -1, -1):
+        sc = scratch[i]
+        for a in range(6):  # U = IA S
+            acc = 0.0
+            for b in range(6):
+                acc += sc[6 * a + b] * sc[48 + b]
+            sc[60 + a] = acc
+        d = dyn[i, 13]
+        st = 0.0
+        for a in range(6):
+            d += sc[48 + a] * sc[60 + a]
+            st += sc[48 + a] * sc[36 + a]
+        sc[66] = d
+        sc[67] = tau[i] - st
+        if i > 0:
+            pc = scratch[i - 1]
+            for a in range(6):
+                acc = 0.0
+                for b in range(6):
+                    ia = sc[6 * a + b] - sc[60 + a] * sc[60 + b] / d  # Ia = IA - U U^T / D
+                    pc[6 * a + b] += ia
+                    acc += ia * sc[42 + b]
+                pc[36 + a] += sc[36 + a] + acc + sc[60 + a] * sc[67] / d  # pA + Ia c + U u / D
+    a0, a1, a2, a3, a4, a5 = 0.0, 0.0, 0.0, -gravity[0], -gravity[1], -gravity[2]
+    for i in range(n):
+        sc = scratch[i]
+        a0 += sc[42]
+        a1 += sc[43]
+        a2 += sc[44]
+        a3 += sc[45]
+        a4 += sc[46]
+        a5 += sc[47]
+        ua = sc[60] * a0 + sc[61] * a1 + sc[62] * a2 + sc[63] * a3 + sc[64] * a4 + sc[65] * a5
+        x = (sc[67] - ua) / sc[66]
+        qdd[i] = x
+        a0 += sc[48] * x
+        a1 += sc[49] * x
+        a2 += sc[50] * x
+        a3 += sc[51] * x
+        a4 += sc[52] * x
+        a5 += sc[53] * x
+
+
+@jit.kernel
+def rnea_chain(links, axes_world, dyn, qd, qdd, gravity, tau, scratch) -> None:
+    """Inverse dynamics of one chain (recursive Newton-Euler), in the same world coordinates as
+    ``aba_chain``: forward, v_i = v_p + S_i qd_i and a_i = a_p + S_i qdd_i + v_i x S_i qd_i
+    (the base at -gravity); f_i = I_i a_i + v_i x* I_i v_i; backward, tau_i = S_i . f_i (+ armature
+    qdd_i) and f_p += f_i. Writes tau (n,)."""
+    n = links.shape[0]
+    # scratch per body: 0:36 I (6x6), 36:42 f, 48:54 S, 54:60 v, 60:66 a
+    for i in range(n):
+        sc = scratch[i]
+        _body_inertia(links[i], dyn[i], sc)
+        ax, ay, az = axes_world[i, 0], axes_world[i, 1], axes_world[i, 2]
+        ox, oy, oz = links[i, 0, 3], links[i, 1, 3], links[i, 2, 3]
+        sc[48], sc[49], sc[50] = ax, ay, az
+        sc[51], sc[52], sc[53] = oy * az - oz * ay, oz * ax - ox * az, ox * ay - oy * ax
+        for k in range(6):
+            sc[54 + k] = (scratch[i - 1, 54 + k] if i > 0 else 0.0) + sc[48 + k] * qd[i]
+            base = scratch[i - 1, 60 + k] if i > 0 else (-gravity[k - 3] if k >= 3 else 0.0)
+            sc[60 + k] = base + sc[48 + k] * qdd[i]
+        w0, w1, w2, l0, l1, l2 = sc[54], sc[55], sc[56], sc[57], sc[58], sc[59]
+        s0, s1, s2 = sc[48] * qd[i], sc[49] * qd[i], sc[50] * qd[i]
+        t0, t1, t2 = sc[51] * qd[i], sc[52] * qd[i], sc[53] * qd[i]
+        sc[60] += w1 * s2 - w2 * s1
+        sc[61] += w2 * s0 - w0 * s2
+        sc[62] += w0 * s1 - w1 * s0
+        sc[63] += w1 * t2 - w2 * t1 + l1 * s2 - l2 * s1
+        sc[64] += w2 * t0 - w0 * t2 + l2 * s0 - l0 * s2
+        sc[65] += w0 * t1 - w1 * t0 + l0 * s1 - l1 * s0
+        for a in range(6):
+            ia = 0.0
+            iv = 0.0
+            for b in range(6):
+                ia += sc[6 * a + b] * sc[60 + b]
+                iv += sc[6 * a + b] * sc[54 + b]
+            sc[36 + a] = ia
+            sc[68 + a] = iv
+        h0, h1, h2, h3, h4, h5 = sc[68], sc[69], sc[70], sc[71], sc[72], sc[73]
+        sc[36] += w1 * h2 - w2 * h1 + l1 * h5 - l2 * h4
+        sc[37] += w2 * h0 - w0 * h2 + l2 * h3 - l0 * h5
+        sc[38] += w0 * h1 - w1 * h0 + l0 * h4 - l1 * h3
+        sc[39] += w1 * h5 - w2 * h4
+        sc[40] += w2 * h3 - w0 * h5
+        sc[41] += w0 * h4 - w1 * h3
+    for i in range(n - 1, -1, -1):
+        sc = scratch[i]
+        t = dyn[i, 13] * qdd[i]
+        for a in range(6):
+            t += sc[48 + a] * sc[36 + a]
+        tau[i] = t
+        if i > 0:
+            for a in range(6):
+                scratch[i - 1, 36 + a] += sc[36 + a]
+
+
+@jit.kernel
+def _body_inertia(link, d, sc) -> None:
+    """Body i's spatial inertia (world, about the origin, [angular; linear]) into sc[0:36]:
+    [[R I R^T + m (|c|^2 1 - c c^T), m [c]x], [-m [c]x, m 1]], c its centre of mass.
+    ``d[14]`` = 1 marks an isotropic I (R I R^T = I: the rotation skipped)."""
+    m = d[0]
+    cx = link[0, 3] + link[0, 0] * d[1] + link[0, 1] * d[2] + link[0, 2] * d[3]
+    cy = link[1, 3] + link[1, 0] * d[1] + link[1, 1] * d[2] + link[1, 2] * d[3]
+    cz = link[2, 3] + link[2, 0] * d[1] + link[2, 1] * d[2] + link[2, 2] * d[3]
+    if d[14] == 1.0:
+        for a in range(3):
+            for b in range(3):
+                sc[6 * a + b] = d[4 + 3 * a + b]
+    else:
+        for a in range(3):  # T = R I, then T R^T
+            for l in range(3):
+                sc[6 * a + 3 + l] = link[a, 0] * d[4 + l] + link[a, 1] * d[7 + l] + link[a, 2] * d[10 + l]
+        for a in range(3):
+            for b in range(3):
+                sc[6 * a + b] = sc[6 * a + 3] * link[b, 0] + sc[6 * a + 4] * link[b, 1] + sc[6 * a + 5] * link[b, 2]
+    cc = cx * cx + cy * cy + cz * cz
+    sc[0] += m * (cc - cx * cx)
+    sc[7] += m * (cc - cy * cy)
+    sc[14] += m * (cc - cz * cz)
+    sc[1] -= m * cx * cy
+    sc[2] -= m * cx * cz
+    sc[6] -= m * cy * cx
+    sc[8] -= m * cy * cz
+    sc[12] -= m * cz * cx
+    sc[13] -= m * cz * cy
+    sc[3], sc[4], sc[5] = 0.0, -m * cz, m * cy
+    sc[9], sc[10], sc[11] = m * cz, 0.0, -m * cx
+    sc[15], sc[16], sc[17] = -m * cy, m * cx, 0.0
+    for a in range(3):
+        for b in range(3):
+            sc[6 * (3 + a) + b] = sc[6 * b + 3 + a]
+            sc[6 * (3 + a) + 3 + b] = m if a == b else 0.0
+
+
+@jit.kernel
+def _strap_geometry(frames, jac, straps, nt, lin, tool, tool_index) -> None:
+    """The straps' coordinates x0 and their Jacobian at the present pose into ``lin`` (18, 1 + nt):
+    per strap s and coordinate c (translation 3, rotation 3), x0 = [p_h - p_d; vee(R - R^T) / 2]
+    with R = R_h R_d^T, and dx/dq = J_h - J_d (the patient's frame relative to the device's; the
+    rotation part to first order). The tool's position and Jacobian (device columns) into
+    ``tool`` (4, 7). ``straps`` (2, 3): the frame indices on the device and on the patient."""
+    for s in range(straps.shape[1]):
+        d, h = frames[0, straps[0, s]], frames[1, straps[1, s]]
+        jd, jh = jac[0, straps[0, s]], jac[1, straps[1, s]]
+        for c in range(3):
+            lin[6 * s + c, 0] = h[c, 3] - d[c, 3]
+        # R = R_h R_d^T; vee(R - R^T) / 2 = (R21 - R12, R02 - R20, R10 - R01) / 2, R_ab = h_a . d_b
+        r21 = h[2, 0] * d[1, 0] + h[2, 1] * d[1, 1] + h[2, 2] * d[1, 2]
+        r12 = h[1, 0] * d[2, 0] + h[1, 1] * d[2, 1] + h[1, 2] * d[2, 2]
+        r02 = h[0, 0] * d[2, 0] + h[0, 1] * d[2, 1] + h[0, 2] * d[2, 2]
+        r20 = h[2, 0] * d[0, 0] + h[2, 1] * d[0, 1] + h[2, 2] * d[0, 2]
+        r10 = h[1, 0] * d[0, 0] + h[1, 1] * d[0, 1] + h[1, 2] * d[0, 2]
+        r01 = h[0, 0] * d[1, 0] + h[0, 1] * d[1, 1] + h[0, 2] * d[1, 2]
+        lin[6 * s + 3, 0] = 0.5 * (r21 - r12)
+        lin[6 * s + 4, 0] = 0.5 * (r02 - r20)
+        lin[6 * s + 5, 0] = 0.5 * (r10 - r01)
+        for c in range(6):
+            for j in range(N):
+                lin[6 * s + c, 1 + j] = -jd[c, j]
+                lin[6 * s + c, 1 + N + j] = jh[c, j]
+    t = frames[0, tool_index]
+    for a in range(3):
+        tool[0, a] = t[a, 3]
+        for j in range(N):
+            tool[1 + a, j] = jac[0, tool_index, a, j]
+
+
+@jit.kernel
+def _chain_kinematics(geom, parent, pose0, q, links, frames, axes, jac) -> None:
+    """Every frame and Jacobian of each chain at q."""
+    for ch in range(geom.shape[0]):
+        frames_kernel(geom[ch, 0], geom[ch, 1], parent[ch], pose0[ch], q[ch * N:(ch + 1) * N], links[ch], frames[ch],
+                      axes[ch], jac[ch])
+
+
+@jit.kernel
+def _chain_links(geom, q, links, axes) -> None:
+    """Only the links and axes of each chain (what ABA needs at an RK4 stage)."""
+    for ch in range(geom.shape[0]):
+        links_kernel(geom[ch, 0], geom[ch, 1], q[ch * N:(ch + 1) * N], links[ch], axes[ch])
+
+
+@jit.kernel
+def _accelerations(q, v, tau_active, q0, geom, parent, pose0, dyn, losses, lin, gains, tool, plates, brakes, gravity,
+                   links, frames, axes, jac, scratch, work, acc, obs, want_obs) -> None:
+    """Joint accelerations at (q, v) (nt,) of both chains into ``acc``: friction and stops, the
+    straps (linearised about q0, ``lin``), the plates' contact, then ABA per chain at q. ``obs``
+    (if want_obs): strap wrenches (18), contact force (3), the patient's external torque (7).
+    ``gains`` (18, 2): each strap coordinate's stiffness and damping. ``work``: (6, nt)."""
+    nt = q.shape[0]
+    tau = work[0]
+    dq = work[1]
+    gen = work[2]
+    for j in range(nt):  # friction (device), passive damping (patient) and the end stops
+        pen = q[j] - min(max(q[j], losses[0, j]), losses[1, j])
+        loss = losses[2, j] * v[j] + losses[3, j] * math.tanh(v[j] * losses[4, j])
+        if pen != 0.0:
+            loss += losses[5, j] * pen + losses[6, j] * v[j]
+        tau[j] = tau_active[j] - loss
+        dq[j] = q[j] - q0[j]
+        gen[j] = 0.0
+    for i in range(lin.shape[0]):  # straps: K (x0 + J dq) + D J v, and back through J^T
+        k, d = gains[i, 0], gains[i, 1]
+        w = k * lin[i, 0]
+        for j in range(nt):
+            w += (k * lin[i, 1 + j]) * dq[j]
+        for j in range(nt):
+            w += (d * lin[i, 1 + j]) * v[j]
+        for j in range(nt):
+            gen[j] += w * lin[i, 1 + j]
+        if want_obs:
+            obs[i] = w
+    for j in range(nt):
+        tau[j] -= gen[j]
+    fc = work[3]
+    fc[0] = fc[1] = fc[2] = 0.0
+    if plates.shape[0] > 0:
+        tip, tip_v = work[4, :3], work[5, :3]
+        for a in range(3):
+            x, y = 0.0, 0.0
+            for j in range(N):
+                x += tool[1 + a, j] * dq[j]
+                y += tool[1 + a, j] * v[j]
+            tip[a], tip_v[a] = tool[0, a] + x, y
+        plate_force(plates, tip, tip_v, fc)
+        for j in range(N):
+            tau[j] += tool[1, j] * fc[0] + tool[2, j] * fc[1] + tool[3, j] * fc[2]
+    if want_obs:
+        obs[18], obs[19], obs[20] = fc[0], fc[1], fc[2]
+        if nt > N:
+            for j in range(N):
+                obs[21 + j] = -gen[N + j]
+    _chain_links(geom, q, links, axes)
+    for ch in range(geom.shape[0]):
+        s, e = ch * N, (ch + 1) * N
+        aba_chain(links[ch], axes[ch], dyn[ch], v[s:e], tau[s:e], gravity, acc[s:e], scratch[ch])
+    if brakes:
+        for j in range(N):
+            acc[j] = 0.0
+
+
+@jit.kernel
+def world_step(dt, q, v, tau_active, brakes, geom, parent, pose0, dyn, losses, gains, straps, tool_index, plates,
+               gravity, links, frames, axes, jac, scratch, lin, tool, st, work, obs, device_frames) -> int:
+    """One step of ``dt`` (RK4, adaptive substeps), q and v (nt,) advanced in place with the
+    torques held. ``obs`` and ``device_frames`` receive the wrenches and the device's frame
+    poses at the state the step starts from. Returns the number of substeps."""
+    nt = q.shape[0]
+    if brakes:
+        for j in range(N):
+            v[j] = 0.0
+    vmax = 0.0
+    for j in range(nt):
+        vmax = max(vmax, abs(v[j]))
+    n = min(MAX_SUBSTEPS, max(1, int(math.ceil(vmax * dt / SUBSTEP_ANGLE_RAD))))
+    h = dt / n
+    a1, a2, a3, a4, qs, vs, q0 = st[0], st[1], st[2], st[3], st[4], st[5], st[6]
+    for i in range(n):
+        for j in range(nt):
+            q0[j] = q[j]
+        _chain_kinematics(geom, parent, pose0, q, links, frames, axes, jac)
+        if i == 0:
+            for f in range(device_frames.shape[0]):
+                for a in range(4):
+                    for b in range(4):
+                        device_frames[f, a, b] = frames[0, f, a, b]
+        if lin.shape[0] > 0 or plates.shape[0] > 0:
+            _strap_geometry(frames, jac, straps, nt, lin, tool, tool_index)
+        _accelerations(q, v, tau_active, q0, geom, parent, pose0, dyn, losses, lin, gains, tool, plates, brakes,
+                       gravity, links, frames, axes, jac, scratch, work, a1, obs, i == 0)
+        for j in range(nt):
+            qs[j] = q[j] + 0.5 * h * v[j]
+            vs[j] = v[j] + 0.5 * h * a1[j]
+        _accelerations(qs, vs, tau_active, q0, geom, parent, pose0, dyn, losses, lin, gains, tool, plates, brakes,
+                       gravity, links, frames, axes, jac, scratch, work, a2, obs, False)
+        for j in range(nt):
+            qs[j] = q[j] + 0.5 * h * (v[j] + 0.5 * h * a1[j])
+            vs[j] = v[j] + 0.5 * h * a2[j]
+        _accelerations(qs, vs, tau_active, q0, geom, parent, pose0, dyn, losses, lin, gains, tool, plates, brakes,
+                       gravity, links, frames, axes, jac, scratch, work, a3, obs, False)
+        for j in range(nt):
+            qs[j] = q[j] + h * (v[j] + 0.5 * h * a2[j])
+            vs[j] = v[j] + h * a3[j]
+        _accelerations(qs, vs, tau_active, q0, geom, parent, pose0, dyn, losses, lin, gains, tool, plates, brakes,
+                       gravity, links, frames, axes, jac, scratch, work, a4, obs, False)
+        for j in range(nt):
+            q[j] = q[j] + h * v[j] + (h * h / 6.0) * (a1[j] + a2[j] + a3[j])
+            v[j] = v[j] + (h / 6.0) * (a1[j] + 2.0 * a2[j] + 2.0 * a3[j] + a4[j])
+    return n
 
 
 @dataclass
 class Outputs:
-    """Wrenches on the device (world frame, at each frame's origin) after a step."""
+    """Wrenches on the device (world frame, at each frame's origin) at the start of a step."""
 
-    strap_wrench: dict = field(default_factory=dict)  # name -> (6,) [f; tau]
+    strap_wrench: np.ndarray = field(default_factory=lambda: np.zeros((3, 6)))  # STRAPS order, [f; tau]
     contact_force: np.ndarray = field(default_factory=lambda: np.zeros(3))
     patient_external_nm: np.ndarray = field(default_factory=lambda: np.zeros(7))
-    device_pose: dict = field(default_factory=dict)  # name -> 4x4 world pose of device frames
+    device_frames: np.ndarray = field(default_factory=lambda: np.zeros((6, 4, 4)))  # the device arm's frames0 order
+    frame_index: dict = field(default_factory=dict)
 
-
-_VEE_PLUS = [7, 2, 3]  # (R21, R02, R10) of a flat 3x3: vee of a skew-symmetric matrix
+    def pose(self, name: str) -> np.ndarray:
+        return self.device_frames[self.frame_index[name]]
 
 
 @dataclass(frozen=True)
 class PatientBody:
-    """What the physics needs of the patient's arm: its Pinocchio model (frames named as the
-    device's, prefixed ``patient_``), joint limits and passive joint properties, strap gains."""
+    """What the physics needs of the patient's arm: its ``Arm`` (frames named as the device's) and
+    Pinocchio model (from the same URDF), joint limits and passive joint properties, strap gains."""
 
+    arm: Arm
     model: pin.Model
     limits_rad: np.ndarray  # (7, 2)
     damping_nms: np.ndarray  # (7,)
@@ -122,31 +498,58 @@ class PatientBody:
     strap: dict  # strap name -> (K, D, K_rot, D_rot)
 
 
+def _dynamics(m: pin.Model, armature) -> np.ndarray:
+    """(7, 15) per joint: mass, lever (3), rotational inertia (9), armature, and 1 where the
+    inertia is isotropic (the kernel then skips its rotation), from a chain's model.
+
+    The kernel's ABA takes each joint frame as world-parallel at q = 0 at the joint's axis point,
+    as ``controller.urdf`` writes them; checked here."""
+    out = np.zeros((N, 15))
+    for i in range(1, N + 1):
+        rot = m.jointPlacements[i].rotation
+        if np.abs(rot - np.eye(3)).max() > 1e-12:
+            raise ValueError(f"joint {i} of {m.name}: a rotated joint placement is not supported by the kernel")
+        inertia = m.inertias[i]
+        out[i - 1, 0] = inertia.mass
+        out[i - 1, 1:4] = inertia.lever
+        out[i - 1, 4:13] = np.asarray(inertia.inertia).ravel()
+        out[i - 1, 13] = armature[i - 1]
+        inertia3 = np.asarray(inertia.inertia)
+        out[i - 1, 14] = float(np.array_equal(inertia3, inertia3[0, 0] * np.eye(3)))
+    return out
+
+
 class World:
-    """The device and, if given, the patient's arm, as one Pinocchio model with two chains (their
-    mass matrix is block diagonal; they meet only through the straps), with its state and
-    one-step integrator. State: q, v = [device joints 1-7, patient joints 1-7]."""
+    """The device and, if given, the patient's arm, with their state and one-step integrator.
+    State: q, v = [device joints 1-7, patient joints 1-7]."""
 
     def __init__(self, arm: Arm, params: DeviceParams, patient: PatientBody | None = None):
         self.arm = arm
         self.params = params
         dm = pinocchio_model(arm)
         dm.armature = np.array(params.armature_kgm2)
-        names = STRAPS + ("tool", "handle_sensor", "tip_sensor")
+        chains = [(arm, dm, np.array(params.armature_kgm2))]
         if patient is not None:
-            m = pin.appendModel(dm, patient.model, 0, pin.SE3.Identity())
+            chains.append((patient.arm, patient.model, np.zeros(N)))
+            m = pin.appendModel(dm, patient.model, 0, pin.SE3.Identity())  # for energy(): the oracle's model
             m.armature = np.concatenate([params.armature_kgm2, np.zeros(7)])
-            names = names + tuple("patient_" + s for s in STRAPS)
+            m.gravity.linear = dm.gravity.linear
         else:
             m = dm
-        m.gravity.linear = dm.gravity.linear
         self.model, self.data = m, m.createData()
-        self.n = m.nv
-        self.frame_names = names
-        self.frame_ids = [m.getFrameId(f) for f in names]
+        consts = [ArmConsts(a) for a, _, _ in chains]
+        self._names = consts[0].names
+        nch, nf = len(chains), len(self._names)
+        self.n = N * nch
+        self._geom = np.ascontiguousarray([np.stack([c.axes, c.points]) for c in consts])  # (nch, 2, 7, 3)
+        self._parent = np.ascontiguousarray([c.parent for c in consts])
+        self._pose0 = np.ascontiguousarray([c.pose0 for c in consts])
+        self._dyn = np.ascontiguousarray([_dynamics(mod, arma) for _, mod, arma in chains])
+        self._gravity = np.array([0.0, 0.0, -GRAVITY_MPS2])
         lo, hi = arm.joint_limits_rad[:, 0], arm.joint_limits_rad[:, 1]
         b, c = np.array(params.friction_viscous_nms), np.array(params.friction_coulomb_nm)
         k, d = np.array(params.stop_stiffness_nm_per_rad), np.array(params.stop_damping_nms_per_rad)
+        inv_eps = 1.0 / np.array(params.coulomb_eps_radps)
         if patient is not None:
             lo = np.concatenate([lo, patient.limits_rad[:, 0]])
             hi = np.concatenate([hi, patient.limits_rad[:, 1]])
@@ -154,15 +557,36 @@ class World:
             c = np.concatenate([c, np.zeros(7)])
             k = np.concatenate([k, np.full(7, patient.limit_stiffness_nm_per_rad)])
             d = np.concatenate([d, np.zeros(7)])
-            gains = np.array([patient.strap[s] for s in STRAPS])  # (3, 4): K, D, K_rot, D_rot
-            # per row of the stacked strap coordinates [dp (3), rotation (3)] x 3 straps
-            self._k18 = np.repeat(gains[:, [0, 2]], 3, axis=1).ravel()
-            self._d18 = np.repeat(gains[:, [1, 3]], 3, axis=1).ravel()
+            inv_eps = np.concatenate([inv_eps, np.ones(7)])
+            g = np.array([patient.strap[s] for s in STRAPS])  # (3, 4): K, D, K_rot, D_rot
+            self._gains = np.ascontiguousarray(np.stack([np.repeat(g[:, [0, 2]], 3, axis=1).ravel(),
+                                                         np.repeat(g[:, [1, 3]], 3, axis=1).ravel()], axis=1))
+            pnames = consts[1].names
+            self._straps = np.array([[self._names.index(s) for s in STRAPS], [pnames.index(s) for s in STRAPS]],
+                                    dtype=np.int64)
+            self._lin = np.zeros((18, 1 + self.n))
+        else:
+            self._gains = np.zeros((0, 2))
+            self._straps = np.zeros((2, 0), dtype=np.int64)
+            self._lin = np.zeros((0, 1 + self.n))
+        self._losses = np.ascontiguousarray(np.stack([lo, hi, b, c, inv_eps, k, d]))
         self.lo, self.hi, self.b, self.c, self.k_stop, self.d_stop = lo, hi, b, c, k, d
-        inv_eps = 1.0 / np.array(params.coulomb_eps_radps)
-        self._inv_eps = np.concatenate([inv_eps, np.ones(7)]) if patient is not None else inv_eps
+        self._tool_index = self._names.index("tool")
+        self.frame_index = {name: i for i, name in enumerate(self._names)}
+        self._links = np.zeros((nch, N, 4, 4))
+        self._frames = np.zeros((nch, nf, 4, 4))
+        self._axes = np.zeros((nch, N, 3))
+        self._jac = np.zeros((nch, nf, 6, N))
+        self._scratch = np.zeros((nch, N, SCRATCH))
+        self._dev_frames = np.zeros((nf, 4, 4))
+        self._tool = np.zeros((4, N))
+        self._st = np.zeros((7, self.n))
+        self._work = np.zeros((6, self.n))
+        self._obs = np.zeros(28)
         self.has_patient = patient is not None
         self.plates: list[Plate] = []
+        self._plates_key: tuple = ()
+        self._plates = np.zeros((0, 12))
         self.q = np.zeros(self.n)
         self.v = np.zeros(self.n)
         self.brakes = True
@@ -184,107 +608,66 @@ class World:
     def vh(self):
         return self.v[7:]
 
-    # ------------------------------------------------------------------ forces
-    def joint_losses(self, q, v):
-        """Friction (device), passive damping (patient) and end stops, for every joint."""
-        pen = q - np.minimum(np.maximum(q, self.lo), self.hi)  # past a limit, else 0
-        tau = self.b * v
-        tau += self.c * np.tanh(v * self._inv_eps)
-        if pen.any():
-            tau += self.k_stop * pen + np.where(pen != 0.0, self.d_stop * v, 0.0)
-        return -tau
-
-    def _kinematics(self, q):
-        """Strap and tool kinematics at q: what a step linearises about. (Frame placements one by
-        one: indexing ``data.oMf`` from Python costs more than computing a placement.)"""
-        m, d = self.model, self.data
-        pin.computeJointJacobians(m, d, q)
-        ids = self.frame_ids
-        poses = [pin.updateFramePlacement(m, d, i).homogeneous for i in ids]
-        kin = {"q": q.copy(), "poses": poses}
-        if self.has_patient:
-            sel = (0, 1, 2, 6, 7, 8)  # the straps' frames on the device, then on the patient
-            jac = np.array([pin.getFrameJacobian(m, d, ids[i], LWA) for i in sel])
-            pose = np.array([poses[i] for i in sel])
-            # x = [dp; vee(R - R^T) / 2] per strap, stacked (18,); dx/dq = J_h - J_d, the
-            # patient's frame relative to the device's (the rotation part to first order)
-            jrel = (jac[3:] - jac[:3]).reshape(18, self.n)
-            rel = pose[3:, :3, :3] @ pose[:3, :3, :3].transpose(0, 2, 1)
-            skew = (rel - rel.transpose(0, 2, 1)).reshape(3, 9)
-            x0 = np.empty((3, 6))
-            x0[:, :3] = pose[3:, :3, 3] - pose[:3, :3, 3]
-            x0[:, 3:] = 0.5 * skew[:, _VEE_PLUS]
-            kin["jrel"] = jrel
-            kin["w0"] = self._k18 * x0.ravel()  # the straps' wrenches at q0 at rest
-            kin["kj"] = self._k18[:, None] * jrel
-            kin["dj"] = self._d18[:, None] * jrel
-        if self.plates:
-            kin["tool_p"] = poses[3][:3, 3].copy()
-            kin["tool_j"] = pin.getFrameJacobian(m, d, ids[3], LWA)[:3].copy()
-        return kin
-
-    def _accelerations(self, kin: dict, q, v, tau_active, out: Outputs | None = None) -> np.ndarray:
-        """Joint accelerations at (q, v); strap and contact geometry from ``kin`` (taken at a
-        nearby q0) to first order in q - q0, which within one 1 ms step is below 1e-6 m."""
-        tau = tau_active + self.joint_losses(q, v)
-        dq = q - kin["q"]
-        if self.has_patient:
-            # translation K (x0 + J dq) + D J v; rotation the same with K_rot, D_rot: the
-            # rotational spring with potential k (3 - tr R) / 2 has torque k vee(R - R^T) / 2
-            w = kin["w0"] + kin["kj"] @ dq + kin["dj"] @ v
-            gen = w @ kin["jrel"]  # (J_h - J_d)^T w
-            tau -= gen  # the strap pulls the device towards the patient and the patient back
-        fc = None
-        if self.plates:
-            jt = kin["tool_j"]
-            tip, tip_v = kin["tool_p"] + jt @ dq, jt @ v
-            fc = np.zeros(3)
-            for plate in self.plates:
-                fc = fc + plate.force(tip, tip_v)
-            tau += jt.T @ fc
-        acc = pin.aba(self.model, self.data, q, v, tau)
-        if self.brakes:
-            acc[:7] = 0.0
-        if out is not None:
-            out.contact_force = fc if fc is not None else np.zeros(3)
-            if self.has_patient:
-                out.strap_wrench = dict(zip(STRAPS, w.reshape(3, 6)))
-                out.patient_external_nm = -gen[7:]
-        return acc
+    def _packed_plates(self) -> np.ndarray:
+        key = tuple(id(p) for p in self.plates)
+        if key != self._plates_key:
+            self._plates = np.ascontiguousarray([p.packed() for p in self.plates]) if self.plates else np.zeros((0, 12))
+            self._plates_key = key
+        return self._plates
 
     # ------------------------------------------------------------------ integration
     def step(self, dt: float, tau_active: np.ndarray, out: Outputs | None = None) -> None:
-        """Advance the state by ``dt`` with the joint torques held (RK4, adaptive substeps).
+        """Advance the state by ``dt`` with the joint torques ``tau_active`` (float64, (n,)) held
+        (RK4, adaptive substeps). ``out``, if given, receives the wrenches and poses at the state
+        the step starts from."""
+        self.substeps = world_step(dt, self.q, self.v, tau_active, self.brakes, self._geom, self._parent,
+                                   self._pose0, self._dyn, self._losses, self._gains, self._straps,
+                                   self._tool_index, self._packed_plates(), self._gravity, self._links, self._frames,
+                                   self._axes, self._jac, self._scratch, self._lin, self._tool, self._st, self._work,
+                                   self._obs, out.device_frames if out is not None else self._dev_frames)
+        if out is not None:
+            self._fill(out)
 
-        ``out``, if given, receives the wrenches and poses at the state the step starts from."""
-        if self.brakes:
-            self.v[:7] = 0.0
-        n = min(MAX_SUBSTEPS, max(1, math.ceil(float(np.abs(self.v).max()) * dt / SUBSTEP_ANGLE_RAD)))
-        h = dt / n
-        for i in range(n):
-            q, v = self.q, self.v
-            kin = self._kinematics(q)
-            if out is not None and i == 0:
-                out.device_pose = dict(zip(self.frame_names[:6], kin["poses"][:6]))
-            a1 = self._accelerations(kin, q, v, tau_active, out if i == 0 else None)
-            a2 = self._accelerations(kin, q + 0.5 * h * v, v + 0.5 * h * a1, tau_active)
-            a3 = self._accelerations(kin, q + 0.5 * h * (v + 0.5 * h * a1), v + 0.5 * h * a2, tau_active)
-            a4 = self._accelerations(kin, q + h * (v + 0.5 * h * a2), v + h * a3, tau_active)
-            self.q = q + h * v + (h * h / 6.0) * (a1 + a2 + a3)
-            self.v = v + (h / 6.0) * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-        self.substeps = n
+    def _fill(self, out: Outputs) -> None:
+        obs = self._obs
+        out.strap_wrench[:] = obs[:18].reshape(3, 6) if self.has_patient else 0.0
+        out.contact_force[:] = obs[18:21]
+        out.patient_external_nm[:] = obs[21:28] if self.has_patient else 0.0
+        out.frame_index = self.frame_index
 
     def outputs(self, tau_active: np.ndarray) -> Outputs:
-        """Wrenches and poses at the current state (one extra evaluation)."""
+        """Wrenches and poses at the current state (one evaluation, the state unchanged)."""
         out = Outputs()
-        kin = self._kinematics(self.q)
-        out.device_pose = dict(zip(self.frame_names[:6], kin["poses"][:6]))
-        self._accelerations(kin, self.q, self.v, tau_active, out)
+        q, v = self.q.copy(), self.v.copy()
+        plates, brakes = self._packed_plates(), bool(self.brakes)
+        _chain_kinematics(self._geom, self._parent, self._pose0, q, self._links, self._frames, self._axes, self._jac)
+        out.device_frames[:] = self._frames[0]
+        if self.has_patient or len(plates):
+            _strap_geometry(self._frames, self._jac, self._straps, self.n, self._lin, self._tool, self._tool_index)
+        acc = np.zeros(self.n)
+        _accelerations(q, v, np.ascontiguousarray(tau_active, dtype=np.float64), q, self._geom, self._parent,
+                       self._pose0, self._dyn, self._losses, self._lin, self._gains, self._tool, plates, brakes,
+                       self._gravity, self._links, self._frames, self._axes, self._jac, self._scratch, self._work,
+                       acc, self._obs, True)
+        self._fill(out)
         return out
+
+    def accelerations(self, tau_active: np.ndarray) -> np.ndarray:
+        """The joint accelerations at the current state (the first RK4 stage), for tests."""
+        q, v = self.q.copy(), self.v.copy()
+        _chain_kinematics(self._geom, self._parent, self._pose0, q, self._links, self._frames, self._axes, self._jac)
+        if self.has_patient or self.plates:
+            _strap_geometry(self._frames, self._jac, self._straps, self.n, self._lin, self._tool, self._tool_index)
+        acc = np.zeros(self.n)
+        _accelerations(q, v, np.ascontiguousarray(tau_active, dtype=np.float64), q, self._geom, self._parent,
+                       self._pose0, self._dyn, self._losses, self._lin, self._gains, self._tool, self._packed_plates(),
+                       bool(self.brakes), self._gravity, self._links, self._frames, self._axes, self._jac,
+                       self._scratch, self._work, acc, self._obs, False)
+        return acc
 
     # ------------------------------------------------------------------ energy (for checks)
     def energy(self) -> float:
-        """Kinetic (with rotor inertia) + gravitational + end-stop and strap energy, J."""
+        """Kinetic (with rotor inertia) + gravitational + end-stop energy, J (Pinocchio)."""
         m, d = self.model, self.data
         mass = pin.crba(m, d, self.q)
         mass = np.triu(mass) + np.triu(mass, 1).T
@@ -292,3 +675,13 @@ class World:
         stop = 0.5 * float(np.sum(self.k_stop * pen ** 2))
         return 0.5 * float(self.v @ mass @ self.v) + float(pin.computePotentialEnergy(m, d, self.q)) + stop
 
+
+@jit.warms
+def _warm() -> None:
+    from controller.model import arm
+
+    w = World(arm("right"), DeviceParams())
+    w.brakes = False
+    w.plates.append(Plate(center=np.array([0.0, 0.3, -0.3]), axis=np.array([0.0, 1.0, 0.0])))
+    w.step(0.001, np.zeros(7), Outputs())
+    w.accelerations(np.zeros(7))

@@ -106,6 +106,9 @@ def mock_process_main(shm_name: str, options: dict, calls, ready, stop, cpu) -> 
 
     from server.sim.mock import DT_S
 
+    from controller import jit
+
+    jit.warm_up(("server.sim.mock",))  # compiled (or loaded) before the first sample
     clock = WallClock()
     dev = MockDevice(clock=clock, **options)
     ready.send({"side": dev.side, "truth": dev.patient.ground_truth() if dev.patient else None})

@@ -16,7 +16,8 @@ Channels:
   arrows), decimated for viewing, so a recording opens in Foxglove as a moving arm.
 - the URDF as an attachment, and metadata ``session`` (and ``patient_truth`` on the mock).
 
-Small chunks (64 KiB, zstd) and a flush every 0.25 s of data: a writer killed mid-session loses
+Small chunks (64 KiB, lz4: 10 % larger than zstd's and a quarter of its time; files written
+before 2026-12-21 are zstd, which the reader takes as well) and a flush every 0.25 s of data: a writer killed mid-session loses
 at most its last chunk; ``recover`` rebuilds a valid file from what is left (DESIGN.md: the
 default 1 MiB chunks would leave nothing).
 """
@@ -36,6 +37,7 @@ from mcap.stream_reader import StreamReader
 from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
+from controller import jit
 from controller import modes as M
 from controller.errors import ExoError, InputError
 from controller.frames import FrameSet
@@ -70,8 +72,11 @@ class Recorder:
         record = record or {"layout": TICK_LAYOUT.describe(), "arms": [arm.side], "modes": list(M.REGISTRY)}
         self.layout = TickLayout(record["layout"], tuple(record["arms"]))
         self._frames = FrameSet(arm)
+        self._tf_names = [f"link{k + 1}" for k in range(7)] + list(self._frames.c.names)
+        self._poses = np.zeros((len(self._tf_names), 4, 4))
+        self._quats = np.zeros((len(self._tf_names), 4))
         self.file = open(self.path, "wb")
-        self.writer = Writer(self.file, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD)
+        self.writer = Writer(self.file, chunk_size=CHUNK_BYTES, compression=CompressionType.LZ4)
         self.writer.start(profile="", library="exo-clinic")
         self.start_ns = time.time_ns()
         self.t0: float | None = None
@@ -166,8 +171,13 @@ class Recorder:
         fs = self._frames
         if np.all(np.isfinite(q)):
             fs.update(np.ascontiguousarray(q))
-        tfs = [_transform(stamp, "world", f"link{k + 1}", fs.links[k]) for k in range(7)]
-        tfs += [_transform(stamp, "world", name, fs.frames[i]) for i, name in enumerate(fs.c.names)]
+        poses = self._poses
+        poses[:7], poses[7:] = fs.links, fs.frames
+        quats_kernel(poses, self._quats)
+        tfs = [fm.FrameTransform(timestamp=stamp, parent_frame_id="world", child_frame_id=child,
+                                 translation=fm.Vector3(x=float(p[0, 3]), y=float(p[1, 3]), z=float(p[2, 3])),
+                                 rotation=fm.Quaternion(x=float(w[0]), y=float(w[1]), z=float(w[2]), w=float(w[3])))
+               for child, p, w in zip(self._tf_names, poses, self._quats)]
         self.writer.add_message(self.ch_tf, ns, fm.FrameTransforms(transforms=tfs).encode(), ns)
 
     def _scene(self, row: np.ndarray, ns: int) -> None:
@@ -202,6 +212,17 @@ def _p3(v, cls):
     return cls(x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
 
+@jit.kernel
+def quats_kernel(poses, out) -> None:
+    """Unit quaternions (x, y, z, w) of the rotations of poses (k, 4, 4) into out (k, 4), as ``_quat``."""
+    for i in range(poses.shape[0]):
+        r = poses[i]
+        out[i, 3] = math.sqrt(max(0.0, 1.0 + r[0, 0] + r[1, 1] + r[2, 2])) / 2
+        out[i, 0] = math.copysign(math.sqrt(max(0.0, 1.0 + r[0, 0] - r[1, 1] - r[2, 2])) / 2, r[2, 1] - r[1, 2])
+        out[i, 1] = math.copysign(math.sqrt(max(0.0, 1.0 - r[0, 0] + r[1, 1] - r[2, 2])) / 2, r[0, 2] - r[2, 0])
+        out[i, 2] = math.copysign(math.sqrt(max(0.0, 1.0 - r[0, 0] - r[1, 1] + r[2, 2])) / 2, r[1, 0] - r[0, 1])
+
+
 def _quat(r: np.ndarray):
     w = math.sqrt(max(0.0, 1.0 + r[0, 0] + r[1, 1] + r[2, 2])) / 2
     x = math.copysign(math.sqrt(max(0.0, 1.0 + r[0, 0] - r[1, 1] - r[2, 2])) / 2, r[2, 1] - r[1, 2])
@@ -212,14 +233,13 @@ def _quat(r: np.ndarray):
 
 def _quat_from_x(d: np.ndarray):
     """Rotation taking +x to the unit vector d (Foxglove arrows point along +x)."""
-    axis = np.cross([1.0, 0.0, 0.0], d)
-    s, c = float(np.linalg.norm(axis)), float(d[0])
+    dx, dy, dz = float(d[0]), float(d[1]), float(d[2])
+    s = math.sqrt(dy * dy + dz * dz)  # |x cross d|, with x cross d = (0, -dz, dy)
     if s < 1e-9:
-        return fm.Quaternion(x=0.0, y=0.0, z=0.0 if c > 0 else 1.0, w=1.0 if c > 0 else 0.0)
-    axis = axis / s
-    half = math.atan2(s, c) / 2
-    return fm.Quaternion(x=float(axis[0] * math.sin(half)), y=float(axis[1] * math.sin(half)),
-                         z=float(axis[2] * math.sin(half)), w=math.cos(half))
+        return fm.Quaternion(x=0.0, y=0.0, z=0.0 if dx > 0 else 1.0, w=1.0 if dx > 0 else 0.0)
+    half = math.atan2(s, dx) / 2
+    k = math.sin(half) / s
+    return fm.Quaternion(x=0.0, y=-dz * k, z=dy * k, w=math.cos(half))
 
 
 def _transform(stamp, parent: str, child: str, pose: np.ndarray):
@@ -383,7 +403,7 @@ def recover(src: str | Path, dst: str | Path) -> dict:
         raise InputError("OUT", "is the same file as IN", "a new path")
     schemas, channels, messages, metas, attachments = {}, {}, 0, [], []
     with open(src, "rb") as f, open(dst, "wb") as out:
-        writer = Writer(out, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD)
+        writer = Writer(out, chunk_size=CHUNK_BYTES, compression=CompressionType.LZ4)
         writer.start(profile="", library="exo-clinic recover")
         sid_map, cid_map = {0: 0}, {}
         try:
@@ -415,3 +435,8 @@ def recover(src: str | Path, dst: str | Path) -> dict:
 
 
 __all__ = ["Recorder", "read", "info", "recover", "RecordingData", "RecordingError"]
+
+
+@jit.warms
+def _warm() -> None:
+    quats_kernel(np.tile(np.eye(4), (2, 1, 1)), np.zeros((2, 4)))

@@ -42,3 +42,51 @@ def test_the_closed_loop_through_three_modes_matches_the_numpy_loop():
         diff = np.nanmax(np.abs(a - b)) if np.isfinite(a).any() else 0.0
         assert diff < 1e-9, (name, diff)
     assert np.any(rows[:, TICK_LAYOUT.slices["faults"]])  # the reference's own fault is reproduced
+
+
+@pytest.mark.parametrize("name", ["mock_p01_peg", "mock_p03_manual"])
+def test_the_mock_replays_its_reference_trajectory(name):
+    """The recorded motor torques and brake commands replayed open loop into the compiled mock:
+    the device's and the patient's joint angles and velocities, the sensor readings and the EMG
+    match the numpy/Pinocchio mock's to 1e-9 (p01: a peg insertion at target 3 with the plate's
+    contact; p03: the left arm, motors off)."""
+    from protocols import spec
+    from server.devices.clock import SimClock
+    from server.sim import MockDevice, Move, Plate
+
+    ref = np.load(os.path.join(REF, f"{name}.npz"))
+    clock = SimClock()
+    dev = MockDevice(str(ref["patient"]), clock=clock)
+    cfg = dev.cfg
+    target = int(ref["plate_target"])
+    if target > 0:
+        face = spec.peg_target(target, cfg.device_height_m, cfg.side)
+        dev.plates.append(Plate(center=face[:3, 3].copy(), axis=-face[:3, 2]))
+        pre = spec.peg_target(target, cfg.device_height_m, cfg.side, 0.04)
+        deep = spec.peg_target(target, cfg.device_height_m, cfg.side, -0.02)
+        moves = [Move(pre, dwell_s=0.2), Move(deep, duration_s=0.8, dwell_s=0.3), Move(pre, duration_s=0.6),
+                 Move(None)]
+    else:
+        moves = [Move(spec.peg_target(1, cfg.device_height_m, cfg.side, 0.03)), Move(None)]
+    every = int(ref["record_every"])
+    states, emg = [], []
+    for k, (tau, brakes) in enumerate(zip(ref["torque_motor_nm"], ref["brakes"])):
+        if k == 200:
+            dev.perform(moves)
+        clock.advance(0.001)
+        s = dev.read()
+        dev.set_brakes(bool(brakes))
+        dev.write(tau)
+        emg.append(s.emg_v.sum(axis=0))
+        if k % every == 0:
+            w = dev.world
+            states.append(np.concatenate([[s.t_s], w.q, w.v, s.angle_motor_rad, s.velocity_motor_radps,
+                                          s.wrenches_in_sensor.ravel(), [float(s.enable), float(s.brakes_engaged)]]))
+    states = np.array(states)
+    diff = np.abs(states - ref["states"]).max(axis=0)
+    print(name, f"q {diff[1:15].max():.1e}, v {diff[15:29].max():.1e}, wrench {diff[43:67].max():.1e}")
+    assert diff.max() < 1e-9, diff
+    assert np.abs(np.array(emg) - ref["emg_sum_v"]).max() < 1e-9
+    if target > 0:
+        tip = ref["states"][:, 43 + 18:43 + 21]
+        assert np.abs(tip).max() > 10.0  # the reference's contact is in the replay
