@@ -60,6 +60,26 @@ def envelope(raw_v: np.ndarray, rate_hz: float, mvc_v=None) -> np.ndarray:
 
 
 @jit.kernel
+def envelope_last_kernel(pre, post, zi_pre, zi_post, block, inv_mvc, last) -> None:
+    """``envelope_kernel`` keeping only the block's last envelope value per channel (``last``)."""
+    for i in range(block.shape[0]):
+        for c in range(block.shape[1]):
+            x = block[i, c]
+            for k in range(pre.shape[0]):
+                y = pre[k, 0] * x + zi_pre[k, 0, c]
+                zi_pre[k, 0, c] = pre[k, 1] * x - pre[k, 4] * y + zi_pre[k, 1, c]
+                zi_pre[k, 1, c] = pre[k, 2] * x - pre[k, 5] * y
+                x = y
+            x = abs(x)
+            for k in range(post.shape[0]):
+                y = post[k, 0] * x + zi_post[k, 0, c]
+                zi_post[k, 0, c] = post[k, 1] * x - post[k, 4] * y + zi_post[k, 1, c]
+                zi_post[k, 1, c] = post[k, 2] * x - post[k, 5] * y
+                x = y
+            last[c] = x * inv_mvc[c]
+
+
+@jit.kernel
 def envelope_kernel(pre, post, zi_pre, zi_post, block, inv_mvc, out) -> None:
     """Steps 1-5 on a block (samples x channels) with carried state: each second-order section
     in scipy's direct form II transposed (``sosfilt``: y = b0 x + z0; z0 = b1 x - a1 y + z1;
@@ -95,7 +115,6 @@ class Envelope:
         self.mvc = np.ones(channels) if mvc_v is None else validate.vector(mvc_v, "mvc_v", channels)
         self.inv_mvc = 1.0 / self.mvc
         self.last = np.zeros(channels)
-        self._out = np.zeros((64, channels))
 
     def push(self, block_v: np.ndarray) -> np.ndarray:
         """Filter a block (samples x channels); returns the envelope of its samples."""
@@ -106,21 +125,14 @@ class Envelope:
             raise InputError("block_v", f"has shape {block.shape}", f"(samples, {self.channels})")
         y = np.empty(block.shape)
         envelope_kernel(self.pre, self.post, self.zi_pre, self.zi_post, np.ascontiguousarray(block), self.inv_mvc, y)
-        self.last = y[-1]
+        self.last[:] = y[-1]
         return y
 
     def push_last(self, block_v: np.ndarray) -> None:
         """``push`` for the loop: a block (samples x channels, float64) in, only ``last`` updated
-        (no new array). Blocks longer than 64 samples go through ``push``."""
-        n = len(block_v)
-        if n == 0:
-            return
-        if n > len(self._out) or block_v.ndim != 2 or block_v.shape[1] != self.channels:
-            self.push(block_v)
-            return
-        out = self._out[:n]
-        envelope_kernel(self.pre, self.post, self.zi_pre, self.zi_post, block_v, self.inv_mvc, out)
-        self.last[:] = out[-1]
+        (no new array)."""
+        if len(block_v):
+            envelope_last_kernel(self.pre, self.post, self.zi_pre, self.zi_post, block_v, self.inv_mvc, self.last)
 
 
 def mean_abs_gain() -> float:

@@ -26,7 +26,7 @@ import math
 import numpy as np
 
 from controller import emg_filter, jit
-from controller.frames import FrameSet
+from controller.frames import FrameSet, frames_kernel
 from controller.model import GRAVITY_MPS2, N_JOINTS, SENSOR_NAMES, Arm
 from controller.gravity import gravity_torque
 from controller.swivel import swivel_kernel
@@ -84,6 +84,20 @@ def world_kernel(links, frames, axes_world, sensor_index, tool_index, wrench, pa
                          points[1, 0], points[1, 1], points[1, 2], axes_world[0, 0], axes_world[0, 1], axes_world[0, 2])
 
 
+@jit.kernel
+def estimate_kernel(position_inv, angle_motor, velocity_motor, wrench_raw, tare, q, qd, wrench, axes, points,
+                    frame_parent, frame_pose0, links, frames, axes_world, jac, sensor_index, tool_index, params,
+                    gravity, wrench_world, tau_gravity, points_out, result) -> None:
+    """The stage in one call: ``ingest_kernel``, then (with finite angles) ``frames_kernel`` at q,
+    then ``world_kernel``. result (2,): the finiteness bits, the swivel angle."""
+    bad = ingest_kernel(position_inv, angle_motor, velocity_motor, wrench_raw, tare, q, qd, wrench)
+    if bad & 1 == 0:
+        frames_kernel(axes, points, frame_parent, frame_pose0, q, links, frames, axes_world, jac)
+    result[0] = bad
+    result[1] = world_kernel(links, frames, axes_world, sensor_index, tool_index, wrench, params, gravity,
+                             wrench_world, tau_gravity, points_out)
+
+
 class Estimate:
     """One arm's estimate at the current tick (read by the mode, the joint control, the safety
     supervisor and the record). Arrays are owned here and overwritten each tick; a mode reads them
@@ -122,6 +136,7 @@ class Estimate:
         self.released = False
         self.brakes = True
         self.emg = emg_filter.Envelope(emg_rate_hz, emg_channels)
+        self._result = np.zeros(2)
 
     @property
     def elbow(self) -> np.ndarray:
@@ -145,18 +160,17 @@ class Estimate:
         if sample.angle_motor_rad.shape != (N_JOINTS,) or sample.wrenches_in_sensor.shape != (N_SENSORS, 6):
             raise ValueError(f"a device sample has angles {sample.angle_motor_rad.shape} and wrenches "
                              f"{sample.wrenches_in_sensor.shape}: (7,) and (4, 6) are needed")
-        bad = ingest_kernel(self.position_inv, sample.angle_motor_rad, sample.velocity_motor_radps,
-                            sample.wrenches_in_sensor, self.tare, self.q, self.qd, self.wrench_sensor)
+        fs, c, r = self.frames, self.frames.c, self._result
+        estimate_kernel(self.position_inv, sample.angle_motor_rad, sample.velocity_motor_radps,
+                        sample.wrenches_in_sensor, self.tare, self.q, self.qd, self.wrench_sensor, c.axes, c.points,
+                        c.parent, c.pose0, fs.links, fs.frames, fs.axes, fs.jac, self.sensor_index, self.tool_index,
+                        self.gravity_params, self.gravity_vector, self.wrench_world, self.tau_gravity, self.points, r)
+        bad = int(r[0])
         self.angles_finite, self.wrenches_finite = not bad & 1, not bad & 2
+        self.swivel_rad = r[1]
         enable = bool(sample.enable)
         self.pressed, self.released = enable and not self.enable, self.enable and not enable
         self.enable, self.brakes = enable, bool(sample.brakes_engaged)
-        fs = self.frames
-        if self.angles_finite:  # otherwise the last finite pose stands (the supervisor faults)
-            fs.update(self.q)
-        self.swivel_rad = world_kernel(fs.links, fs.frames, fs.axes, self.sensor_index, self.tool_index,
-                                       self.wrench_sensor, self.gravity_params, self.gravity_vector,
-                                       self.wrench_world, self.tau_gravity, self.points)
         block = sample.emg_v
         if len(block) and block.ndim == 2 and block.shape[1] == self.emg.channels:
             self.emg.push_last(block)
@@ -168,6 +182,8 @@ class Estimate:
 
 @jit.warms
 def _warm() -> None:
+    from types import SimpleNamespace
+
     from controller.decoupling import Decoupler
     from controller.gravity import table_parameters
     from controller.model import arm
@@ -175,9 +191,5 @@ def _warm() -> None:
     a = arm("right")
     est = Estimate(a, table_parameters(a), Decoupler(a).position_inv)
     z = np.zeros(N_JOINTS)
-    bad = ingest_kernel(est.position_inv, z, z, np.zeros((N_SENSORS, 6)), est.tare, est.q, est.qd, est.wrench_sensor)
-    fs = est.frames
-    world_kernel(fs.links, fs.frames, fs.axes, est.sensor_index, est.tool_index, est.wrench_sensor,
-                 est.gravity_params, est.gravity_vector, est.wrench_world, est.tau_gravity, est.points)
-    est.emg.push_last(np.zeros((2, 7)))
-    del bad
+    est.update(SimpleNamespace(t_s=0.0, angle_motor_rad=z, velocity_motor_radps=z, enable=False, brakes_engaged=True,
+                               wrenches_in_sensor=np.zeros((N_SENSORS, 6)), emg_v=np.zeros((2, 7))), 0.001)

@@ -92,7 +92,7 @@ class ModeCommand:
         """No effort: no desired pose, no feed-forward, no support."""
         self.has_q_des = False
         self.has_qd_des = False
-        self.tau_ff[:] = 0.0
+        self.tau_ff.fill(0.0)
         self.gravity_support = 0.0
         self.friction_comp = 0.0
         self.stiffness_scale = 1.0

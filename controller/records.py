@@ -11,11 +11,12 @@ file decodes with no knowledge of the process that wrote it.
 
 from __future__ import annotations
 
-TICK_COMMON_FIELDS = (("t_s", 1), ("period_s", 1), ("lateness_s", 1), ("compute_s", 1), ("io_s", 1), ("mode", 1))
+TICK_COMMON_FIELDS = (("t_s", 1), ("period_s", 1), ("lateness_s", 1), ("mode", 1), ("compute_s", 1), ("io_s", 1))
+# (the scalars first and together: the loop writes them in one assignment)
 ARM_FIELDS = (
-    ("seq", 1), ("q_rad", 7), ("qd_radps", 7), ("q_des_rad", 7), ("tau_joint_nm", 7), ("tau_motor_nm", 7),
-    ("wrench", 24), ("enable", 1), ("brakes", 1), ("faults", 1), ("elbow_m", 3), ("wrist_m", 3), ("tool_m", 3),
-    ("swivel_rad", 1),
+    ("seq", 1), ("enable", 1), ("brakes", 1), ("faults", 1), ("swivel_rad", 1),
+    ("q_rad", 7), ("qd_radps", 7), ("q_des_rad", 7), ("tau_joint_nm", 7), ("tau_motor_nm", 7), ("wrench", 24),
+    ("elbow_m", 3), ("wrist_m", 3), ("tool_m", 3),
 )
 
 

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from controller import jit
 from controller import modes as M
 from controller.decoupling import Decoupler
 from controller.errors import ExoError, InputError
@@ -43,6 +44,17 @@ from controller.model import Arm
 from controller.records import TICK_LAYOUT, TickLayout
 from server.realtime.commands import ClientLost, DeviceCall, EStop, Reset, SetMode, Stop, Tare
 from server.realtime.safety import SafetyLimits, Supervisor
+
+
+@jit.kernel
+def motor_torque_kernel(torque_inv, tau_joint, tau_joint_out, tau_motor_out) -> None:
+    """tau_M = (D^tau)^-1 tau_J (eq. 3.10 inverted), and tau_J copied for the record."""
+    for i in range(tau_joint.shape[0]):
+        acc = 0.0
+        for j in range(tau_joint.shape[0]):
+            acc += torque_inv[i, j] * tau_joint[j]
+        tau_motor_out[i] = acc
+        tau_joint_out[i] = tau_joint[i]
 
 
 def apply_command(core: "LoopCore", device, cmd) -> None:
@@ -104,6 +116,8 @@ class ArmChannel:
         self.current: _ModeRun | None = None
         self.previous: _ModeRun | None = None
         self.brakes = True
+        self.blend = np.zeros(7)
+        self.scalars = slice(fields["seq"], fields["swivel_rad"] + 1)  # seq, enable, brakes, faults, swivel
 
 
 class LoopCore:
@@ -131,14 +145,13 @@ class LoopCore:
             ch.current = _ModeRun(initial, self.params, self.data)
         self.mode_number = self._index(initial.name)
         self.blend_t = 0.0
-        self.blending = False
         self.events: list[dict] = []
         self.t_s = 0.0
         self.stopped = False
         self._tare_pending = False
         sl = self.layout.slices
-        self._i_t, self._i_period, self._i_late, self._i_compute, self._i_mode = (
-            sl["t_s"], sl["period_s"], sl["lateness_s"], sl["compute_s"], sl["mode"])
+        self._common = slice(sl["t_s"], sl["mode"] + 1)  # t_s, period_s, lateness_s, mode: together
+        self._i_compute = sl["compute_s"]
 
     @property
     def supervisor(self) -> Supervisor:
@@ -166,7 +179,7 @@ class LoopCore:
                 self.mode, self.params, self.data = mode, params, data
                 for ch in self.channels:
                     ch.previous, ch.current = ch.current, _ModeRun(mode, params, data)
-                self.blend_t, self.blending = 0.0, True
+                self.blend_t = 0.0
                 self.mode_number = self._index(mode.name)
                 self._event("mode", mode=mode.name, params=params, index=self.mode_number,
                             data={k: v.tolist() for k, v in data.items()})
@@ -198,73 +211,86 @@ class LoopCore:
         a sequence of samples -> (list of motor torques, list of brakes, row). The row is the
         core's own buffer, overwritten by the next tick: copy what you keep."""
         t0 = time.perf_counter()
-        single = len(self.channels) == 1
-        samples = (sample,) if single else sample
-        dt = self.dt
-        row = self.row
+        if len(self.channels) == 1:
+            return self._tick_one(sample, period_s, lateness_s, server_age_s, t0)
+        return self._tick_arms(sample, period_s, lateness_s, server_age_s, t0)
+
+    def _tick_one(self, s, period_s, lateness_s, server_age_s, t0):
+        """``tick`` for a one-arm device (the stages of ``_tick_arms`` without the loops)."""
+        ch = self.channels[0]
+        est, sup, dt, row = ch.est, ch.supervisor, self.dt, self.row
+        self.t_s = s.t_s
+        if self._tare_pending:
+            self._tare(ch, s)
+        est.update(s, dt)  # 1. sample in and estimate
+        tau = self._run(ch.current, est, ch.q_des)  # 2-3. mode, joint control
+        if ch.previous is not None:
+            tau = self._blend(ch, tau)
+        tau_safe, ch.brakes = sup.check(s, est, tau, s.t_s, dt, period_s, server_age_s)  # 4. safety
+        if sup.events:
+            self._fault_events(ch, True)
+        motor_torque_kernel(ch.torque_inv, tau_safe, ch.tau_joint, ch.tau_motor)  # 5. command out
+        row[ch.scalars] = (s.seq, est.enable, ch.brakes, sup.fault_bits, est.swivel_rad)
+        row[self._common] = (s.t_s, period_s, lateness_s, self.mode_number)
+        row[self._i_compute] = time.perf_counter() - t0
+        return ch.tau_motor, ch.brakes, row
+
+    def _tick_arms(self, samples, period_s, lateness_s, server_age_s, t0):
+        dt, row = self.dt, self.row
         self.t_s = samples[0].t_s
-        # 1. sample in and estimate
-        for ch, s in zip(self.channels, samples):
-            if self._tare_pending and np.isfinite(s.wrenches_in_sensor).all():
-                ch.est.set_tare(s.wrenches_in_sensor)
-                self._event("tare", arm=ch.arm.side, offset=ch.est.tare.tolist())
-                if ch is self.channels[-1]:
-                    self._tare_pending = False
+        for ch, s in zip(self.channels, samples):  # 1. sample in and estimate
+            if self._tare_pending:
+                self._tare(ch, s)
             ch.est.update(s, dt)
-        # 2-3. mode and joint control (cross-fading from the previous mode after a change)
-        beta = 1.0
-        if self.blending:
-            self.blend_t += dt
-            beta = min(1.0, self.blend_t / self.config.transition_s)
         any_fault = False
-        for ch, s in zip(self.channels, samples):
-            run = ch.current
-            tau = self._run(run, ch.est)
+        for ch, s in zip(self.channels, samples):  # 2-4. mode, joint control, safety
+            tau = self._run(ch.current, ch.est, ch.q_des)
             if ch.previous is not None:
-                tau_prev = self._run(ch.previous, ch.est)
-                tau *= beta
-                tau += (1.0 - beta) * tau_prev
-                if beta >= 1.0:
-                    ch.previous = None
-            if run.cmd.has_q_des:
-                ch.q_des[:] = run.cmd.q_des
-            else:
-                ch.q_des[:] = math.nan
-            # 4. safety
+                tau = self._blend(ch, tau)
             tau_safe, ch.brakes = ch.supervisor.check(s, ch.est, tau, s.t_s, dt, period_s, server_age_s)
             any_fault |= ch.supervisor.faulted
-        if beta >= 1.0:
-            self.blending = False
-        # 5. command out
-        for ch, s in zip(self.channels, samples):
+        for ch, s in zip(self.channels, samples):  # 5. command out; a fault on one arm stops every arm
             sup = ch.supervisor
-            if any_fault and not ch.brakes:  # a fault on one arm stops every arm
+            if any_fault and not ch.brakes:
                 sup.tau[:] = 0.0
                 ch.brakes = True
-            for f in sup.events:  # faults tripped by this check or by a command (e-stop)
-                self._event("fault", code=f.code, message=f.message, t_fault_s=f.t_s,
-                            **({} if single else {"arm": ch.arm.side}))
-            del sup.events[:]
-            ch.tau_joint[:] = sup.tau
-            np.dot(ch.torque_inv, ch.tau_joint, out=ch.tau_motor)
-            fl = ch.fields
-            row[fl["seq"]] = s.seq
-            row[fl["enable"]] = ch.est.enable
-            row[fl["brakes"]] = ch.brakes
-            row[fl["faults"]] = sup.fault_bits
-            row[fl["swivel_rad"]] = ch.est.swivel_rad
-        row[self._i_t] = self.t_s
-        row[self._i_period] = period_s
-        row[self._i_late] = lateness_s
-        row[self._i_mode] = self.mode_number
+            if sup.events:
+                self._fault_events(ch, False)
+            motor_torque_kernel(ch.torque_inv, sup.tau, ch.tau_joint, ch.tau_motor)
+            row[ch.scalars] = (s.seq, ch.est.enable, ch.brakes, sup.fault_bits, ch.est.swivel_rad)
+        row[self._common] = (self.t_s, period_s, lateness_s, self.mode_number)
         row[self._i_compute] = time.perf_counter() - t0
-        if single:
-            ch = self.channels[0]
-            return ch.tau_motor, ch.brakes, row
         return [ch.tau_motor for ch in self.channels], [ch.brakes for ch in self.channels], row
 
-    def _run(self, run: _ModeRun, est) -> np.ndarray:
-        """The mode's step and the joint control for one arm; returns the run's torque buffer."""
+    def _tare(self, ch: ArmChannel, s) -> None:
+        if np.isfinite(s.wrenches_in_sensor).all():
+            ch.est.set_tare(s.wrenches_in_sensor)
+            self._event("tare", arm=ch.arm.side, offset=ch.est.tare.tolist())
+        if ch is self.channels[-1]:
+            self._tare_pending = False
+
+    def _blend(self, ch: ArmChannel, tau: np.ndarray) -> np.ndarray:
+        """The cross-fade after a mode or gain change: the old mode keeps running, its torque's
+        share falling linearly over ``transition_s``."""
+        if ch is self.channels[0]:
+            self.blend_t += self.dt
+        beta = min(1.0, self.blend_t / self.config.transition_s)
+        tau_prev = self._run(ch.previous, ch.est, None)
+        out = ch.blend
+        out[:] = beta * tau + (1.0 - beta) * tau_prev
+        if beta >= 1.0:
+            ch.previous = None
+        return out
+
+    def _fault_events(self, ch: ArmChannel, single: bool) -> None:
+        sup = ch.supervisor
+        for f in sup.events:  # faults tripped by this check or by a command (e-stop)
+            self._event("fault", code=f.code, message=f.message, t_fault_s=f.t_s, **({} if single else {"arm": ch.arm.side}))
+        del sup.events[:]
+
+    def _run(self, run: _ModeRun, est, q_des_out) -> np.ndarray:
+        """The mode's step and the joint control for one arm; returns the run's torque buffer
+        and writes its desired angles (NaN when it has none) into ``q_des_out`` if given."""
         cmd = run.cmd
         cmd.reset()
         if not run.started:
@@ -276,6 +302,8 @@ class LoopCore:
         joint_torque_kernel(cmd.q_des, cmd.qd_des, cmd.tau_ff, cmd.has_q_des, cmd.has_qd_des, cmd.gravity_support,
                             cmd.friction_comp, cmd.stiffness_scale, est.q, est.qd, est.tau_gravity, self._table,
                             self._eps, run.integral, self.dt, est.enable and not est.brakes, run.tau)
+        if q_des_out is not None:
+            q_des_out[:] = cmd.q_des if cmd.has_q_des else math.nan
         return run.tau
 
     def status(self) -> dict:
@@ -443,3 +471,9 @@ def run_realtime(core: LoopCore, device, clock, poll_commands, publish, server_a
 
 __all__ = ["LoopCore", "LoopConfig", "ArmChannel", "SimRunner", "run_realtime", "TICK_LAYOUT", "SetMode", "EStop",
            "Reset", "Tare", "ClientLost", "Stop", "DeviceCall", "realtime_setup", "apply_command"]
+
+
+@jit.warms
+def _warm() -> None:
+    z = np.zeros(7)
+    motor_torque_kernel(np.eye(7), z, np.zeros(7), np.zeros(7))

@@ -166,6 +166,7 @@ class Supervisor:
         self._last_wrench = np.zeros((4, 6))
         self._step = np.zeros(7)
         self._step_dt = None
+        self._alpha = 1.0
         self._present = 0  # FAULT_BIT of the conditions present at the last check
         self._reset_pending = False
 
@@ -214,10 +215,13 @@ class Supervisor:
         else:
             s.same_seq = 0
             s.last_seq = sample.seq
-        alpha = min(1.0, dt_s / lim.velocity_filter_s)
+        if self._step_dt != dt_s:
+            self._step[:] = self.rate * dt_s
+            self._alpha = min(1.0, dt_s / lim.velocity_filter_s)
+            self._step_dt = dt_s
         bits = conditions_kernel(est.q, est.qd, sample.wrenches_in_sensor, sample.drive_status, est.angles_finite,
                                  est.wrenches_finite, self.lo, self.hi, self.v_max, self.a_max, self.range, self.jump,
-                                 self._flags, self._last_qd, self._accel, self._last_wrench, alpha, dt_s,
+                                 self._flags, self._last_qd, self._accel, self._last_wrench, self._alpha, dt_s,
                                  DriveState.MASK, DriveState.ENABLED_WORD, lim.stuck_ticks)
         if bits:
             present |= bits & _DRIVE
@@ -241,9 +245,6 @@ class Supervisor:
             self.tau[:] = 0.0
             s.enabled = False
             return self.tau, True
-        if self._step_dt != dt_s:
-            self._step[:] = self.rate * dt_s
-            self._step_dt = dt_s
         limit_kernel(tau_wanted, self.tau_max, self._step, self.tau)
         s.enabled = True
         return self.tau, False

@@ -93,7 +93,8 @@ class MockDevice:
         self._emg_chunks: list[np.ndarray] = []
         self._emg_per_step = int(round(self.emg.rate_hz * DT_S)) if self.patient is not None else 0
         self._last: Sample | None = None
-        self._out = Outputs(frame_index=self.world.frame_index)
+        self._out = self.world.outputs_view()
+        self.world.drive[:7] = self.decoupler.torque
         self._stepped = False
         idx = self.world.frame_index
         self._sensor_frames = np.array([idx[n] for n in model.SENSOR_NAMES] + [idx["handle"], idx["tool"]],
@@ -125,12 +126,14 @@ class MockDevice:
             validate.vector(tau, "torque_motor_nm", 7)  # raises, naming the field and what is allowed
         if not self.commands_lost:  # latched drives refuse torque until reset
             self.tau_motor = clipped
+            self.world.drive[7] = clipped
 
     def set_brakes(self, engaged: bool) -> None:
         self.world.brakes = bool(engaged) or self.commands_lost
 
     def close(self) -> None:
         self.tau_motor = np.zeros(7)
+        self.world.drive[7] = 0.0
         self.world.brakes = True
         self.closed = True
 
@@ -138,6 +141,7 @@ class MockDevice:
         """The drives lost their command stream: zero torque, brakes on, every drive faulted
         until ``reset`` (what a CiA 402 drive does on an RPDO deadline, 0x6007)."""
         self.tau_motor = np.zeros(7)
+        self.world.drive[7] = 0.0
         self.world.brakes = True
         self.commands_lost = True
 
@@ -158,7 +162,6 @@ class MockDevice:
 
     def _step(self) -> None:
         w = self.world
-        tau_joint = self._joint_torque_from_motors()
         if self.patient is not None:
             pt = self.patient
             if pt.enable and w.brakes and pt.segments:
@@ -168,8 +171,9 @@ class MockDevice:
             else:
                 self._braked_s = 0.0
             self.tau_patient = pt.step(self.t, DT_S, w.qh.copy(), w.vh.copy())
+            w.drive[9] = self.tau_patient
             self._emg_chunks.append(self.emg.samples(self.patient.activation, self._emg_per_step))
-        w.step(DT_S, self._active(tau_joint), self._out)
+        w.step(DT_S)  # the motors (w.drive: written torques, faulted drives off) and the patient
         self._stepped = True
         if self.patient is not None:
             self.patient.seen_tool_m = self._out.pose("tool")[:3, 3].copy()
@@ -181,7 +185,6 @@ class MockDevice:
         out = self._out
         if not self._stepped:  # nothing integrated yet: evaluate the present state once
             out = w.outputs(self._active(self._joint_torque_from_motors()))
-            self._out, self._stepped = out, True
         noise = self.rng.standard_normal(31)  # the sensors' (24) then the velocities' (7), in one draw
         wrenches = np.empty((4, 6))
         sensor_kernel(out.strap_wrench, out.contact_force, out.device_frames, self._sensor_frames, self.sensor_bias,
@@ -222,6 +225,7 @@ class MockDevice:
         validate.choice(kind, "kind", ("drive_fault", "stale", "nan_wrench", "saturated_wrench", "clear"))
         if kind == "drive_fault":
             self.faults.drive.add(int(index))
+            self.world.drive[8, int(index)] = 0.0  # its power stage off
         elif kind == "stale":
             self.faults.stale = True
         elif kind == "nan_wrench":
@@ -230,6 +234,7 @@ class MockDevice:
             self.faults.saturate_sensor = int(index)
         else:
             self.faults = _Faults(drive=set())
+            self.world.drive[8] = 1.0
 
     def truth(self) -> dict:
         """Ground truth now: joint states of device and patient, activations, strap forces."""

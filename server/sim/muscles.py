@@ -142,7 +142,10 @@ def static_optimisation_kernel(geometry, mid, q, qd, torque, upper, start, work,
             gain[j, m] = r[m, j] * (geometry[m, 5] * active[m])
             acc += r[m, j] * (geometry[m, 5] * passive[m])
         target[j] = torque[j] - acc
-    box_least_squares(gain / 10.0, target / 10.0, 0.05, np.maximum(upper, 1e-6), start, 60, act)
+    up = np.empty(n)
+    for m in range(n):
+        up[m] = max(upper[m], 1e-6)
+    box_least_squares(gain / 10.0, target / 10.0, 0.05, up, start, 60, act)
     for j in range(4):
         acc = 0.0
         for m in range(n):
@@ -153,15 +156,20 @@ def static_optimisation_kernel(geometry, mid, q, qd, torque, upper, start, work,
 @jit.kernel
 def largest_eigenvalue(h) -> float:
     """The largest eigenvalue of the symmetric matrix h, by cyclic Jacobi rotations to machine
-    precision (a LAPACK call costs ~40 us on a 7 x 7 here; this ~2 us; equal to 1e-15 relative)."""
+    precision (a LAPACK call costs ~40 us on a 7 x 7 here; this ~1 us on a 4 x 4; equal to
+    1e-15 relative, tests)."""
     n = h.shape[0]
     a = h.copy()
+    scale = 0.0
+    for i in range(n):
+        for j in range(n):
+            scale += a[i, j] * a[i, j]
     for _ in range(50):
         off = 0.0
         for i in range(n):
             for j in range(i + 1, n):
                 off += a[i, j] * a[i, j]
-        if off < 1e-30 * max(1e-300, np.sum(a * a)):
+        if off <= 1e-32 * scale:
             break
         for p in range(n):
             for q in range(p + 1, n):
@@ -186,14 +194,32 @@ def largest_eigenvalue(h) -> float:
 @jit.kernel
 def box_least_squares(a, b, reg, upper, start, iterations, x) -> None:
     """min |a x - b|^2 + reg^2 |x|^2 over 0 <= x <= upper, by projected gradient from ``start``
-    (the previous solution: excitations change little in 10 ms), the step 1 / (the largest
-    eigenvalue of the Hessian); the result into x."""
-    n = a.shape[1]
-    h = a.T @ a + reg * reg * np.eye(n)
-    step = 1.0 / largest_eigenvalue(h)
-    # x - step (h x - a^T b) = m x + c, clipped to the box
-    m = np.eye(n) - step * h
-    c = step * (a.T @ b)
+    (the previous solution: excitations change little in 10 ms): x <- clip(x - s (H x - a^T b))
+    with H = a^T a + reg^2 1 and the step s = 1 / (the largest eigenvalue of H), which is that of
+    a a^T (the smaller matrix) plus reg^2. The result into x."""
+    m, n = a.shape
+    g = np.empty((m, m))
+    for i in range(m):
+        for j in range(m):
+            acc = 0.0
+            for k in range(n):
+                acc += a[i, k] * a[j, k]
+            g[i, j] = acc
+    step = 1.0 / (largest_eigenvalue(g) + reg * reg)
+    mat = np.empty((n, n))  # 1 - s H
+    c = np.empty(n)  # s a^T b
+    for i in range(n):
+        acc = 0.0
+        for k in range(m):
+            acc += a[k, i] * b[k]
+        c[i] = step * acc
+        for j in range(n):
+            h = 0.0
+            for k in range(m):
+                h += a[k, i] * a[k, j]
+            if i == j:
+                h += reg * reg
+            mat[i, j] = (1.0 if i == j else 0.0) - step * h
     for i in range(n):
         x[i] = min(max(start[i], 0.0), upper[i])
     y = np.empty(n)
@@ -201,7 +227,7 @@ def box_least_squares(a, b, reg, upper, start, iterations, x) -> None:
         for i in range(n):
             acc = c[i]
             for j in range(n):
-                acc += m[i, j] * x[j]
+                acc += mat[i, j] * x[j]
             y[i] = acc
         for i in range(n):
             x[i] = min(max(y[i], 0.0), upper[i])

@@ -422,12 +422,23 @@ def _accelerations(q, v, tau_active, q0, geom, parent, pose0, dyn, losses, lin, 
 
 
 @jit.kernel
-def world_step(dt, q, v, tau_active, brakes, geom, parent, pose0, dyn, losses, gains, straps, tool_index, plates,
+def world_step(dt, q, v, drive, brakes, geom, parent, pose0, dyn, losses, gains, straps, tool_index, plates,
                gravity, links, frames, axes, jac, scratch, lin, tool, st, work, obs, device_frames) -> int:
     """One step of ``dt`` (RK4, adaptive substeps), q and v (nt,) advanced in place with the
-    torques held. ``obs`` and ``device_frames`` receive the wrenches and the device's frame
-    poses at the state the step starts from. Returns the number of substeps."""
+    torques held. ``drive`` (10, 7): the cable coupling D^tau (rows 0-6), the motor torques
+    (row 7), 1 for each drive whose power stage is on (row 8) and the patient's joint torques
+    (row 9): the active joint torques are D^tau (on * tau_M) for the device and the patient's
+    own. ``obs`` and ``device_frames`` receive the wrenches and the device's frame poses at the
+    state the step starts from. Returns the number of substeps."""
     nt = q.shape[0]
+    tau_active = st[7]
+    for i in range(N):
+        acc = 0.0
+        for k in range(N):
+            acc += drive[i, k] * (drive[7, k] * drive[8, k])
+        tau_active[i] = acc
+    for j in range(N, nt):
+        tau_active[j] = drive[9, j - N]
     if brakes:
         for j in range(N):
             v[j] = 0.0
@@ -580,17 +591,30 @@ class World:
         self._scratch = np.zeros((nch, N, SCRATCH))
         self._dev_frames = np.zeros((nf, 4, 4))
         self._tool = np.zeros((4, N))
-        self._st = np.zeros((7, self.n))
+        self._st = np.zeros((8, self.n))
+        self.drive = np.zeros((10, N))  # D^tau, the motor torques, the drives' power stages, the patient's torques
+        self.drive[8] = 1.0
         self._work = np.zeros((6, self.n))
         self._obs = np.zeros(28)
         self.has_patient = patient is not None
-        self.plates: list[Plate] = []
+        self._plate_list: list[Plate] = []
         self._plates_key: tuple = ()
         self._plates = np.zeros((0, 12))
+        self._plates_n = 0
         self.q = np.zeros(self.n)
         self.v = np.zeros(self.n)
         self.brakes = True
         self.substeps = 1
+
+    @property
+    def plates(self) -> list:
+        """The target plates (append to the list, or assign a new one)."""
+        return self._plate_list
+
+    @plates.setter
+    def plates(self, plates) -> None:
+        self._plate_list = list(plates)
+        self._plates_n = -1
 
     @property
     def qd(self):
@@ -609,30 +633,55 @@ class World:
         return self.v[7:]
 
     def _packed_plates(self) -> np.ndarray:
+        """The plates as one array (repacked when the list changes length; replace the list, or
+        append to it, to change the plates)."""
         key = tuple(id(p) for p in self.plates)
         if key != self._plates_key:
             self._plates = np.ascontiguousarray([p.packed() for p in self.plates]) if self.plates else np.zeros((0, 12))
             self._plates_key = key
+        self._plates_n = len(self.plates)
         return self._plates
 
     # ------------------------------------------------------------------ integration
-    def step(self, dt: float, tau_active: np.ndarray, out: Outputs | None = None) -> None:
-        """Advance the state by ``dt`` with the joint torques ``tau_active`` (float64, (n,)) held
-        (RK4, adaptive substeps). ``out``, if given, receives the wrenches and poses at the state
-        the step starts from."""
-        self.substeps = world_step(dt, self.q, self.v, tau_active, self.brakes, self._geom, self._parent,
-                                   self._pose0, self._dyn, self._losses, self._gains, self._straps,
-                                   self._tool_index, self._packed_plates(), self._gravity, self._links, self._frames,
-                                   self._axes, self._jac, self._scratch, self._lin, self._tool, self._st, self._work,
-                                   self._obs, out.device_frames if out is not None else self._dev_frames)
+    def step(self, dt: float, tau_active: np.ndarray | None = None, out: Outputs | None = None) -> None:
+        """Advance the state by ``dt`` with the joint torques held (RK4, adaptive substeps).
+
+        The torques are ``drive``'s (the mock's motors through the cables and the patient's), or
+        ``tau_active`` (n,) joint torques if given. ``out``, if given, receives the wrenches and
+        poses at the state the step starts from."""
+        drive = self.drive
+        if tau_active is not None:
+            drive = self._joint_drive(tau_active)
+        plates = self._plates if len(self.plates) == self._plates_n else self._packed_plates()
+        self.substeps = world_step(dt, self.q, self.v, drive, self.brakes, self._geom, self._parent, self._pose0,
+                                   self._dyn, self._losses, self._gains, self._straps, self._tool_index, plates,
+                                   self._gravity, self._links, self._frames, self._axes, self._jac, self._scratch,
+                                   self._lin, self._tool, self._st, self._work, self._obs, self._dev_frames)
         if out is not None:
             self._fill(out)
+
+    def _joint_drive(self, tau_active) -> np.ndarray:
+        """A ``drive`` table that applies the joint torques ``tau_active`` as they are."""
+        d = np.zeros((10, N))
+        d[:N] = np.eye(N)
+        d[7], d[8] = tau_active[:N], 1.0
+        if self.has_patient:
+            d[9] = tau_active[N:]
+        return d
+
+    def outputs_view(self) -> Outputs:
+        """The step's observations as views of the world's own buffers (the mock reads them after
+        each step without a copy)."""
+        o = self._obs
+        return Outputs(strap_wrench=o[:18].reshape(3, 6), contact_force=o[18:21], patient_external_nm=o[21:28],
+                       device_frames=self._dev_frames, frame_index=self.frame_index)
 
     def _fill(self, out: Outputs) -> None:
         obs = self._obs
         out.strap_wrench[:] = obs[:18].reshape(3, 6) if self.has_patient else 0.0
         out.contact_force[:] = obs[18:21]
         out.patient_external_nm[:] = obs[21:28] if self.has_patient else 0.0
+        out.device_frames[:] = self._dev_frames
         out.frame_index = self.frame_index
 
     def outputs(self, tau_active: np.ndarray) -> Outputs:
@@ -641,7 +690,7 @@ class World:
         q, v = self.q.copy(), self.v.copy()
         plates, brakes = self._packed_plates(), bool(self.brakes)
         _chain_kinematics(self._geom, self._parent, self._pose0, q, self._links, self._frames, self._axes, self._jac)
-        out.device_frames[:] = self._frames[0]
+        self._dev_frames[:] = self._frames[0]
         if self.has_patient or len(plates):
             _strap_geometry(self._frames, self._jac, self._straps, self.n, self._lin, self._tool, self._tool_index)
         acc = np.zeros(self.n)
@@ -684,4 +733,5 @@ def _warm() -> None:
     w.brakes = False
     w.plates.append(Plate(center=np.array([0.0, 0.3, -0.3]), axis=np.array([0.0, 1.0, 0.0])))
     w.step(0.001, np.zeros(7), Outputs())
+    w.step(0.001)
     w.accelerations(np.zeros(7))

@@ -11,8 +11,8 @@ Channels:
 - ``/exo/emg``: raw EMG, float32 (samples x channels), the consecutive blocks of up to
   ``TICKS_PER_MESSAGE`` ticks per message; rate in the channel metadata.
 - ``/exo/events``: JSON: mode changes, commands, faults, protocol and trial events.
-- ``/joint_states`` (foxglove.JointStates), ``/tf`` (foxglove.FrameTransforms of every link and
-  sensor frame) and ``/scene`` (foxglove.SceneUpdate: the arm as cylinders and the force
+- ``/joint_states`` (foxglove.JointStates), ``/tf`` (foxglove.FrameTransforms: the links at
+  50 Hz, the sensor, handle and tool frames, which are fixed to their links, at 20 Hz) and ``/scene`` (foxglove.SceneUpdate: the arm as cylinders and the force
   arrows), decimated for viewing, so a recording opens in Foxglove as a moving arm.
 - the URDF as an attachment, and metadata ``session`` (and ``patient_truth`` on the mock).
 
@@ -73,8 +73,8 @@ class Recorder:
         self.layout = TickLayout(record["layout"], tuple(record["arms"]))
         self._frames = FrameSet(arm)
         self._tf_names = [f"link{k + 1}" for k in range(7)] + list(self._frames.c.names)
-        self._poses = np.zeros((len(self._tf_names), 4, 4))
         self._quats = np.zeros((len(self._tf_names), 4))
+        self._joint_names = [f"joint{k + 1}" for k in range(7)]
         self.file = open(self.path, "wb")
         self.writer = Writer(self.file, chunk_size=CHUNK_BYTES, compression=CompressionType.LZ4)
         self.writer.start(profile="", library="exo-clinic")
@@ -161,32 +161,38 @@ class Recorder:
         return fm.Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
 
     def _view(self, row: np.ndarray, ns: int) -> None:
+        """Joint states and the links' transforms (50 Hz)."""
         sl = self.layout.arm(0)
-        q, qd, tau = row[sl["q_rad"]], row[sl["qd_radps"]], row[sl["tau_joint_nm"]]
+        q = row[sl["q_rad"]]
         stamp = self._stamp(ns)
         joints = fm.JointStates(timestamp=stamp, joints=[
-            fm.JointState(name=f"joint{k + 1}", position=float(q[k]), velocity=float(qd[k]), effort=float(tau[k]))
-            for k in range(7)])
+            fm.JointState(name=name, position=p, velocity=v, effort=e) for name, p, v, e in
+            zip(self._joint_names, q.tolist(), row[sl["qd_radps"]].tolist(), row[sl["tau_joint_nm"]].tolist())])
         self.writer.add_message(self.ch_joints, ns, joints.encode(), ns)
         fs = self._frames
         if np.all(np.isfinite(q)):
             fs.update(np.ascontiguousarray(q))
-        poses = self._poses
-        poses[:7], poses[7:] = fs.links, fs.frames
-        quats_kernel(poses, self._quats)
+        self._transforms(stamp, ns, fs.links, self._tf_names[:7])
+
+    def _transforms(self, stamp, ns: int, poses: np.ndarray, names: list) -> None:
+        """One FrameTransforms message: each pose (k, 4, 4) as world -> name."""
+        quats_kernel(poses, self._quats[:len(poses)])
         tfs = [fm.FrameTransform(timestamp=stamp, parent_frame_id="world", child_frame_id=child,
-                                 translation=fm.Vector3(x=float(p[0, 3]), y=float(p[1, 3]), z=float(p[2, 3])),
-                                 rotation=fm.Quaternion(x=float(w[0]), y=float(w[1]), z=float(w[2]), w=float(w[3])))
-               for child, p, w in zip(self._tf_names, poses, self._quats)]
+                                 translation=fm.Vector3(x=t[0], y=t[1], z=t[2]),
+                                 rotation=fm.Quaternion(x=w[0], y=w[1], z=w[2], w=w[3]))
+               for child, t, w in zip(names, poses[:, :3, 3].tolist(), self._quats[:len(poses)].tolist())]
         self.writer.add_message(self.ch_tf, ns, fm.FrameTransforms(transforms=tfs).encode(), ns)
 
     def _scene(self, row: np.ndarray, ns: int) -> None:
+        """The arm and the sensors' forces as a scene, and the sensor frames' transforms (20 Hz;
+        they are fixed to their links, so the links' 50 Hz transforms carry the motion)."""
         sl = self.layout.arm(0)
         fs = self._frames
         q = row[sl["q_rad"]]
         if np.all(np.isfinite(q)):
             fs.update(np.ascontiguousarray(q))
         stamp = self._stamp(ns)
+        self._transforms(stamp, ns, fs.frames, self._tf_names[7:])
         pts = [np.zeros(3), fs.links[3, :3, 3], fs.links[4, :3, 3], fs.pose("tool")[:3, 3]]
         lines = fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineStrip, thickness=0.03, scale_invariant=False,
                                  points=[fm.Point3(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in pts],

@@ -10,6 +10,9 @@ import pytest
 from controller.records import TICK_LAYOUT, TickLayout
 
 REF = os.path.join(os.path.dirname(os.path.dirname(__file__)), "data", "reference")
+# Ticks replayed (all by default; the plain-Python run of tests/controller/test_kernels.py, with
+# NUMBA_DISABLE_JIT=1, replays the first 600: the same source interpreted is ~100x slower).
+TICKS = int(os.environ.get("EXO_REFERENCE_TICKS", "0")) or None
 # The row layout the reference was recorded with (before the per-arm layout).
 OLD_FIELDS = (("t_s", 1), ("seq", 1), ("period_s", 1), ("lateness_s", 1), ("compute_s", 1), ("io_s", 1),
               ("q_rad", 7), ("qd_radps", 7), ("q_des_rad", 7), ("tau_joint_nm", 7), ("tau_motor_nm", 7),
@@ -30,8 +33,9 @@ def _record_reference():
 def test_the_closed_loop_through_three_modes_matches_the_numpy_loop():
     """p01 reaching under gravity -> hold -> manual (which ends in a velocity fault, as it did):
     every field of every tick within 1e-9 of the old loop's."""
-    ref = np.load(os.path.join(REF, "loop_p01_modes.npz"))["rows"]
-    rows = _record_reference().loop_reference(float(np.load(os.path.join(REF, "loop_p01_modes.npz"))["seconds"]))["rows"]
+    ref = np.load(os.path.join(REF, "loop_p01_modes.npz"))["rows"][:TICKS]
+    seconds = len(ref) / 1000.0
+    rows = _record_reference().loop_reference(seconds)["rows"]
     old = TickLayout(OLD_FIELDS)
     assert rows.shape[0] == ref.shape[0]
     for name, _ in OLD_FIELDS:
@@ -41,7 +45,8 @@ def test_the_closed_loop_through_three_modes_matches_the_numpy_loop():
         np.testing.assert_array_equal(np.isnan(a), np.isnan(b), err_msg=name)
         diff = np.nanmax(np.abs(a - b)) if np.isfinite(a).any() else 0.0
         assert diff < 1e-9, (name, diff)
-    assert np.any(rows[:, TICK_LAYOUT.slices["faults"]])  # the reference's own fault is reproduced
+    if TICKS is None:
+        assert np.any(rows[:, TICK_LAYOUT.slices["faults"]])  # the reference's own fault is reproduced
 
 
 @pytest.mark.parametrize("name", ["mock_p01_peg", "mock_p03_manual"])
@@ -70,7 +75,7 @@ def test_the_mock_replays_its_reference_trajectory(name):
         moves = [Move(spec.peg_target(1, cfg.device_height_m, cfg.side, 0.03)), Move(None)]
     every = int(ref["record_every"])
     states, emg = [], []
-    for k, (tau, brakes) in enumerate(zip(ref["torque_motor_nm"], ref["brakes"])):
+    for k, (tau, brakes) in enumerate(zip(ref["torque_motor_nm"][:TICKS], ref["brakes"][:TICKS])):
         if k == 200:
             dev.perform(moves)
         clock.advance(0.001)
@@ -83,10 +88,10 @@ def test_the_mock_replays_its_reference_trajectory(name):
             states.append(np.concatenate([[s.t_s], w.q, w.v, s.angle_motor_rad, s.velocity_motor_radps,
                                           s.wrenches_in_sensor.ravel(), [float(s.enable), float(s.brakes_engaged)]]))
     states = np.array(states)
-    diff = np.abs(states - ref["states"]).max(axis=0)
+    diff = np.abs(states - ref["states"][:len(states)]).max(axis=0)
     print(name, f"q {diff[1:15].max():.1e}, v {diff[15:29].max():.1e}, wrench {diff[43:67].max():.1e}")
     assert diff.max() < 1e-9, diff
-    assert np.abs(np.array(emg) - ref["emg_sum_v"]).max() < 1e-9
-    if target > 0:
+    assert np.abs(np.array(emg) - ref["emg_sum_v"][:len(emg)]).max() < 1e-9
+    if target > 0 and TICKS is None:
         tip = ref["states"][:, 43 + 18:43 + 21]
         assert np.abs(tip).max() > 10.0  # the reference's contact is in the replay
