@@ -1,74 +1,40 @@
 """Hardware-loop benchmark: the clinic server in real time on the mock device, recording on and
 the server's other tasks busy; tick statistics from the recording.
 
-    python bench/loop.py --seconds 60 --json [--rate 1000] [--no-patient]
-                         [--kernel-threads-off-loop-cpu | --isolate-loop-cpu]
+    python bench/loop.py --seconds 60 --json [--mode gravity] [--rate 1000] [--no-patient]
+                         [--isolate-loop-cpu]
 
-Prints one JSON object: ticks, overruns (period > 1.5 ms), period error |period - 1/rate|
-p50/p99/max, tick compute p50/p99 (the controller's pipeline), device I/O p50/p99, and what the
-loop process got from the OS (CPU, scheduling). Targets on a 2-core machine: 0 overruns, period
-error p99 <= 100 us, compute p99 <= 300 us.
+``--mode``: one of the registered treatment modes, or several separated by commas (each its own
+session, in turn). Prints one JSON object per mode (under ``modes``): ticks, overruns (period >
+1.5 ms), period error |period - 1/rate| p50/p99/max, tick compute p50/p99 (the controller's
+pipeline), device I/O p50/p99, and what the loop process got from the OS (CPU, scheduling).
+Targets on a 2-core machine (the tick issue): compute p50 <= 50 us and p99 <= 150 us.
+
+``--isolate-loop-cpu`` keeps every thread of this benchmark's own process tree off the loop's
+CPU (bench/isolation.py); other programs are left alone (a clinic computer dedicates the CPU at
+boot: docs/server.md).
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import os
-import signal
 import sys
 import tempfile
 import time
 
 import numpy as np
 
-from server.storage import recording
-from server.app.clinic import ClinicServer, ServerConfig
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
+from isolation import OwnThreadsOffLoopCpu  # noqa: E402
 
-def kernel_threads_off(user_tasks: bool = False) -> dict:
-    """Move every movable kernel thread allowed on the loop's CPU (the last, ``server.realtime.process``)
-    to the other CPUs, as a real-time deployment isolates that CPU (root only; per-CPU kernel
-    threads refuse). ``user_tasks``: every other thread of the machine too, as ``isolcpus``
-    does at boot (on this VM its own agent processes run there). Affinity is per thread, so
-    each thread of each process is moved. Returns {tid: (name, old affinity)} for ``restore``."""
-    cpus = os.cpu_count() or 1
-    if cpus < 2:
-        raise SystemExit("--kernel-threads-off-loop-cpu and --isolate-loop-cpu need 2 or more CPUs")
-    cpu, moved = cpus - 1, {}
-    others = set(range(cpus)) - {cpu}
-    # a SIGTERM (a timeout, a kill) unwinds through the caller's ``finally: restore(moved)``
-    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
-    for pid in os.listdir("/proc"):
-        if not pid.isdigit():
-            continue
-        try:
-            tids = os.listdir(f"/proc/{pid}/task")
-        except OSError:
-            continue
-        for tid in tids:
-            try:
-                with open(f"/proc/{pid}/task/{tid}/stat") as f:
-                    stat = f.read()
-                flags = int(stat[stat.rfind(")") + 2:].split()[6])
-                if not (flags & 0x00200000 or user_tasks):  # PF_KTHREAD
-                    continue
-                old = os.sched_getaffinity(int(tid))
-                if cpu in old and others:
-                    os.sched_setaffinity(int(tid), others & old or others)
-                    moved[int(tid)] = (stat[stat.find("(") + 1:stat.rfind(")")], sorted(old))
-            except (OSError, ValueError):
-                continue  # gone, per-CPU, or not permitted
-    return moved
-
-
-def restore(moved: dict) -> None:
-    for pid, (_, old) in moved.items():
-        try:
-            os.sched_setaffinity(pid, set(old))
-        except OSError:
-            pass
+from controller import modes as M  # noqa: E402
+from server.app.clinic import ClinicServer, ServerConfig  # noqa: E402
+from server.storage import recording  # noqa: E402
 
 
 async def busy(stop: asyncio.Event) -> None:
@@ -80,7 +46,7 @@ async def busy(stop: asyncio.Event) -> None:
         await asyncio.sleep(0.018)
 
 
-async def run(seconds: float, rate: float, patient: bool, listeners: int) -> dict:
+async def run(seconds: float, rate: float, patient: bool, listeners: int, mode: str = "gravity") -> dict:
     data = tempfile.mkdtemp(prefix="exo-bench-")
     cfg = ServerConfig(realtime=True, rate_hz=rate, data_dir=data,
                        device_options={"patient": "p01_mild" if patient else None})
@@ -89,7 +55,7 @@ async def run(seconds: float, rate: float, patient: bool, listeners: int) -> dic
     server.add_patient(patient_id="BENCH", side="right", height_m=1.74, mass_kg=75, upper_arm_m=0.3, forearm_m=0.27,
                        device_height_m=0.86)
     server.select_patient("BENCH")
-    server.set_mode("gravity")
+    server.set_mode(mode)
     sink = []
     for _ in range(listeners):
         server.listeners.append(lambda snap: sink.append(json.dumps(snap, default=str)[:10]))
@@ -102,8 +68,8 @@ async def run(seconds: float, rate: float, patient: bool, listeners: int) -> dic
     setup = server.runner.info.get("setup", {})
     await server.stop()
     setup = dict(setup, loop_stats=server.runner.stats)
-    return dict(tick_figures(path, rate), seconds=seconds, expected_ticks=int(seconds * rate), patient=patient,
-                ui_listeners=listeners, loop_process=setup)
+    return dict(tick_figures(path, rate), mode=mode, seconds=seconds, expected_ticks=int(seconds * rate),
+                patient=patient, ui_listeners=listeners, loop_process=setup)
 
 
 def tick_figures(path, rate: float) -> dict:
@@ -131,20 +97,23 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=60.0)
     p.add_argument("--rate", type=float, default=1000.0)
+    p.add_argument("--mode", default="gravity", help="treatment mode(s), comma-separated: " + ", ".join(M.REGISTRY))
     p.add_argument("--no-patient", action="store_true")
     p.add_argument("--ui-listeners", type=int, default=1)
-    p.add_argument("--kernel-threads-off-loop-cpu", action="store_true",
-                   help="(root) move movable kernel threads off the loop's CPU for the run, then back")
     p.add_argument("--isolate-loop-cpu", action="store_true",
-                   help="(root) move every movable thread of the machine, kernel or user, off the loop's CPU for the run")
+                   help="keep this benchmark's own threads (and its children's) off the loop's CPU")
     p.add_argument("--json", action="store_true")
     a = p.parse_args()
-    moved = kernel_threads_off(a.isolate_loop_cpu) if a.kernel_threads_off_loop_cpu or a.isolate_loop_cpu else {}
-    try:
-        out = asyncio.run(run(a.seconds, a.rate, not a.no_patient, a.ui_listeners))
-    finally:
-        restore(moved)
-    out["threads_moved_off_loop_cpu"] = sorted({name for name, _ in moved.values()})
+    modes = [m.strip() for m in a.mode.split(",") if m.strip()]
+    for m in modes:
+        if m not in M.REGISTRY:
+            raise SystemExit(f"--mode {m!r}: allowed: {', '.join(M.REGISTRY)}")
+    guard = OwnThreadsOffLoopCpu() if a.isolate_loop_cpu else contextlib.nullcontext()
+    out = {"modes": {}}
+    with guard:
+        for m in modes:
+            out["modes"][m] = asyncio.run(run(a.seconds, a.rate, not a.no_patient, a.ui_listeners, m))
+    out["own_threads_moved_off_loop_cpu"] = sorted(guard.moved) if a.isolate_loop_cpu else []
     print(json.dumps(out) if a.json else json.dumps(out, indent=1))
 
 

@@ -3,7 +3,7 @@ device (patient p01, recording on, gravity mode) with its viser UI, run for the 
 no browser and with a headless Chromium signed in and watching the live 3D arm (30 Hz updates).
 The loop's figures come from each session's recording.
 
-    python bench/ui.py --seconds 20 [--rounds 3] [--kernel-threads-off-loop-cpu | --isolate-loop-cpu] --json
+    python bench/ui.py --seconds 20 [--rounds 3] [--isolate-loop-cpu] --json
 
 A third session, the control, replaces the browser by a busy Python loop on the same cores: the
 cost any load beside the loop has on this machine, browser or not.
@@ -14,11 +14,9 @@ with a browser, period error p99 and compute p99 within 10 % of without (issue 6
 runs pinned off the loop's CPU, as the server pins itself (in a clinic it usually runs on
 another computer, which costs the loop nothing but the websocket).
 
-``--kernel-threads-off-loop-cpu`` (root) moves the movable kernel threads off the loop's CPU for
-the run and back afterwards, as a real-time deployment isolates that CPU (docs/server.md): on
-this VM DAMON's ``kdamond`` thread otherwise takes the loop's CPU for milliseconds at a time,
-more often while a browser churns memory. ``--isolate-loop-cpu`` moves every other thread of the
-machine too, kernel or user, as ``isolcpus`` does (the VM's own agent processes run there).
+``--isolate-loop-cpu`` keeps every thread of the benchmark's own process tree (the sessions, the
+browser, the burner) off the loop's CPU (bench/isolation.py). Other programs' threads and the
+kernel's stay where they are: a clinic computer dedicates the loop's CPU at boot (docs/server.md).
 """
 
 from __future__ import annotations
@@ -32,7 +30,10 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from loop import kernel_threads_off, restore, tick_figures  # noqa: E402
+import contextlib  # noqa: E402
+
+from isolation import OwnThreadsOffLoopCpu  # noqa: E402
+from loop import tick_figures  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -70,22 +71,18 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=20.0)
     p.add_argument("--rounds", type=int, default=1, help="the three sessions alternated this many times; medians")
-    p.add_argument("--kernel-threads-off-loop-cpu", action="store_true",
-                   help="(root) move movable kernel threads off the loop's CPU for the run, then back")
     p.add_argument("--isolate-loop-cpu", action="store_true",
-                   help="(root) move every movable thread of the machine, kernel or user, off the loop's CPU for the run")
+                   help="keep this benchmark's own threads (and its children's) off the loop's CPU")
     p.add_argument("--json", action="store_true")
     a = p.parse_args()
     if not 1 <= a.rounds <= 20:
         raise SystemExit(f"--rounds is {a.rounds}; allowed: 1 .. 20")
     runs = {k: [] for k in KINDS}
-    moved = kernel_threads_off(a.isolate_loop_cpu) if a.kernel_threads_off_loop_cpu or a.isolate_loop_cpu else {}
-    try:
+    guard = OwnThreadsOffLoopCpu() if a.isolate_loop_cpu else contextlib.nullcontext()
+    with guard:
         for _ in range(a.rounds):  # alternated, so that a drift of the machine hits every kind alike
             for kind, (browser, burner) in KINDS.items():
                 runs[kind].append(session(a.seconds, browser, burner))
-    finally:
-        restore(moved)
     med = {kind: {k: float(statistics.median(r[k] for r in rs)) for k in KEYS} for kind, rs in runs.items()}
     base = med["without_browser"]
 
@@ -93,7 +90,7 @@ def main() -> None:
         return {k: x[k] / base[k] if base[k] else None for k in KEYS[:4]}
 
     out = {"seconds": a.seconds, "rounds": a.rounds, "median": med, "runs": runs,
-           "threads_moved_off_loop_cpu": sorted({name for name, _ in moved.values()}),
+           "own_threads_moved_off_loop_cpu": sorted(guard.moved) if a.isolate_loop_cpu else [],
            "ratio_with_to_without": ratio(med["with_browser"]), "ratio_burner_to_without": ratio(med["with_burner"]),
            "target": "ratios <= 1.10 for period_error_p99_us and compute_p99_us",
            "control": "the burner is a busy Python loop on the browser's cores: what any load there costs the loop"}

@@ -26,12 +26,14 @@ import math
 import numpy as np
 
 from controller import emg_filter, jit
+from controller.emg_filter import envelope_last_kernel
 from controller.frames import FrameSet, frames_kernel
 from controller.model import GRAVITY_MPS2, N_JOINTS, SENSOR_NAMES, Arm
 from controller.gravity import gravity_torque
 from controller.swivel import swivel_kernel
 
 N_SENSORS = len(SENSOR_NAMES)
+_NO_EMG = np.zeros((0, 1))
 
 
 @jit.kernel
@@ -87,15 +89,19 @@ def world_kernel(links, frames, axes_world, sensor_index, tool_index, wrench, pa
 @jit.kernel
 def estimate_kernel(position_inv, angle_motor, velocity_motor, wrench_raw, tare, q, qd, wrench, axes, points,
                     frame_parent, frame_pose0, links, frames, axes_world, jac, sensor_index, tool_index, params,
-                    gravity, wrench_world, tau_gravity, points_out, result) -> None:
+                    gravity, wrench_world, tau_gravity, points_out, emg_block, emg_pre, emg_post, emg_zi_pre,
+                    emg_zi_post, emg_inv_mvc, emg_last, result) -> None:
     """The stage in one call: ``ingest_kernel``, then (with finite angles) ``frames_kernel`` at q,
-    then ``world_kernel``. result (2,): the finiteness bits, the swivel angle."""
+    then ``world_kernel``, then the EMG envelope of the block (``envelope_last_kernel``; a block
+    with another number of channels is left out). result (2,): the finiteness bits, the swivel."""
     bad = ingest_kernel(position_inv, angle_motor, velocity_motor, wrench_raw, tare, q, qd, wrench)
     if bad & 1 == 0:
         frames_kernel(axes, points, frame_parent, frame_pose0, q, links, frames, axes_world, jac)
     result[0] = bad
     result[1] = world_kernel(links, frames, axes_world, sensor_index, tool_index, wrench, params, gravity,
                              wrench_world, tau_gravity, points_out)
+    if emg_block.shape[0] > 0 and emg_block.shape[1] == emg_last.shape[0]:
+        envelope_last_kernel(emg_pre, emg_post, emg_zi_pre, emg_zi_post, emg_block, emg_inv_mvc, emg_last)
 
 
 class Estimate:
@@ -160,20 +166,21 @@ class Estimate:
         if sample.angle_motor_rad.shape != (N_JOINTS,) or sample.wrenches_in_sensor.shape != (N_SENSORS, 6):
             raise ValueError(f"a device sample has angles {sample.angle_motor_rad.shape} and wrenches "
                              f"{sample.wrenches_in_sensor.shape}: (7,) and (4, 6) are needed")
-        fs, c, r = self.frames, self.frames.c, self._result
+        fs, c, r, e = self.frames, self.frames.c, self._result, self.emg
+        block = sample.emg_v
+        if block.ndim != 2:
+            block = _NO_EMG
         estimate_kernel(self.position_inv, sample.angle_motor_rad, sample.velocity_motor_radps,
                         sample.wrenches_in_sensor, self.tare, self.q, self.qd, self.wrench_sensor, c.axes, c.points,
                         c.parent, c.pose0, fs.links, fs.frames, fs.axes, fs.jac, self.sensor_index, self.tool_index,
-                        self.gravity_params, self.gravity_vector, self.wrench_world, self.tau_gravity, self.points, r)
+                        self.gravity_params, self.gravity_vector, self.wrench_world, self.tau_gravity, self.points,
+                        block, e.pre, e.post, e.zi_pre, e.zi_post, e.inv_mvc, e.last, r)
         bad = int(r[0])
         self.angles_finite, self.wrenches_finite = not bad & 1, not bad & 2
         self.swivel_rad = r[1]
         enable = bool(sample.enable)
         self.pressed, self.released = enable and not self.enable, self.enable and not enable
         self.enable, self.brakes = enable, bool(sample.brakes_engaged)
-        block = sample.emg_v
-        if len(block) and block.ndim == 2 and block.shape[1] == self.emg.channels:
-            self.emg.push_last(block)
 
     def set_tare(self, wrench_raw: np.ndarray) -> None:
         """The raw reading of a still, untouched device becomes the offset (finite only)."""

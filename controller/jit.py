@@ -34,6 +34,16 @@ def kernel(fn):
     return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
 
 
+# Reassociation and fused multiply-adds allowed, NaN and infinity semantics kept: for the plant
+# simulation's kernels (the mock), whose results may change in the last bits but never in meaning.
+FAST = {"contract", "reassoc", "nsz", "arcp"}
+
+
+def kernel_fast(fn):
+    """``kernel`` with the ``FAST`` floating-point flags (the mock's physics)."""
+    return numba.njit(cache=True, nogil=True, error_model="numpy", fastmath=FAST)(fn)
+
+
 def warms(fn):
     """Register a module's warm-up function: it calls the module's kernels once, on small inputs."""
     _WARM[fn.__module__] = fn

@@ -55,9 +55,13 @@ def gain_table(gains: PidGains, friction: FrictionModel) -> np.ndarray:
 
 @jit.kernel
 def joint_torque_kernel(q_des, qd_des, tau_ff, has_q_des, has_qd_des, gravity_support, friction_comp, scale,
-                        q, qd, tau_gravity, table, eps_radps, integral, dt_s, integrate, out) -> None:
+                        q, qd, tau_gravity, table, eps_radps, integral, dt_s, integrate, out, q_des_out) -> None:
     """The module's law for one tick into ``out`` (7,); ``integral`` (7,) is the PID's state,
-    advanced only when ``integrate``. ``table``: ``gain_table``."""
+    advanced only when ``integrate``. ``table``: ``gain_table``. ``q_des_out`` (7,) receives the
+    desired angles (NaN without; a zero-length array: not wanted). ``tau_ff`` is zeroed after use
+    (the command's next tick starts from no feed-forward)."""
+    for j in range(q_des_out.shape[0]):
+        q_des_out[j] = q_des[j] if has_q_des else math.nan
     for j in range(q.shape[0]):
         t = tau_ff[j] + gravity_support * tau_gravity[j]
         if friction_comp != 0.0:
@@ -71,6 +75,7 @@ def joint_torque_kernel(q_des, qd_des, tau_ff, has_q_des, has_qd_des, gravity_su
             vd = qd_des[j] if has_qd_des else 0.0
             t += scale * (table[0, j] * err + table[2, j] * (vd - qd[j])) + integral[j]
         out[j] = t
+        tau_ff[j] = 0.0
 
 
 @dataclass
@@ -92,5 +97,5 @@ def pid_step(state: PidState, q_des, qd_des, q, qd, gains: PidGains, dt_s: float
 @jit.warms
 def _warm() -> None:
     z = np.zeros(N)
-    joint_torque_kernel(z, z, z, True, False, 1.0, 0.5, 1.0, z, z, z, gain_table(PidGains(), FrictionModel()), 0.05,
-                        np.zeros(N), 0.001, True, np.zeros(N))
+    joint_torque_kernel(z, z, np.zeros(N), True, False, 1.0, 0.5, 1.0, z, z, z, gain_table(PidGains(), FrictionModel()),
+                        0.05, np.zeros(N), 0.001, True, np.zeros(N), np.zeros(N))

@@ -86,16 +86,20 @@ class ModeCommand:
         self.q_des = np.zeros(N_JOINTS)
         self.qd_des = np.zeros(N_JOINTS)
         self.tau_ff = np.zeros(N_JOINTS)
-        self.reset()
+        self.clear()
 
     def reset(self) -> None:
-        """No effort: no desired pose, no feed-forward, no support."""
+        """No effort: no desired pose, no support (the joint control zeroes ``tau_ff`` after
+        each use; ``clear`` zeroes it here too)."""
         self.has_q_des = False
         self.has_qd_des = False
-        self.tau_ff.fill(0.0)
         self.gravity_support = 0.0
         self.friction_comp = 0.0
         self.stiffness_scale = 1.0
+
+    def clear(self) -> None:
+        self.reset()
+        self.tau_ff.fill(0.0)
 
     def hold_at(self, q_des, qd_des=None) -> None:
         """Track q_des (and qd_des, else zero velocity) with the joint PID."""

@@ -147,6 +147,15 @@ class ClinicServer:
         cfg = self.config
         self.store = Store(cfg.store_path)
         cfg.recordings_dir.mkdir(parents=True, exist_ok=True)
+        # the compiled kernels this process runs (the recorder's, the simulation's), loaded or
+        # compiled before any loop ticks: a first call mid-session held the event loop for a
+        # second and tripped the loop's server watchdog
+        from controller import jit
+
+        modules = ("server.storage.recording",) + (() if cfg.realtime else (
+            "server.sim.mock", "server.realtime.safety", "server.realtime.loop"))
+        took = await asyncio.to_thread(jit.warm_up, modules)
+        self.kernel_warmup_s = round(sum(took.values()), 3)
         if cfg.realtime:
             from server.realtime.process import ProcessRunner
 

@@ -47,6 +47,18 @@ from server.realtime.safety import SafetyLimits, Supervisor
 
 
 @jit.kernel
+def finish_kernel(torque_inv, tau_joint, tau_joint_out, tau_motor_out, row, i_scalars, i_common, seq, enable, brakes,
+                  faults, swivel, t_s, period_s, lateness_s, mode) -> None:
+    """The command out and the record: ``motor_torque_kernel``, then the arm's scalars (seq,
+    enable, brakes, faults, swivel at i_scalars..) and the tick's (t, period, lateness, mode at
+    i_common..) into the row."""
+    motor_torque_kernel(torque_inv, tau_joint, tau_joint_out, tau_motor_out)
+    row[i_scalars], row[i_scalars + 1], row[i_scalars + 2] = seq, 1.0 if enable else 0.0, 1.0 if brakes else 0.0
+    row[i_scalars + 3], row[i_scalars + 4] = faults, swivel
+    row[i_common], row[i_common + 1], row[i_common + 2], row[i_common + 3] = t_s, period_s, lateness_s, mode
+
+
+@jit.kernel
 def motor_torque_kernel(torque_inv, tau_joint, tau_joint_out, tau_motor_out) -> None:
     """tau_M = (D^tau)^-1 tau_J (eq. 3.10 inverted), and tau_J copied for the record."""
     for i in range(tau_joint.shape[0]):
@@ -55,6 +67,9 @@ def motor_torque_kernel(torque_inv, tau_joint, tau_joint_out, tau_motor_out) -> 
             acc += torque_inv[i, j] * tau_joint[j]
         tau_motor_out[i] = acc
         tau_joint_out[i] = tau_joint[i]
+
+
+_NO_Q_DES = np.zeros(0)
 
 
 def apply_command(core: "LoopCore", device, cmd) -> None:
@@ -118,6 +133,7 @@ class ArmChannel:
         self.brakes = True
         self.blend = np.zeros(7)
         self.scalars = slice(fields["seq"], fields["swivel_rad"] + 1)  # seq, enable, brakes, faults, swivel
+        self.i_scalars = fields["seq"]
 
 
 class LoopCore:
@@ -151,6 +167,7 @@ class LoopCore:
         self._tare_pending = False
         sl = self.layout.slices
         self._common = slice(sl["t_s"], sl["mode"] + 1)  # t_s, period_s, lateness_s, mode: together
+        self._i_common = sl["t_s"]
         self._i_compute = sl["compute_s"]
 
     @property
@@ -229,9 +246,9 @@ class LoopCore:
         tau_safe, ch.brakes = sup.check(s, est, tau, s.t_s, dt, period_s, server_age_s)  # 4. safety
         if sup.events:
             self._fault_events(ch, True)
-        motor_torque_kernel(ch.torque_inv, tau_safe, ch.tau_joint, ch.tau_motor)  # 5. command out
-        row[ch.scalars] = (s.seq, est.enable, ch.brakes, sup.fault_bits, est.swivel_rad)
-        row[self._common] = (s.t_s, period_s, lateness_s, self.mode_number)
+        finish_kernel(ch.torque_inv, tau_safe, ch.tau_joint, ch.tau_motor, row, ch.i_scalars, self._i_common,  # 5.
+                      s.seq, est.enable, ch.brakes, sup.fault_bits, est.swivel_rad, s.t_s, period_s, lateness_s,
+                      self.mode_number)
         row[self._i_compute] = time.perf_counter() - t0
         return ch.tau_motor, ch.brakes, row
 
@@ -301,9 +318,8 @@ class LoopCore:
         run.state = run.mode.step(run.state, est, run.params, run.data, cmd)
         joint_torque_kernel(cmd.q_des, cmd.qd_des, cmd.tau_ff, cmd.has_q_des, cmd.has_qd_des, cmd.gravity_support,
                             cmd.friction_comp, cmd.stiffness_scale, est.q, est.qd, est.tau_gravity, self._table,
-                            self._eps, run.integral, self.dt, est.enable and not est.brakes, run.tau)
-        if q_des_out is not None:
-            q_des_out[:] = cmd.q_des if cmd.has_q_des else math.nan
+                            self._eps, run.integral, self.dt, est.enable and not est.brakes, run.tau,
+                            _NO_Q_DES if q_des_out is None else q_des_out)
         return run.tau
 
     def status(self) -> dict:
@@ -477,3 +493,4 @@ __all__ = ["LoopCore", "LoopConfig", "ArmChannel", "SimRunner", "run_realtime", 
 def _warm() -> None:
     z = np.zeros(7)
     motor_torque_kernel(np.eye(7), z, np.zeros(7), np.zeros(7))
+    finish_kernel(np.eye(7), z, np.zeros(7), np.zeros(7), np.zeros(20), 0, 10, 1, True, False, 0, 0.0, 0.0, 0.0, 0.0, 0)

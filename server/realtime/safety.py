@@ -61,8 +61,8 @@ def conditions_kernel(q, qd, wrench, status, angles_ok, wrenches_ok, lo, hi, v_m
                       stuck_ticks) -> int:
     """One pass over joints, drives and sensors; returns the FAULT_BIT of every condition present.
 
-    ``state`` (int64, 4): [last_qd valid, last_wrench valid, ticks the wrenches stayed identical,
-    the first sensor that jumped];
+    ``state`` (int64, 4 or more): [last_qd valid, last_wrench valid, ticks the wrenches stayed
+    identical, the first sensor that jumped];
     last_qd, accel (7,) and last_wrench (4, 6) are updated as the old per-check code did: the
     acceleration is the low-passed difference of velocities (only while they are finite), the
     stuck count grows while no wrench value changes."""
@@ -127,6 +127,53 @@ def limit_kernel(tau_wanted, tau_max, step, last_tau) -> None:
         last_tau[j] += min(max(t - last_tau[j], -step[j]), step[j])
 
 
+_STALE, _OVERRUN, _SERVER = (FAULT_BIT[c] for c in ("stale_feedback", "loop_overrun", "server_watchdog"))
+# state_i entries of supervise_kernel beyond conditions_kernel's four
+_LAST_SEQ, _SAME_SEQ, _RING_POS, _OVERRUNS = 4, 5, 6, 7
+
+
+@jit.kernel
+def supervise_kernel(q, qd, wrench, status, angles_ok, wrenches_ok, enable, seq, period_s, server_age_s, tau_wanted,
+                     joint, sensor, fparams, iparams, state_i, ring, state_f, last_wrench, latched, waiting,
+                     tau) -> int:
+    """The whole per-tick check and the torque decision in one pass. Returns the FAULT_BIT of
+    every condition present (``conditions_kernel``'s, stale feedback, an overrun burst, the
+    server's watchdog), with bit 40 set when the device must be in its safe state: the enable
+    switch released, a fault latched (``latched``; after a reset, the ``waiting`` device faults
+    stay only while present) or tripping now. Then ``tau`` is zero, else the limited, rate-limited
+    ``tau_wanted`` (``limit_kernel``). ``joint`` (6, 7): lo, hi, v_max, a_max, tau_max, the rate
+    step; ``sensor`` (2, 6): range, jump; ``fparams``: alpha, dt, overrun period, server timeout;
+    ``iparams``: statusword mask, enabled word, stuck ticks, stale ticks, overrun burst."""
+    bits = conditions_kernel(q, qd, wrench, status, angles_ok, wrenches_ok, joint[0], joint[1], joint[2], joint[3],
+                             sensor[0], sensor[1], state_i, state_f[0], state_f[1], last_wrench, fparams[0],
+                             fparams[1], iparams[0], iparams[1], iparams[2])
+    if seq == state_i[_LAST_SEQ]:  # the feedback watchdog
+        state_i[_SAME_SEQ] += 1
+        if state_i[_SAME_SEQ] >= iparams[3]:
+            bits |= 1 << 5
+    else:
+        state_i[_SAME_SEQ] = 0
+        state_i[_LAST_SEQ] = seq
+    k = state_i[_RING_POS]  # overruns within the last len(ring) ticks
+    over = 1 if period_s > fparams[2] else 0
+    state_i[_OVERRUNS] += over - ring[k]
+    ring[k] = over
+    state_i[_RING_POS] = (k + 1) % ring.shape[0]
+    if state_i[_OVERRUNS] >= iparams[4]:
+        bits |= 1 << 10
+    if server_age_s > fparams[3]:  # NaN (no heartbeat given) compares false
+        bits |= 1 << 11
+    device = bits & ((1 << 5) | (1 << 4))
+    held = (latched & ~waiting) | (latched & waiting & device)
+    safe = (not enable) or held != 0 or bits != 0
+    if safe:
+        for j in range(tau.shape[0]):
+            tau[j] = 0.0
+    else:
+        limit_kernel(tau_wanted, joint[4], joint[5], tau)
+    return bits | ((1 << 40) if safe else 0)
+
+
 @dataclass
 class Fault:
     code: str
@@ -160,15 +207,27 @@ class Supervisor:
         self.events: list[Fault] = []  # new faults since the last drain, for the recording and the UI
         self.fault_bits = 0  # the latched faults as FAULT_BIT bits
         self.tau = np.zeros(7)  # the torque commanded last (the rate limit's memory)
-        self._flags = np.zeros(4, dtype=np.int64)
-        self._last_qd = np.zeros(7)
-        self._accel = np.zeros(7)
+        # the compiled pass's constants and state (supervise_kernel)
+        self._joint = np.ascontiguousarray([self.lo, self.hi, self.v_max, self.a_max, self.tau_max, np.zeros(7)])
+        self._sensor = np.ascontiguousarray([self.range, self.jump])
+        self._fparams = np.array([1.0, 1e-3, lim.overrun_period_s, lim.server_timeout_s])
+        self._iparams = np.array([DriveState.MASK, DriveState.ENABLED_WORD, lim.stuck_ticks, lim.stale_ticks,
+                                  lim.overrun_burst], dtype=np.int64)
+        self._state_i = np.zeros(8, dtype=np.int64)
+        self._state_i[_LAST_SEQ] = -1
+        self._ring = np.zeros(100, dtype=np.int64)
+        self._state_f = np.zeros((2, 7))  # last velocities, filtered acceleration
         self._last_wrench = np.zeros((4, 6))
-        self._step = np.zeros(7)
-        self._step_dt = None
-        self._alpha = 1.0
-        self._present = 0  # FAULT_BIT of the conditions present at the last check
-        self._reset_pending = False
+        self._dt = None
+        self._waiting = 0  # after a reset: device faults that stay while their cause is present
+
+    @property
+    def _accel(self) -> np.ndarray:
+        return self._state_f[1]
+
+    @property
+    def _flags(self) -> np.ndarray:
+        return self._state_i
 
     # ------------------------------------------------------------------ faults
     def trip(self, code: str, t_s: float, message: str) -> None:
@@ -188,8 +247,9 @@ class Supervisor:
         then. Returns the codes waiting for that check."""
         waiting = {c: f for c, f in self.state.faults.items() if c in ("stale_feedback", "drive")}
         self._set_faults(waiting)
-        self._reset_pending = bool(waiting)
-        self.state.overruns = []
+        self._waiting = self.fault_bits
+        self._ring[:] = 0
+        self._state_i[_OVERRUNS] = 0
         return sorted(waiting)
 
     def _set_faults(self, faults: dict) -> None:
@@ -203,51 +263,41 @@ class Supervisor:
               server_age_s: float | None = None) -> tuple[np.ndarray, bool]:
         """Returns (joint torque to apply, brakes engaged). ``est``: the arm's
         ``controller.estimate.Estimate`` of this tick (joint state, tared wrenches, flags)."""
-        s, lim = self.state, self.limits
-        s.tick += 1
-        present = 0
-        # feedback watchdog
-        if sample.seq == s.last_seq:
-            s.same_seq += 1
-            if s.same_seq >= lim.stale_ticks:
-                present |= FAULT_BIT["stale_feedback"]
-                self.trip("stale_feedback", t_s, f"no new device data for {s.same_seq} ticks (limit {lim.stale_ticks})")
-        else:
-            s.same_seq = 0
-            s.last_seq = sample.seq
-        if self._step_dt != dt_s:
-            self._step[:] = self.rate * dt_s
-            self._alpha = min(1.0, dt_s / lim.velocity_filter_s)
-            self._step_dt = dt_s
-        bits = conditions_kernel(est.q, est.qd, sample.wrenches_in_sensor, sample.drive_status, est.angles_finite,
-                                 est.wrenches_finite, self.lo, self.hi, self.v_max, self.a_max, self.range, self.jump,
-                                 self._flags, self._last_qd, self._accel, self._last_wrench, self._alpha, dt_s,
-                                 DriveState.MASK, DriveState.ENABLED_WORD, lim.stuck_ticks)
-        if bits:
-            present |= bits & _DRIVE
-            self._describe(bits, sample, est, t_s)
-        # the loop itself and the server
-        if period_s > lim.overrun_period_s:
-            s.overruns.append(s.tick)
-        if s.overruns and s.overruns[0] <= s.tick - 100:
-            s.overruns = [k for k in s.overruns if k > s.tick - 100]
-        if len(s.overruns) >= lim.overrun_burst:
-            self.trip("loop_overrun", t_s, f"{len(s.overruns)} periods over {lim.overrun_period_s * 1e3:g} ms "
-                      f"in the last 100 ticks")
-        if server_age_s is not None and server_age_s > lim.server_timeout_s:
+        if self._dt != dt_s:
+            self._joint[5] = self.rate * dt_s
+            self._fparams[0] = min(1.0, dt_s / self.limits.velocity_filter_s)
+            self._fparams[1] = dt_s
+            self._dt = dt_s
+        r = supervise_kernel(est.q, est.qd, sample.wrenches_in_sensor, sample.drive_status, est.angles_finite,
+                             est.wrenches_finite, sample.enable, sample.seq, period_s,
+                             math.nan if server_age_s is None else server_age_s, tau_wanted, self._joint,
+                             self._sensor, self._fparams, self._iparams, self._state_i, self._ring, self._state_f,
+                             self._last_wrench, self.fault_bits, self._waiting, self.tau)
+        bits = r & ((1 << 40) - 1)
+        if bits or self._waiting:
+            self._latch(bits, sample, est, t_s, server_age_s)
+        safe = bool(r >> 40)
+        self.state.enabled = not safe
+        return self.tau, safe
+
+    def _latch(self, bits: int, sample: Sample, est, t_s: float, server_age_s) -> None:
+        """Off the fast path: after a reset, the waiting device faults whose cause is gone are
+        cleared; every condition present trips (latched with its message)."""
+        if self._waiting:
+            keep = self._waiting & bits
+            self._set_faults({c: f for c, f in self.state.faults.items()
+                              if not FAULT_BIT[c] & self._waiting or FAULT_BIT[c] & keep})
+            self._waiting = 0
+        if bits & _STALE:
+            n = int(self._state_i[_SAME_SEQ])
+            self.trip("stale_feedback", t_s, f"no new device data for {n} ticks (limit {self.limits.stale_ticks})")
+        if bits & _OVERRUN:
+            self.trip("loop_overrun", t_s, f"{int(self._state_i[_OVERRUNS])} periods over "
+                      f"{self.limits.overrun_period_s * 1e3:g} ms in the last {len(self._ring)} ticks")
+        if bits & _SERVER:
             self.trip("server_watchdog", t_s, f"no heartbeat from the server for {server_age_s:.2f} s")
-        if self._reset_pending:
-            self._set_faults({c: f for c, f in s.faults.items() if FAULT_BIT[c] & present})
-            self._reset_pending = False
-        self._present = present
-        # decision
-        if not sample.enable or self.fault_bits:
-            self.tau[:] = 0.0
-            s.enabled = False
-            return self.tau, True
-        limit_kernel(tau_wanted, self.tau_max, self._step, self.tau)
-        s.enabled = True
-        return self.tau, False
+        if bits & ~(_STALE | _OVERRUN | _SERVER):
+            self._describe(bits, sample, est, t_s)
 
     def _describe(self, bits: int, sample: Sample, est, t_s: float) -> None:
         """Trip each condition present with a message naming the joint or sensor and the range
@@ -291,7 +341,10 @@ def _warm() -> None:
 
     sup = Supervisor(np.array(arm("right").joint_limits_rad))
     z = np.zeros(7)
-    conditions_kernel(z, z, np.zeros((4, 6)), np.full(7, DriveState.ENABLED_WORD, dtype=np.uint16), True, True,
-                      sup.lo, sup.hi, sup.v_max, sup.a_max, sup.range, sup.jump, sup._flags, sup._last_qd,
-                      sup._accel, sup._last_wrench, 0.2, 0.001, DriveState.MASK, DriveState.ENABLED_WORD, 100)
-    limit_kernel(z, sup.tau_max, z, np.zeros(7))
+    from types import SimpleNamespace
+
+    status = np.full(7, DriveState.ENABLED_WORD, dtype=np.uint16)
+    sample = SimpleNamespace(wrenches_in_sensor=np.zeros((4, 6)), drive_status=status, enable=True, seq=1)
+    est = SimpleNamespace(q=z, qd=z, angles_finite=True, wrenches_finite=True)
+    sup.check(sample, est, z, 0.0, 0.001, 0.001, 0.0)
+    sup.check(sample, est, z, 0.0, 0.001, 0.001, None)

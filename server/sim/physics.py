@@ -96,7 +96,7 @@ class Plate:
         return out
 
 
-@jit.kernel
+@jit.kernel_fast
 def plate_force(plates, tip, velocity, out) -> None:
     """Sum of the plates' contact forces on the peg tip into ``out`` (3,): pushed back out on a
     plate's face, the hole's bottom and wall (the peg's radius is 0.6 of the hole's) inside it."""
@@ -136,7 +136,7 @@ def plate_force(plates, tip, velocity, out) -> None:
 SCRATCH = 74  # floats per body for aba_chain
 
 
-@jit.kernel
+@jit.kernel_fast
 def aba_chain(links, axes_world, dyn, qd, tau, gravity, qdd, scratch) -> None:
     """Articulated-body forward dynamics of one chain of revolute joints (Featherstone's ABA),
     every spatial quantity in world coordinates about the world origin, ordered [angular; linear]:
@@ -221,7 +221,7 @@ def aba_chain(links, axes_world, dyn, qd, tau, gravity, qdd, scratch) -> None:
         a5 += sc[53] * x
 
 
-@jit.kernel
+@jit.kernel_fast
 def rnea_chain(links, axes_world, dyn, qd, qdd, gravity, tau, scratch) -> None:
     """Inverse dynamics of one chain (recursive Newton-Euler), in the same world coordinates as
     ``aba_chain``: forward, v_i = v_p + S_i qd_i and a_i = a_p + S_i qdd_i + v_i x S_i qd_i
@@ -275,7 +275,7 @@ def rnea_chain(links, axes_world, dyn, qd, qdd, gravity, tau, scratch) -> None:
                 scratch[i - 1, 36 + a] += sc[36 + a]
 
 
-@jit.kernel
+@jit.kernel_fast
 def _body_inertia(link, d, sc) -> None:
     """Body i's spatial inertia (world, about the origin, [angular; linear]) into sc[0:36]:
     [[R I R^T + m (|c|^2 1 - c c^T), m [c]x], [-m [c]x, m 1]], c its centre of mass.
@@ -314,7 +314,7 @@ def _body_inertia(link, d, sc) -> None:
             sc[6 * (3 + a) + 3 + b] = m if a == b else 0.0
 
 
-@jit.kernel
+@jit.kernel_fast
 def _strap_geometry(frames, jac, straps, nt, lin, tool, tool_index) -> None:
     """The straps' coordinates x0 and their Jacobian at the present pose into ``lin`` (18, 1 + nt):
     per strap s and coordinate c (translation 3, rotation 3), x0 = [p_h - p_d; vee(R - R^T) / 2]
@@ -347,7 +347,7 @@ def _strap_geometry(frames, jac, straps, nt, lin, tool, tool_index) -> None:
             tool[1 + a, j] = jac[0, tool_index, a, j]
 
 
-@jit.kernel
+@jit.kernel_fast
 def _chain_kinematics(geom, parent, pose0, q, links, frames, axes, jac) -> None:
     """Every frame and Jacobian of each chain at q."""
     for ch in range(geom.shape[0]):
@@ -355,14 +355,14 @@ def _chain_kinematics(geom, parent, pose0, q, links, frames, axes, jac) -> None:
                       axes[ch], jac[ch])
 
 
-@jit.kernel
+@jit.kernel_fast
 def _chain_links(geom, q, links, axes) -> None:
     """Only the links and axes of each chain (what ABA needs at an RK4 stage)."""
     for ch in range(geom.shape[0]):
         links_kernel(geom[ch, 0], geom[ch, 1], q[ch * N:(ch + 1) * N], links[ch], axes[ch])
 
 
-@jit.kernel
+@jit.kernel_fast
 def _accelerations(q, v, tau_active, q0, geom, parent, pose0, dyn, losses, lin, gains, tool, plates, brakes, gravity,
                    links, frames, axes, jac, scratch, work, acc, obs, want_obs) -> None:
     """Joint accelerations at (q, v) (nt,) of both chains into ``acc``: friction and stops, the
@@ -421,7 +421,7 @@ def _accelerations(q, v, tau_active, q0, geom, parent, pose0, dyn, losses, lin, 
             acc[j] = 0.0
 
 
-@jit.kernel
+@jit.kernel_fast
 def world_step(dt, q, v, drive, brakes, geom, parent, pose0, dyn, losses, gains, straps, tool_index, plates,
                gravity, links, frames, axes, jac, scratch, lin, tool, st, work, obs, device_frames) -> int:
     """One step of ``dt`` (RK4, adaptive substeps), q and v (nt,) advanced in place with the

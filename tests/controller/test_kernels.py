@@ -171,8 +171,10 @@ def test_joint_torque_kernel_equals_the_numpy_pid_and_friction():
     for _ in range(min(CASES, 2000)):
         q, qd, q_des, qd_des, tau_g, tau_ff = (rng.normal(0, 0.5, 7) for _ in range(6))
         gs, fc, scale = rng.uniform(0, 1), rng.uniform(0, 1), rng.uniform(0.1, 1)
-        joint_torque_kernel(q_des, qd_des, tau_ff, True, True, gs, fc, scale, q, qd, tau_g, table,
-                            friction.eps_radps, integral, 0.001, True, out)
+        ff, q_des_out = tau_ff.copy(), np.zeros(7)
+        joint_torque_kernel(q_des, qd_des, ff, True, True, gs, fc, scale, q, qd, tau_g, table,
+                            friction.eps_radps, integral, 0.001, True, out, q_des_out)
+        assert not ff.any() and np.array_equal(q_des_out, q_des)  # feed-forward used up, desired pose recorded
         state, tau_pid = pid_step(state, q_des, qd_des, q, qd, gains, 0.001, scale)
         ref = tau_ff + gs * tau_g + fc * friction.torque(qd_des) + tau_pid
         np.testing.assert_allclose(out, ref, rtol=0, atol=TOL)
