@@ -146,8 +146,10 @@ class Mode:
             if d.name in values and values[d.name] is not None:
                 out[d.name] = d.check(values[d.name])
             elif d.required:
+                kind, _, key = d.source.partition(".")
                 raise InputError(f"{self.name}.{d.name}", "is missing" + (
-                    f" (no accepted '{d.source}' fit for this patient)" if d.source else ""), d._allowed())
+                    f" (no accepted '{kind}' fit with {key or 'it'} for this patient)" if d.source else ""),
+                                 d._allowed())
         return out
 
     def describe(self) -> dict:

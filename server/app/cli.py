@@ -101,9 +101,14 @@ def _cmd_recording_info(args) -> int:
     from server.storage import recording
 
     info = recording.info(args.file)
+    index = ", ".join(f"{i} = {name}" for i, name in info["mode_index"].items())
     text = (f"{info['path']}: {'complete' if info['complete'] else 'CUT SHORT (run: exo-clinic recording recover)'}, "
             f"{info['ticks']} ticks over {info['duration_s']:.3f} s, {info['events']} events, "
-            f"{info['emg_samples']} EMG samples; modes {', '.join(info['modes']) or '-'}")
+            f"{info['emg_samples']} EMG samples; modes {', '.join(info['modes']) or '-'}\n"
+            f"  mode column: {index or '-'}" + (" (inferred: the file predates the recorded map)"
+                                                if info["mode_index_inferred"] else "") + "\n"
+            f"  arms: {', '.join(info['arms'])}; tick row: " +
+            ", ".join(f"{name}[{width}]" if width > 1 else name for name, width in info["layout"]))
     _print(info, args.json, text)
     return EXIT_OK if info["complete"] else EXIT_FAILURE
 

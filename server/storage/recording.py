@@ -279,7 +279,7 @@ class RecordingData:
     layout: list
     arms: tuple = ("right",)
     mode_names: tuple = ()  # the mode column's index -> name
-    mode_names_inferred: bool = False  # an old file without the map: inferred from its mode events
+    mode_names_inferred: bool = False  # an old file without the map: inferred from its mode events and ticks
 
     def __post_init__(self):
         self.tick_layout = TickLayout([tuple(f) for f in self.layout], tuple(self.arms))
@@ -355,22 +355,35 @@ def read(path: str | Path) -> RecordingData:
     if arms is None:  # before per-arm layouts: one arm, its side in the session's metadata
         side = meta.get("session", {}).get("side", "right")
         arms = [json.loads(side) if side.startswith('"') else side]
+    rec = RecordingData(path=path, ticks=tick_arr, tick_times_ns=tick_ns, emg=emg_arr,
+                        emg_message_times_ns=np.array(emg_t), events=events, metadata=meta, complete=complete,
+                        layout=layout, arms=tuple(arms), mode_names=())
     inferred = mode_names is None
-    if inferred:
-        mode_names = _infer_mode_names(events)
-    return RecordingData(path=path, ticks=tick_arr, tick_times_ns=tick_ns, emg=emg_arr,
-                         emg_message_times_ns=np.array(emg_t), events=events, metadata=meta, complete=complete,
-                         layout=layout, arms=tuple(arms), mode_names=tuple(mode_names), mode_names_inferred=inferred)
+    names = list(mode_names) if not inferred else _infer_mode_names(rec)
+    for ev in events:  # a mode registered after the session started: its event carries its index
+        i = ev.get("index")
+        if ev.get("kind") == "mode" and isinstance(i, int) and i >= 0:
+            names += [f"mode#{k}" for k in range(len(names), i + 1)]
+            names[i] = ev["mode"]
+    rec.mode_names, rec.mode_names_inferred = tuple(names), inferred
+    return rec
 
 
-def _infer_mode_names(events: list) -> list:
-    """A file written before the map was recorded: the writing process numbered modes in the
-    order it first met them, starting with its initial mode (manual); mode events name them."""
-    names = ["manual"]
-    for ev in sorted(events, key=lambda e: e.get("t_s", 0.0)):
-        if ev.get("kind") == "mode" and ev.get("mode") not in names:
-            names.append(ev["mode"])
-    return names
+def _infer_mode_names(rec: "RecordingData") -> list:
+    """A file written before the map was recorded: its writing process numbered the modes in the
+    order it first ran them (across all its sessions). Each mode event names the mode the ticks
+    after it carry; ticks before the first event ran the loop's initial mode, manual."""
+    names: dict[int, str] = {}
+    if len(rec.ticks):
+        t, idx = rec.column("t_s"), rec.column("mode").astype(int)
+        for ev in sorted(rec.events, key=lambda e: e.get("t_s", 0.0)):
+            if ev.get("kind") == "mode":
+                k = int(np.searchsorted(t, float(ev.get("t_s", 0.0)) + 1e-9))  # the first tick after it
+                if k < len(t):
+                    names.setdefault(int(idx[k]), ev["mode"])
+        names.setdefault(int(idx[0]), "manual")
+    size = max(names) + 1 if names else 0
+    return [names.get(k, f"mode#{k}") for k in range(size)]
 
 
 def info(path: str | Path) -> dict:
