@@ -190,6 +190,8 @@ def _cmd_serve(args) -> int:
 
     async def main():
         server = ClinicServer(cfg)
+        print(f"starting the clinic on the {device} device (a first start on this machine compiles the control "
+              "kernels: up to a minute; later starts take seconds) ...", flush=True)
         await server.start()
         if simulated:
             server.drive(args.sim_speed)

@@ -164,7 +164,9 @@ def loop_main(spec: dict, cmd_conn, out_conn, heartbeat, stop_event) -> None:
 class ProcessRunner:
     """The server's handle on the loop process."""
 
-    def __init__(self, spec: dict, start_timeout_s: float = 60.0):
+    # The first start on a machine compiles the kernels of the loop and of the mock (about 45 s on
+    # this 2-core VM; from numba's cache after that, under a second): wait for it, never trip on it.
+    def __init__(self, spec: dict, start_timeout_s: float = 300.0):
         ctx = mp.get_context("spawn")
         cmd_recv, self.cmd_send = ctx.Pipe(duplex=False)
         self.out_recv, out_send = ctx.Pipe(duplex=False)

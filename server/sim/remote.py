@@ -191,7 +191,7 @@ class RemoteMockDevice:
         self.proc = ctx.Process(target=mock_process_main, name="exo-mock",
                                 args=(self.shm.name, options, child_calls, ready_send, self.stop_event, cpu), daemon=True)
         self.proc.start()
-        if not ready_recv.poll(60):
+        if not ready_recv.poll(300):  # a first start compiles the mock's kernels (~30 s here)
             raise RuntimeError("the mock device process did not start")
         info = ready_recv.recv()
         self.side = info["side"]

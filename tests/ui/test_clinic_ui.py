@@ -49,11 +49,11 @@ def clinic(tmp_path_factory):
                              "--sim-speed", "1", "--port", str(port)], stdout=log, stderr=subprocess.STDOUT,
                             cwd=ROOT, env=dict(os.environ, PYTHONPATH=ROOT))
     url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 180  # a cold numba cache compiles the kernels first (~45 s)
     try:
         while "clinic UI on" not in (data / "serve.log").read_text():
             assert proc.poll() is None, (data / "serve.log").read_text()
-            assert time.monotonic() < deadline, "the clinic did not start in 60 s"
+            assert time.monotonic() < deadline, "the clinic did not start in 180 s"
             time.sleep(0.2)
     except AssertionError:
         proc.kill()  # never leave a server behind
