@@ -118,9 +118,9 @@ class Estimate:
         self.frames = FrameSet(a)
         self.sensor_index = np.array([self.frames.c.index[n] for n in SENSOR_NAMES], dtype=np.int64)
         self.tool_index = self.frames.c.index["tool"]
-        self.gravity_params = np.ascontiguousarray(gravity_params, dtype=np.float64)
+        self.gravity_params = jit.buffer(gravity_params)
         self.gravity_vector = np.array([0.0, 0.0, -GRAVITY_MPS2])
-        self.position_inv = np.ascontiguousarray(position_inv, dtype=np.float64)
+        self.position_inv = jit.buffer(position_inv)
         self.t_s = 0.0
         self.dt_s = 0.001
         self.q = b.get("q", np.zeros(N_JOINTS))

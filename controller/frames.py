@@ -111,10 +111,10 @@ class ArmConsts:
     def __init__(self, a: Arm):
         self.names = tuple(a.frames0)
         self.index = {name: i for i, name in enumerate(self.names)}
-        self.axes = np.ascontiguousarray(a.axes, dtype=np.float64)
-        self.points = np.ascontiguousarray(a.axis_points_m, dtype=np.float64)
+        self.axes = jit.buffer(a.axes)
+        self.points = jit.buffer(a.axis_points_m)
         self.parent = np.array([a.frames0[k][0] - 1 for k in self.names], dtype=np.int64)
-        self.pose0 = np.ascontiguousarray([a.frames0[k][1] for k in self.names], dtype=np.float64)
+        self.pose0 = jit.buffer([a.frames0[k][1] for k in self.names])
 
 
 class FrameSet:

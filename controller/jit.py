@@ -19,6 +19,7 @@ import os
 import time
 
 import numba
+import numpy as np
 
 DISABLED = os.environ.get("NUMBA_DISABLE_JIT", "0") not in ("", "0")
 _WARM: dict = {}  # module name -> its warm-up function
@@ -29,9 +30,14 @@ KERNEL_MODULES = ("controller.frames", "controller.gravity", "controller.joint_c
                   "controller.estimate", "controller.emg_filter")
 
 
+KERNELS: list = []  # every compiled kernel (their dispatchers), for the no-compile-after-warm-up test
+
+
 def kernel(fn):
     """Compile ``fn`` with numba (nopython, cached on disk; the GIL released while it runs)."""
-    return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
+    k = numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
+    KERNELS.append(k)
+    return k
 
 
 # Reassociation and fused multiply-adds allowed, NaN and infinity semantics kept: for the plant
@@ -41,7 +47,16 @@ FAST = {"contract", "reassoc", "nsz", "arcp"}
 
 def kernel_fast(fn):
     """``kernel`` with the ``FAST`` floating-point flags (the mock's physics)."""
-    return numba.njit(cache=True, nogil=True, error_model="numpy", fastmath=FAST)(fn)
+    k = numba.njit(cache=True, nogil=True, error_model="numpy", fastmath=FAST)(fn)
+    KERNELS.append(k)
+    return k
+
+
+def buffer(x, dtype=np.float64) -> np.ndarray:
+    """A writable, C-contiguous copy of ``x`` for a kernel's constant: numba compiles a separate
+    specialisation for read-only arrays (the model's are), so a kernel warmed up on one kind and
+    called with the other would compile in the middle of a tick."""
+    return np.array(x, dtype=dtype, order="C", copy=True)
 
 
 def warms(fn):

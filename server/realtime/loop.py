@@ -119,7 +119,7 @@ class ArmChannel:
     def __init__(self, a: Arm, config: LoopConfig, gravity: GravityModel, row: np.ndarray, fields: dict, index: int):
         self.arm, self.index = a, index
         self.decoupler = Decoupler(a)
-        self.torque_inv = np.ascontiguousarray(self.decoupler.torque_inv)
+        self.torque_inv = jit.buffer(self.decoupler.torque_inv)
         self.gravity = gravity
         self.supervisor = Supervisor(np.array(a.joint_limits_rad), config.limits)
         self.fields = fields

@@ -23,9 +23,9 @@ from controller.errors import InputError
 from server.devices.clock import SimClock, WallClock
 from server.devices.base import DriveState, Sample
 from server.sim import config as patient_config
-from server.sim.emg import EmgSynth
-from server.sim.patient import GIVE_UP_AFTER_S, REST_Q_RAD, Move, VirtualPatient
-from server.sim.physics import STRAPS, DeviceParams, Outputs, Plate, World
+from server.sim.emg import EmgSynth, emg_kernel
+from server.sim.patient import GIVE_UP_AFTER_S, REST_Q_RAD, Move, VirtualPatient, step_kernel
+from server.sim.physics import STRAPS, DeviceParams, Outputs, Plate, World, world_step
 
 MOTOR_TORQUE_LIMIT_NM = np.array([2.5, 2.5, 1.5, 1.0, 0.15, 0.1, 0.1])
 ENCODER_COUNTS_PER_REV = 4096  # 1024-line encoder, quadrature
@@ -99,7 +99,15 @@ class MockDevice:
         idx = self.world.frame_index
         self._sensor_frames = np.array([idx[n] for n in model.SENSOR_NAMES] + [idx["handle"], idx["tool"]],
                                        dtype=np.int64)
-        self._position = np.ascontiguousarray(self.decoupler.position)
+        self._position = jit.buffer(self.decoupler.position)
+        w = self.world
+        self._world_args = (DT_S, w._geom, w._parent, w._pose0, w._dyn, w._losses, w._gains, w._straps, w._tool_index,
+                            w._gravity, w._links, w._frames, w._axes, w._jac, w._scratch, w._lin, w._tool, w._st,
+                            w._work, w._obs, w._dev_frames)
+        if self.patient is not None:
+            e = self.emg
+            self._patient_args = self.patient.step_args(DT_S) + (e.mvc_v, e.hum_v, e.phase, e.rate_hz, e.baseline_v)
+        self._emg_rate = self.emg.rate_hz if self.patient is not None else 0.0
         self.closed = False
         self.steps = 0
         self._braked_s = 0.0
@@ -161,7 +169,11 @@ class MockDevice:
         return np.concatenate([tau_joint, self.tau_patient]) if self.patient is not None else tau_joint
 
     def _step(self) -> None:
+        """One millisecond: the patient's nervous system decides (control every 10 ms, in
+        Python), then one compiled call: its muscles and delays, the EMG it makes, and the
+        physics of the device and its arm under the motors' and the patient's torques."""
         w = self.world
+        plates = w._plates if len(w.plates) == w._plates_n else w._packed_plates()
         if self.patient is not None:
             pt = self.patient
             if pt.enable and w.brakes and pt.segments:
@@ -170,10 +182,19 @@ class MockDevice:
                     pt.give_up(self.t)
             else:
                 self._braked_s = 0.0
-            self.tau_patient = pt.step(self.t, DT_S, w.qh.copy(), w.vh.copy())
-            w.drive[9] = self.tau_patient
-            self._emg_chunks.append(self.emg.samples(self.patient.activation, self._emg_per_step))
-        w.step(DT_S)  # the motors (w.drive: written torques, faulted drives off) and the patient
+            pt.prepare(self.t, w.qh, w.vh)
+            e = self.emg
+            k = self._emg_per_step
+            base = self.rng.standard_normal((k, e.n))  # before a new noise block is drawn, as always
+            noise = e._noise(k)
+            out = np.empty((k, e.n))
+            w.substeps = patient_step_kernel(*self._patient_args, base, noise, float(e.sample_index), out, w.q, w.v,
+                                             w.drive, w.brakes, plates, *self._world_args)
+            e.sample_index += k
+            self._emg_chunks.append(out)
+        else:
+            w.substeps = world_step(DT_S, w.q, w.v, w.drive, w.brakes, w._geom, w._parent, w._pose0, w._dyn,
+                                    w._losses, w._gains, w._straps, w._tool_index, plates, *self._world_args[9:])
         self._stepped = True
         if self.patient is not None:
             self.patient.seen_tool_m = self._out.pose("tool")[:3, 3].copy()
@@ -186,27 +207,26 @@ class MockDevice:
         if not self._stepped:  # nothing integrated yet: evaluate the present state once
             out = w.outputs(self._active(self._joint_torque_from_motors()))
         noise = self.rng.standard_normal(31)  # the sensors' (24) then the velocities' (7), in one draw
-        wrenches = np.empty((4, 6))
-        sensor_kernel(out.strap_wrench, out.contact_force, out.device_frames, self._sensor_frames, self.sensor_bias,
-                      self.sensor_noise, noise, wrenches)
+        wrenches, angle_motor, velocity_motor = np.empty((4, 6)), np.empty(7), np.empty(7)
+        readout_kernel(out.strap_wrench, out.contact_force, out.device_frames, self._sensor_frames, self.sensor_bias,
+                       self.sensor_noise, noise, self._position, w.q, w.v, _QUANTUM, VELOCITY_NOISE_RADPS, wrenches,
+                       angle_motor, velocity_motor)
         if self.faults.nan_sensor is not None:
             wrenches[self.faults.nan_sensor] = np.nan
         if self.faults.saturate_sensor is not None:
             wrenches[self.faults.saturate_sensor] = 1e4
-        angle_motor, velocity_motor = np.empty(7), np.empty(7)
-        encoder_kernel(self._position, w.q, w.v, _QUANTUM, VELOCITY_NOISE_RADPS, noise, angle_motor, velocity_motor)
         status = _ENABLED_STATUS.copy()
-        for j in (range(7) if self.commands_lost else self.faults.drive):
-            status[j] = DriveState.FAULT | DriveState.VOLTAGE_ENABLED
+        if self.commands_lost or self.faults.drive:
+            for j in (range(7) if self.commands_lost else self.faults.drive):
+                status[j] = DriveState.FAULT | DriveState.VOLTAGE_ENABLED
         chunks = self._emg_chunks
-        emg = chunks[0] if len(chunks) == 1 else np.vstack(chunks) if chunks else np.zeros((0, 7))
+        emg = chunks[0] if len(chunks) == 1 else np.vstack(chunks) if chunks else _NO_EMG
         self._emg_chunks = []
         enable = self.enable_override if self.enable_override is not None else \
             bool(self.patient.enable) if self.patient is not None else False
         self.seq += 1
-        return Sample(t_s=self.t, seq=self.seq, angle_motor_rad=angle_motor, velocity_motor_radps=velocity_motor,
-                      wrenches_in_sensor=wrenches, emg_v=emg, emg_rate_hz=self.emg.rate_hz if self.patient else 0.0,
-                      enable=enable, drive_status=status, brakes_engaged=w.brakes)
+        return Sample(self.t, self.seq, angle_motor, velocity_motor, wrenches, emg, self._emg_rate, enable, status,
+                      w.brakes)
 
     # ------------------------------------------------------------------ mock-only extras
     def perform(self, moves: list[Move]) -> float:
@@ -247,6 +267,33 @@ class MockDevice:
             "strap_force_n": {k: float(np.linalg.norm(out.strap_wrench[i, :3])) for i, k in enumerate(STRAPS)}
             if out is not None and self.patient is not None else {},
         }
+
+
+_NO_EMG = np.zeros((0, 7))
+
+
+@jit.kernel_fast
+def patient_step_kernel(excitation, activation, dt_over_tau, act_delay, tau_delay, delay_at, tau_extra, q_eq, v_eq,
+                        k_intrinsic, b_intrinsic, geometry, mid, work, mvc_v, hum_v, phase, rate_hz, baseline_v,
+                        base, noise, emg_start, emg_out, q, v, drive, brakes, plates, dt, geom, parent, pose0, dyn,
+                        losses, gains, straps, tool_index, gravity, links, frames, axes, jac, scratch, lin, tool, st,
+                        work_w, obs, device_frames) -> int:
+    """One millisecond of the mock with its patient, in one call: the patient's torques now
+    (``patient.step_kernel``, into the drive table's row 9), the EMG of its activations
+    (``emg.emg_kernel``), then the physics (``physics.world_step``; returns its substeps)."""
+    step_kernel(excitation, activation, dt_over_tau, act_delay, tau_delay, delay_at, tau_extra, q_eq, v_eq,
+                k_intrinsic, b_intrinsic, q[7:], v[7:], geometry, mid, work, drive[9])
+    emg_kernel(mvc_v, activation, noise, hum_v, phase, emg_start, rate_hz, baseline_v, base, emg_out)
+    return world_step(dt, q, v, drive, brakes, geom, parent, pose0, dyn, losses, gains, straps, tool_index, plates,
+                      gravity, links, frames, axes, jac, scratch, lin, tool, st, work_w, obs, device_frames)
+
+
+@jit.kernel
+def readout_kernel(strap_wrench, contact_force, device_frames, frames, bias, noise_scale, noise, position, q, v,
+                   quantum, velocity_noise, wrenches, angle, velocity) -> None:
+    """``sensor_kernel`` and ``encoder_kernel`` in one call."""
+    sensor_kernel(strap_wrench, contact_force, device_frames, frames, bias, noise_scale, noise, wrenches)
+    encoder_kernel(position, q, v, quantum, velocity_noise, noise, angle, velocity)
 
 
 @jit.kernel

@@ -43,7 +43,7 @@ class MuscleSet:
         self.l_opt_m = np.array([m.optimal_fiber_m for m in cfg.muscles])
         self.l_slack_m = np.array([m.tendon_slack_m for m in cfg.muscles])
         self.v_max_mps = np.array([m.v_max_per_s for m in cfg.muscles]) * self.l_opt_m
-        self._mid = np.ascontiguousarray(MID_POSTURE_RAD, dtype=np.float64)
+        self._mid = jit.buffer(MID_POSTURE_RAD)
         self.n = n
         self._geometry = np.ascontiguousarray(np.column_stack([
             self.shoulder_arm_m, self.elbow_ab_m, self.f_max_n, self.l_opt_m, self.l_slack_m, self.v_max_mps]))

@@ -171,7 +171,7 @@ class VirtualPatient:
         self._tau_extra = np.zeros(7)  # residual + wrist torque (for t + delay)
         self.error_integral = np.zeros(7)
         self._eq_queue: deque = deque()  # (time, q, v): the commanded posture, for intrinsic impedance
-        self._eq = (REST_Q_RAD.copy(), np.zeros(7))
+        self._q_eq, self._v_eq = REST_Q_RAD.copy(), np.zeros(7)  # the posture the intrinsic impedance pulls to
         self.enable = False
         self.segments: list[_Segment] = []
         self.script_end_s = -1.0
@@ -332,23 +332,34 @@ class VirtualPatient:
                        m._work, self.u_max, self.excitation, self._links, self._axes, self._scratch, v_plan, u, extra,
                        unmet)
         self._eq_queue.append((t + d, q1.copy(), v_plan))
-        self.excitation = u
-        self._tau_extra = extra
+        self.excitation[:] = u  # in place: the mock's step kernel holds these buffers
+        self._tau_extra[:] = extra
         self.unmet_torque_nm = unmet
 
-    def step(self, t: float, dt: float, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
-        """Advance activation and delays by ``dt``; return the patient's active joint torques now."""
+    def prepare(self, t: float, q: np.ndarray, qd: np.ndarray) -> None:
+        """What the nervous system decides at time t: the control step when it is due (every
+        10 ms), and the commanded posture that reaches the muscles now (one EMD after it was sent)."""
         if t >= self.next_control_s:
             self.control(t, q, qd)
             self.next_control_s = t + CONTROL_PERIOD_S
         while self._eq_queue and self._eq_queue[0][0] <= t:
             _, q_eq, v_eq = self._eq_queue.popleft()
-            self._eq = (q_eq, v_eq)
-        out = np.empty(7)
+            self._q_eq[:], self._v_eq[:] = q_eq, v_eq
+
+    def step_args(self, dt: float) -> tuple:
+        """``step_kernel``'s arguments but the joint state and the output (the mock passes them to
+        its own fused step)."""
         m = self.muscles
-        step_kernel(self.excitation, self.activation, dt / self.cfg.activation_tau_s, self._act_delay,
-                    self._tau_delay, self._delay_at, self._tau_extra, self._eq[0], self._eq[1], K_INTRINSIC,
-                    B_INTRINSIC, q, qd, m._geometry, m._mid, m._work, out)
+        return (self.excitation, self.activation, dt / self.cfg.activation_tau_s, self._act_delay, self._tau_delay,
+                self._delay_at, self._tau_extra, self._q_eq, self._v_eq, K_INTRINSIC, B_INTRINSIC, m._geometry,
+                m._mid, m._work)
+
+    def step(self, t: float, dt: float, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """Advance activation and delays by ``dt``; return the patient's active joint torques now."""
+        self.prepare(t, q, qd)
+        a = self.step_args(dt)
+        out = np.empty(7)
+        step_kernel(*a[:11], q, qd, *a[11:], out)
         return out
 
     def body(self, strap: dict) -> PatientBody:

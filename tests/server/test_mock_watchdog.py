@@ -18,26 +18,29 @@ from server.sim import Move, remote
 from server.sim.remote import COMMAND_TIMEOUT_S, N_SAMPLE, RemoteMockDevice
 
 
-def _command(dev, brakes: bool, seconds: float) -> float:
-    """Command every millisecond, as the loop does; returns the longest gap between commands."""
+def _command(dev, brakes: bool, seconds: float) -> tuple[float, float]:
+    """Command every millisecond, as the loop does; returns the longest gap between commands
+    and the time of the last one."""
     end = last = time.monotonic()
     end += seconds
-    gap = 0.0
+    gap = written = 0.0
     while last < end:
         dev.set_brakes(brakes)
         dev.write(np.zeros(7))
+        written = time.monotonic()
         time.sleep(0.001)
         now = time.monotonic()
         gap, last = max(gap, now - last), now
-    return gap
+    return gap, written
 
 
 def _command_steadily(dev, seconds: float):
     """Brakes released for ``seconds`` with no gap near the deadline: a test process on a loaded
     2-core machine can stall for that long, and the mock rightly trips on it (then reset, again)."""
     for _ in range(5):
-        if _command(dev, brakes=False, seconds=seconds) < 0.6 * COMMAND_TIMEOUT_S:
-            return dev.read()
+        gap, written = _command(dev, brakes=False, seconds=seconds)
+        if gap < 0.6 * COMMAND_TIMEOUT_S:
+            return dev.read(), written
         dev.reset()
     raise AssertionError("this machine never let the test command steadily for %.1f s" % seconds)
 
@@ -55,9 +58,8 @@ def _wait(predicate, seconds: float, what: str):
 def test_the_mock_brakes_and_faults_when_commands_stop_until_reset():
     dev = RemoteMockDevice(patient=None)
     try:
-        s = _command_steadily(dev, 0.3)
+        s, stopped = _command_steadily(dev, 0.3)  # then the loop "hangs": no more commands
         assert not s.brakes_engaged and all(DriveState.enabled(w) for w in s.drive_status)
-        stopped = time.monotonic()  # the loop "hangs": no more commands
         s = _wait(lambda: (lambda x: x if x.brakes_engaged else None)(dev.read()), 2.0, "brakes on")
         waited = time.monotonic() - stopped
         assert waited >= COMMAND_TIMEOUT_S - 0.002, waited  # not before the deadline
@@ -66,7 +68,7 @@ def test_the_mock_brakes_and_faults_when_commands_stop_until_reset():
         s = dev.read()
         assert s.brakes_engaged and all(DriveState.faulted(w) for w in s.drive_status)
         dev.reset()
-        s = _command_steadily(dev, 0.15)
+        s, _ = _command_steadily(dev, 0.15)
         assert not s.brakes_engaged and all(DriveState.enabled(w) for w in s.drive_status)
     finally:
         dev.close()
@@ -112,8 +114,19 @@ def test_a_killed_or_hung_loop_leaves_the_device_braked_and_no_mock_behind(tmp_p
             shm = shared_memory.SharedMemory(name=os.path.basename(shm_path))
             sample = remote._Block(shm, remote._layout()[0], N_SAMPLE)
             try:
-                # the device is live: the patient reaches holding the enable switch, the brakes are off
-                await asyncio.to_thread(_wait, lambda: sample.read()[41] == 0.0, 10.0, "brakes released")
+                # the device is live: the patient reaches holding the enable switch, the brakes are off.
+                # On a loaded 2-core VM the hypervisor can steal the loop's CPU for long enough that it
+                # rightly faults (overruns) first: then reset and ask the patient again
+                for attempt in range(6):
+                    try:
+                        await asyncio.to_thread(_wait, lambda: sample.read()[41] == 0.0, 4.0, "brakes released")
+                        break
+                    except AssertionError:
+                        if attempt == 5:
+                            raise AssertionError(f"the loop never ran cleanly for long: {srv.events[-3:]}")
+                        srv.reset()
+                        await asyncio.sleep(0.5)  # the patient lets go of the switch, the faults clear
+                        srv.device_call("perform", [Move(spec.peg_target(1, 0.86, "right", 0.03)), Move(None)])
                 os.kill(loop_pid, sig)
                 killed = time.monotonic()
                 if sig == signal.SIGSTOP:  # the mock's own watchdog acts first, long before the server
