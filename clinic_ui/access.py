@@ -21,6 +21,8 @@ class Client:
     user: str | None = None
     role: str | None = None
     handles: dict = field(default_factory=dict)
+    controls: list = field(default_factory=list)  # inputs and buttons only the controlling client may use
+    shown_controlling: bool | None = None  # what the page shows now (the updater re-applies on a change)
 
     @property
     def signed_in(self) -> bool:

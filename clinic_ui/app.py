@@ -25,11 +25,10 @@ from pathlib import Path
 import numpy as np
 
 from clinic_ui.access import Access, Client
-from clinic_ui import electrodes
+from clinic_ui import electrodes, forms, words
 from controller import modes as M
-from controller import validate
 from controller.errors import ExoError, InputError
-from server.storage.store import PATIENT_RANGES
+from server.storage.store import NOTES_MAX_CHARS, PATIENT_RANGES
 
 UPDATE_HZ = 30.0
 MUSCLES = ("biceps", "triceps", "pectoralis sternal", "pectoralis clavicular", "deltoid clavicular",
@@ -51,14 +50,11 @@ def port_is_free(host: str, port: int) -> bool:
     return True
 
 
-def _step(lo: float, hi: float) -> float:
-    """An input step of about a hundredth of the range (viser rounds typed values to its step)."""
-    span = float(hi) - float(lo)
-    return 10.0 ** math.floor(math.log10(span / 100.0)) if span > 0 else 0.01
-
-
 def _range_label(label: str, lo, hi, unit: str) -> str:
     return f"{label} [{lo:g} .. {hi:g}{unit}]"
+
+
+PATIENTS_REFRESH_S = 2.0  # a patient added from the CLI or another browser reaches every list this soon
 
 
 class ClinicUI:
@@ -78,6 +74,8 @@ class ClinicUI:
         self.reports_dir = Path(server.config.data_dir) / "reports"
         self.updates = 0  # updater frames, for the benchmark
         self._health = {"t_wall": None, "seq": None, "rate_hz": 0.0}
+        self._patients: tuple = ()
+        self._patients_t = 0.0
 
     # ------------------------------------------------------------------ life cycle
     @staticmethod
@@ -180,6 +178,7 @@ class ClinicUI:
         estop = g.add_button("E-STOP", color="red", icon=None, order=1, hint="Stops the device: zero torque, brakes on")
         estop.on_click(lambda event: self._estop(event))
         c.handles["message"] = g.add_markdown("", order=2)
+        c.handles["banner"] = g.add_html("", order=2.5)  # the safety banner (fixed to the window's bottom)
         client.camera.position = (1.3, -1.1, 0.5)
         client.camera.look_at = (0.0, 0.35, -0.35)
         self._build_sign_in(c)
@@ -198,13 +197,27 @@ class ClinicUI:
 
     def _clear_pages(self, c: Client) -> None:
         for key in list(c.handles):
-            if key in ("client", "status", "message"):
+            if key in ("client", "status", "message", "banner"):
                 continue
             try:
                 c.handles[key].remove()
             except Exception:
                 pass
             del c.handles[key]
+        c.controls.clear()
+        c.shown_controlling = None
+
+    def _ctl(self, c: Client, handle):
+        """Register an input or button that only the controlling client may use (disabled for
+        watchers by the updater)."""
+        c.controls.append(handle)
+        handle.disabled = self.access.controller != c.client_id  # (the updater applies later changes)
+        return handle
+
+    def _on(self, c: Client, button, action: str, fn, view_only: bool = False) -> None:
+        button.on_click(self._guarded(c, action, fn, view_only=view_only))
+        if not view_only:
+            self._ctl(c, button)
 
     # ------------------------------------------------------------------ sign in
     def _build_sign_in(self, c: Client) -> None:
@@ -244,10 +257,23 @@ class ClinicUI:
         g = c.handles["client"].gui
         bar = g.add_folder("Session", order=3)
         with bar:
+            c.handles["control_md"] = g.add_markdown("")
             take = g.add_button("Take control")
+            ask = g.add_button("Ask for control")
             give = g.add_button("Release control")
             out = g.add_button("Sign out")
         c.handles["session"] = bar
+        c.handles.update(take=take, ask=ask, give=give)
+
+        def ask_control(event):
+            holder = self.access.clients.get(self.access.controller) if self.access.controller is not None else None
+            if holder is None:
+                self._say(c, "nobody controls the device: Take control")
+                return
+            self._say(holder, f"{html.escape(c.user or '?')} asks for control of the device: Release control "
+                              "in the Session folder to hand it over")
+            self._call(self.server.event, "control_asked", user=c.user, holder=holder.user)
+            self._say(c, f"asked {html.escape(holder.user or '?')} for control")
 
         def take_control(event):
             if not self.access.take_control(event.client_id):
@@ -271,6 +297,7 @@ class ClinicUI:
             self._say(c, "signed out")
 
         take.on_click(take_control)
+        ask.on_click(lambda e: self.access.may_view(e.client_id, "ask_control") and ask_control(e))
         give.on_click(release)
         out.on_click(sign_out)
         tabs = g.add_tab_group(order=4)
@@ -290,38 +317,88 @@ class ClinicUI:
 
     # ---------------------------------------------------------------- patient
     def _patient_page(self, c: Client, g) -> None:
-        ids = [p.id for p in self._call(self.server.patients)]
-        pick = g.add_dropdown("Patient", tuple(ids) or ("(none yet)",))
+        ids = list(self._patient_ids())
+        pick = g.add_dropdown("Patient", tuple(ids) or ("(none yet)",))  # watchers may browse (reports)
         start = g.add_button("Start session with this patient")
+        end = g.add_button("End session")
+        confirm = g.add_button("Yes, end the session", color="orange", visible=False)
+        cancel = g.add_button("Keep the session open", visible=False)
         g.add_markdown("**New patient** (a pseudonymous id, never a name)")
-        pid = g.add_text("Patient id", "")
-        side = g.add_dropdown("Side", ("right", "left"))
+        pid = self._ctl(c, g.add_text("Patient id", ""))
+        side = self._ctl(c, g.add_dropdown("Side", ("right", "left")))
         nums = {}
         defaults = {"height_m": 1.75, "mass_kg": 75.0, "upper_arm_m": 0.30, "forearm_m": 0.27, "device_height_m": 0.85}
         labels = {"height_m": "Height", "mass_kg": "Mass", "upper_arm_m": "Upper arm", "forearm_m": "Forearm",
                   "device_height_m": "Device height"}
         for key, (lo, hi, unit) in PATIENT_RANGES.items():
-            nums[key] = g.add_number(_range_label(labels[key], lo, hi, unit), defaults[key], step=0.01,
-                                     hint=f"allowed {lo:g} .. {hi:g}{unit}")
+            nums[key] = (self._ctl(c, g.add_text(_range_label(labels[key], lo, hi, unit), forms.show_number(defaults[key]),
+                                                 hint=f"allowed {lo:g} .. {hi:g}{unit}")), lo, hi, unit)
+        notes = self._ctl(c, g.add_text(f"Notes (at most {NOTES_MAX_CHARS:,} characters)", "", multiline=True,
+                                        hint="clinical notes; no names"))
         add = g.add_button("Add patient")
-        c.handles.update(patient_pick=pick)
+        c.handles.update(patient_pick=pick, end_confirm=confirm, end_cancel=cancel)
 
         def do_start(event):
-            if pick.value not in ids:
+            if pick.value not in self._patient_ids():
                 raise InputError("patient", "is not chosen", "a patient from the list, or add one")
             sid = self._call(self.server.select_patient, pick.value)
             self._say(c, f"session {sid} started for {html.escape(pick.value)}; recording")
 
+        def do_end(event):
+            sid = self.server.session_id
+            if sid is None:
+                raise InputError("session", "is not open", "start a session first")
+            self._call(self.server.protocol_blocks, "ending the session")
+            confirm.visible = cancel.visible = True
+            self._say(c, f"end session {sid} of patient {html.escape(str(self.server.patient_id))}? Its recording is "
+                         "closed and kept. Confirm or keep it open below.")
+
+        def do_confirm(event):
+            confirm.visible = cancel.visible = False
+            sid = self.server.session_id
+            if sid is None:
+                raise InputError("session", "is not open", "start a session first")
+            self._call(self.server.protocol_blocks, "ending the session")
+            self._call(self.server.end_session)
+            self._say(c, f"session {sid} ended; its recording is stored")
+
+        def do_cancel(event):
+            confirm.visible = cancel.visible = False
+            self._say(c, "the session stays open")
+
         def do_add(event):
-            p = self._call(self.server.add_patient, patient_id=pid.value.strip(), side=side.value,
-                           **{k: h.value for k, h in nums.items()})
-            ids.append(p.id)
-            pick.options = tuple(ids)
-            pick.value = p.id
+            values = {k: forms.parse_number(h.value, k, lo, hi, unit) for k, (h, lo, hi, unit) in nums.items()}
+            text = forms.check_text(notes.value, "notes", NOTES_MAX_CHARS)
+            p = self._call(self.server.add_patient, patient_id=pid.value.strip(), side=side.value, notes=text, **values)
+            self._refresh_patients(select={c.client_id: p.id})
             self._say(c, f"patient {html.escape(p.id)} added")
 
-        start.on_click(self._guarded(c, "start_session", do_start))
-        add.on_click(self._guarded(c, "add_patient", do_add))
+        self._on(c, start, "start_session", do_start)
+        self._on(c, end, "end_session", do_end)
+        self._on(c, confirm, "end_session", do_confirm)
+        self._on(c, cancel, "end_session", do_cancel)
+        self._on(c, add, "add_patient", do_add)
+
+    def _patient_ids(self) -> tuple:
+        self._patients = tuple(p.id for p in self._call(self.server.patients))
+        self._patients_t = time.monotonic()
+        return self._patients
+
+    def _refresh_patients(self, select: dict | None = None) -> None:
+        """Every signed-in client's patient list from the store (patients added elsewhere too);
+        a client's choice is kept."""
+        before = self._patients
+        ids = self._patient_ids()
+        if ids == before and not select:
+            return
+        for c in list(self.access.clients.values()):
+            h = c.handles.get("patient_pick")
+            if h is None:
+                continue
+            value = (select or {}).get(c.client_id, h.value)
+            h.options = ids or ("(none yet)",)
+            if value in ids:
+                h.value = value
 
     # ---------------------------------------------------------------- device check
     def _device_page(self, c: Client, g) -> None:
@@ -329,14 +406,17 @@ class ClinicUI:
         reset = g.add_button("Reset faults")
         tare = g.add_button("Zero force sensors (arm relaxed, not touching)")
         g.add_markdown("**EMG electrodes** (section 6.1.1, table 6.1): impedance of each pair, kOhm")
-        imp = [g.add_number(_range_label(m, 0, electrodes.MAX_ENTRY_KOHM, " kOhm"), 0.0, step=0.1,
-                            hint="below 10 kOhm to start (chapter 6)") for m in MUSCLES]
+        imp = [self._ctl(c, g.add_text(_range_label(m, 0, electrodes.MAX_ENTRY_KOHM, " kOhm"), "0",
+                                       hint="below 10 kOhm to start (chapter 6)")) for m in MUSCLES]
         check = g.add_button("Check electrodes")
         verdict = g.add_markdown("")
 
         def do_reset(event):
-            self._call(self.server.reset)
-            self._say(c, "faults reset")
+            before = list(self.server.status.get("faults", []))
+            ok = self._reset_and_wait()
+            after = list(self.server.status.get("faults", []))
+            self._say(c, html.escape(words.reset_report(before, after, self.server.health.get("overruns", 0))
+                                     + ("" if ok else " (the loop has not answered yet)")))
 
         def do_tare(event):
             self._call(self.server.tare)
@@ -344,23 +424,41 @@ class ClinicUI:
 
         def do_check(event):
             lines, ok_all = [], True
-            for m, h in zip(MUSCLES, imp):
-                label, ok = electrodes.rate(h.value, f"impedance of {m}")
+            values = [forms.parse_number(h.value, f"impedance of {m}", 0, electrodes.MAX_ENTRY_KOHM, " kOhm")
+                      for m, h in zip(MUSCLES, imp)]
+            for m, v in zip(MUSCLES, values):
+                label, ok = electrodes.rate(v, f"impedance of {m}")
                 ok_all &= ok
-                lines.append(f"- {m}: {h.value:g} kOhm, {label}{'' if ok else ' - prepare the skin again'}")
+                lines.append(f"- {m}: {v:g} kOhm, {label}{'' if ok else ' - prepare the skin again'}")
             verdict.content = "\n".join(lines) + ("\n\n**All pairs below 10 kOhm.**" if ok_all else
                                                   "\n\n**Not ready:** every pair must be below 10 kOhm.")
-            self._call(self.server.event, "electrode_check", impedance_kohm=[h.value for h in imp], ok=ok_all)
+            self._call(self.server.event, "electrode_check", impedance_kohm=values, ok=ok_all)
 
-        reset.on_click(self._guarded(c, "reset", do_reset))
-        tare.on_click(self._guarded(c, "tare", do_tare))
-        check.on_click(self._guarded(c, "electrode_check", do_check))
+        self._on(c, reset, "reset", do_reset)
+        self._on(c, tare, "tare", do_tare)
+        self._on(c, check, "electrode_check", do_check)
+
+    def _reset_and_wait(self, timeout_s: float = 2.0) -> bool:
+        """Reset the faults and wait for the loop's answer (its ``reset`` event), then one more
+        check (faults that wait for their cause are cleared by it when the cause is gone)."""
+        last = self._last_reset_event()
+        self._call(self.server.reset)
+        deadline = time.monotonic() + timeout_s
+        while self._last_reset_event() is last:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.02)
+        time.sleep(0.1)
+        return True
+
+    def _last_reset_event(self):
+        return next((e for e in reversed(self.server.events) if e.get("kind") == "reset"), None)
 
     # ---------------------------------------------------------------- treatment mode
     def _mode_page(self, c: Client, g) -> None:
         modes = self._call(self.server.modes)
         by_name = {m["name"]: m for m in modes}
-        pick = g.add_dropdown("Treatment mode", tuple(by_name))
+        pick = self._ctl(c, g.add_dropdown("Treatment mode", tuple(by_name)))
         desc = g.add_markdown("")
         holder = {"inputs": {}, "folder": g.add_folder("Gains (within their safe bounds)")}
         apply = g.add_button("Apply mode")
@@ -369,33 +467,45 @@ class ClinicUI:
         def show(_=None):
             m = by_name[pick.value]
             desc.content = f"**{html.escape(m['title'])}**: {html.escape(m['description'])}"
-            for h in holder["inputs"].values():
+            for h, _p in holder["inputs"].values():
                 h.remove()
+                if h in c.controls:
+                    c.controls.remove(h)
             holder["inputs"] = {}
             with holder["folder"]:
                 for p in m["params"]:
+                    label, scale, shown_unit = shown_param(p)
                     unit = f" {p['unit']}" if p["unit"] else ""
-                    holder["inputs"][p["name"]] = g.add_number(
-                        _range_label(p["name"], p["lower"], p["upper"], unit), p["default"], step=_step(p["lower"], p["upper"]),
-                        hint=f"{p['description']} (allowed {p['lower']:g} .. {p['upper']:g}{unit})")
+                    h = self._ctl(c, g.add_text(
+                        _range_label(label, round(p["lower"] * scale, 9), round(p["upper"] * scale, 9), shown_unit),
+                        forms.show_number(p["default"] * scale),
+                        hint=f"{p['description']}; engineering: {p['name']} = {p['lower']:g} .. {p['upper']:g}{unit}"))
+                    holder["inputs"][p["name"]] = (h, p)
             holder["folder"].visible = bool(m["params"])
 
         def do_apply(event):
-            checked = self._call(self.server.set_mode, pick.value, **{k: h.value for k, h in holder["inputs"].items()})
-            self._say(c, f"mode {html.escape(pick.value)}" + (f" with {checked}" if checked else ""))
+            values = {}
+            for name, (h, p) in holder["inputs"].items():
+                label, scale, shown_unit = shown_param(p)
+                values[name] = forms.parse_number(h.value, label, round(p["lower"] * scale, 9),
+                                                  round(p["upper"] * scale, 9), shown_unit) / scale
+            checked = self._call(self.server.set_mode, pick.value, **values)
+            said = ", ".join(f"{shown_param(p)[0].lower()} {forms.show_number(checked[n] * shown_param(p)[1])}"
+                             f"{shown_param(p)[2]}" for n, (h, p) in holder["inputs"].items())
+            self._say(c, f"mode {html.escape(pick.value)}" + (f": {html.escape(said)}" if said else ""))
 
         pick.on_update(lambda e: show())
         show()
-        apply.on_click(self._guarded(c, "set_mode", do_apply))
+        self._on(c, apply, "set_mode", do_apply)
 
     # ---------------------------------------------------------------- protocols
     def _protocol_page(self, c: Client, g) -> None:
         from protocols.spec import builtin, load
 
         names = builtin()
-        pick = g.add_dropdown("Protocol", tuple(names), initial_value="peg-in-hole-short" if "peg-in-hole-short" in
-                              names else names[0])
-        seed = g.add_number("Seed [0 .. 1000000]", 0, min=0, max=1_000_000, step=1, hint="recorded; same seed, same order")
+        pick = self._ctl(c, g.add_dropdown("Protocol", tuple(names), initial_value="peg-in-hole-short" if
+                                           "peg-in-hole-short" in names else names[0]))
+        seed = self._ctl(c, g.add_text("Seed [0 .. 1000000]", "0", hint="recorded; same seed, same order"))
         info = g.add_markdown("")
         start = g.add_button("Start protocol")
         pause = g.add_button("Pause")
@@ -412,8 +522,8 @@ class ClinicUI:
         def do_start(event):
             from protocols.runner import ProtocolRunner
 
-            if self.runner is not None and self.runner.state in ("running", "paused"):
-                raise InputError("protocol", "is already running", "abort it first")
+            if self.runner is not None and self.runner.active:
+                raise InputError("protocol", f"{self.runner.protocol.name} is {self.runner.state}", "abort it first")
             srv = self.server
             if srv.session_id is None:
                 raise InputError("patient", "has no session", "start a session on the Patient page first")
@@ -422,16 +532,17 @@ class ClinicUI:
             self.scene.show_targets([t.pose(patient.device_height_m, patient.side)[:3, 3] for t in p.targets])
             seed_value = int(validate_seed(seed.value))
             self.runner = ProtocolRunner(srv, p, seed_value, patient.device_height_m, patient.side)
+            srv.protocol = self.runner
             self.run_future = asyncio.run_coroutine_threadsafe(self.runner.run(), self.loop)
             self.run_future.add_done_callback(self._protocol_done)
             self._say(c, f"protocol {html.escape(p.name)} started (seed {seed_value})")
 
         pick.on_update(lambda e: show())
         show()
-        start.on_click(self._guarded(c, "start_protocol", do_start))
+        self._on(c, start, "start_protocol", do_start)
         for button, action in ((pause, "pause"), (resume, "resume"), (abort, "abort")):
-            button.on_click(self._guarded(c, f"{action}_protocol", lambda e, a=action: self.runner and
-                                          self._call(getattr(self.runner, a))))
+            self._on(c, button, f"{action}_protocol", lambda e, a=action: self.runner and
+                     self._call(getattr(self.runner, a)))
 
     def _protocol_done(self, fut) -> None:
         try:
@@ -455,11 +566,12 @@ class ClinicUI:
             c.handles["fits_md"].content = "\n".join(f"- {f['kind']} v{f['version']}: score {f['score']}"
                                                      for f in fits) or "no fits stored for this patient"
 
-        refresh.on_click(self._guarded(c, "list_fits", do_list, view_only=True))
+        self._on(c, refresh, "list_fits", do_list, view_only=True)
 
     # ---------------------------------------------------------------- reports
     def _reports_page(self, c: Client, g) -> None:
         make = g.add_button("End the session and write its report")
+        make_confirm = g.add_button("Yes, end the session and write its report", color="orange", visible=False)
         progress = g.add_button("Progress report across this patient's sessions")
         listing = g.add_dropdown("Stored reports", ("(none)",))
         show = g.add_button("Open report")
@@ -477,13 +589,22 @@ class ClinicUI:
                 listing.value = list(paths)[-1]
 
         def do_make(event):
-            from server.app.headless import write_report_in_child
-
             sid = self.server.session_id
             if sid is None:
                 raise InputError("session", "is not open", "start a session and run a protocol first")
-            if self.runner is not None and self.runner.state in ("running", "paused"):
-                raise InputError("protocol", "is still running", "wait for its end or abort it")
+            self._call(self.server.protocol_blocks, "ending the session")
+            make_confirm.visible = True
+            self._say(c, f"end session {sid} of patient {html.escape(str(self.server.patient_id))} and write its "
+                         "report? Confirm below.")
+
+        def do_make_confirmed(event):
+            from server.app.headless import write_report_in_child
+
+            make_confirm.visible = False
+            sid = self.server.session_id
+            if sid is None:
+                raise InputError("session", "is not open", "start a session and run a protocol first")
+            self._call(self.server.protocol_blocks, "ending the session")
             self._call(self.server.end_session)
             out = self.reports_dir / f"session-{sid}.html"
             self._say(c, f"writing the report of session {sid} ...")
@@ -514,9 +635,10 @@ class ClinicUI:
             style = style.replace("body{", ".exo-report{").replace("}h1{", "}.exo-report h1{")
             c.handles["report_html"].content = f"<div class='exo-report'>{style}{body}</div>"
 
-        make.on_click(self._guarded(c, "write_report", do_make))
-        progress.on_click(self._guarded(c, "progress_report", do_progress, view_only=True))
-        show.on_click(self._guarded(c, "open_report", open_report, view_only=True))
+        self._on(c, make, "write_report", do_make)
+        self._on(c, make_confirm, "write_report", do_make_confirmed)
+        self._on(c, progress, "progress_report", do_progress, view_only=True)
+        self._on(c, show, "open_report", open_report, view_only=True)
         refresh()
 
     # ------------------------------------------------------------------ 30 Hz updater
@@ -550,41 +672,87 @@ class ClinicUI:
         faults = [f["code"] for f in status.get("faults", [])]
         health = self._loop_health(snap)
         stats = self.server.health
-        line = (f"**Mode** {status.get('mode', '?')} &nbsp;|&nbsp; **Faults** "
+        overruns = int(stats.get("overruns", 0))
+        mode = words.shown_mode(status, snap.get("loop_error"))
+        line = (f"**Mode** {mode} &nbsp;|&nbsp; **Faults** "
                 + (f"<span style='color:#c0392b'>{', '.join(faults)}</span>" if faults else "none")
                 + f" &nbsp;|&nbsp; **Enable** {'pressed' if snap.get('enable') else 'released'}"
                 + f" &nbsp;|&nbsp; **Brakes** {'on' if snap.get('brakes') else 'off'}"
-                + (f" &nbsp;|&nbsp; **Loop** {health['rate_hz']:.0f} Hz, {stats.get('overruns', 0)} overruns"
+                + (f" &nbsp;|&nbsp; **Loop** real time, {health['rate_hz']:.0f} Hz, {overruns} overruns"
                    if snap.get("realtime") else
                    " &nbsp;|&nbsp; **Simulated time** " + (f"x{snap['sim_speed']:g}" if snap.get("sim_speed") else
                                                                "as fast as possible") + f", {health['rate_hz']:.0f} ticks/s")
                 + f" &nbsp;|&nbsp; **Patient** {snap.get('patient_id') or '-'} (session {snap.get('session_id') or '-'})")
+        if snap.get("loop_choice"):
+            line += f"\n\n<small>Loop chosen at start: {html.escape(snap['loop_choice'])}</small>"
         if snap.get("loop_error"):
             line += f"\n\n**Loop stopped:** {html.escape(str(snap['loop_error']))}"
+        banner = words.banner_html(status, snap.get("loop_error"), overruns)
         r = self.runner
-        proto = ""
+        proto, total = "", 1
         if r is not None:
             built = [m for m in r.protocol.modes if m in M.REGISTRY]  # unavailable modes run no trials
             total = r.protocol.trials() // len(r.protocol.modes) * len(built)
             trial = r.trial or {}
-            proto = (f"**{r.protocol.name}**: {r.state}; trial {r.done_trials} of {total}"
+            proto = (f"**{r.protocol.name}** (session {r.session_id}, patient {html.escape(str(r.patient_id))}): "
+                     f"{r.state}; trial {r.done_trials} of {total}"
+                     + (f" - **{html.escape(r.pause_reason)}**" if r.state == "paused" and r.pause_reason else "")
                      + (f"; now target {trial.get('target')} in {trial.get('mode')}: {html.escape(trial.get('instruction', ''))}"
                         if trial else "") + (f"; unavailable: {', '.join(r.unavailable)}" if r.unavailable else ""))
+        if time.monotonic() - self._patients_t > PATIENTS_REFRESH_S:
+            self._refresh_patients()
+        holder = self.access.controller_name()
         for c in list(self.access.clients.values()):
             h = c.handles
             if "status" in h:
                 h["status"].content = line
+            if "banner" in h and h["banner"].content != banner:
+                h["banner"].content = banner
+            if c.signed_in:
+                self._show_control(c, holder)
             if "protocol_md" in h and r is not None:
                 h["protocol_md"].content = proto
                 h["protocol_bar"].value = 100.0 * r.done_trials / max(1, total)
             if "device_md" in h:
                 w = np.asarray(snap.get("wrench", np.zeros(24))).reshape(4, 6)
                 h["device_md"].content = (
-                    "**Faults:** " + ("; ".join(f"{f['code']} ({html.escape(f['message'])})" for f in status.get("faults", []))
+                    "**Faults:** " + ("; ".join(html.escape(t) for t in words.faults_in_words(status.get("faults", []), overruns))
                                       or "none") + "\n\n**Force sensors (N):** " +
                     ", ".join(f"{n} {np.linalg.norm(w[k, :3]):.1f}" for k, n in
                               enumerate(("upper arm", "forearm", "handle", "tip"))))
 
+    def _show_control(self, c: Client, holder: str | None) -> None:
+        """A watching client sees every control disabled and who is in control; the controller
+        sees them enabled. Applied when it changes."""
+        controlling = self.access.controller == c.client_id
+        key = (controlling, holder)
+        if c.shown_controlling == key:
+            return
+        c.shown_controlling = key
+        for handle in list(c.controls):
+            try:
+                handle.disabled = not controlling
+            except Exception:  # removed meanwhile
+                pass
+        h = c.handles
+        if "control_md" in h:
+            h["control_md"].content = ("**In control:** you; the others watch." if controlling else
+                                       f"**Watching:** {html.escape(holder)} controls the device; every control is "
+                                       "disabled here. Ask for control, or wait for a release." if holder else
+                                       "**Watching:** nobody controls the device; Take control to use it.")
+        for name, show in (("take", not controlling and holder is None), ("ask", not controlling and holder is not None),
+                           ("give", controlling)):
+            if name in h:
+                h[name].visible = show
+
 
 def validate_seed(value) -> int:
-    return int(validate.scalar(value, "seed", 0, 1_000_000))
+    return forms.parse_int(value, "seed", 0, 1_000_000)
+
+
+def shown_param(p: dict) -> tuple[str, float, str]:
+    """A mode parameter as a therapist reads it: (label, scale from the engineering value, unit)."""
+    label = p.get("label") or p["name"]
+    scale = float(p.get("display_scale") or 1.0)
+    unit = p.get("display_unit") or p.get("unit") or ""
+    return label, scale, f" {unit}" if unit else ""

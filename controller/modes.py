@@ -43,6 +43,9 @@ class Param:
     upper: float
     unit: str = ""
     description: str = ""
+    label: str = ""  # as a therapist says it ("Weight support"); the engineering name is ``name``
+    display_scale: float = 1.0  # shown value = value * display_scale (a fraction shown in percent: 100)
+    display_unit: str = ""  # the shown value's unit ("%"); ``unit`` is the engineering one
 
     def check(self, value) -> float:
         return validate.scalar(value, self.name, self.lower, self.upper, f" {self.unit}" if self.unit else "")
@@ -173,8 +176,11 @@ def get(name: str) -> Mode:
     return REGISTRY[name]
 
 
-_GRAVITY = Param("gravity_support", 0.0, 0.0, 1.0, "", "fraction of the device's weight the motors carry")
-_FRICTION = Param("friction_comp", 0.0, 0.0, 1.0, "", "fraction of the modelled joint friction compensated")
+_WEIGHT = dict(label="Weight support", display_scale=100.0, display_unit="%")
+_FRICTION_LABEL = dict(label="Friction help", display_scale=100.0, display_unit="%")
+_GRAVITY = Param("gravity_support", 0.0, 0.0, 1.0, "", "fraction of the device's weight the motors carry", **_WEIGHT)
+_FRICTION = Param("friction_comp", 0.0, 0.0, 1.0, "", "fraction of the modelled joint friction compensated",
+                  **_FRICTION_LABEL)
 
 
 def _no_state(est, p: dict, data: dict):
@@ -206,9 +212,11 @@ register(Mode("manual", "Manual (back-driven)",
               "taken by the motors.", (_GRAVITY, _FRICTION), _no_state, _manual_step))
 register(Mode("gravity", "Gravity compensation",
               "The motors carry the device's weight; the patient moves it against friction and inertia only.",
-              (Param("gravity_support", 1.0, 0.5, 1.0, "", "fraction of the device's weight the motors carry"),
-               Param("friction_comp", 0.5, 0.0, 1.0, "", "fraction of the modelled joint friction compensated")),
+              (Param("gravity_support", 1.0, 0.5, 1.0, "", "fraction of the device's weight the motors carry", **_WEIGHT),
+               Param("friction_comp", 0.5, 0.0, 1.0, "", "fraction of the modelled joint friction compensated",
+                     **_FRICTION_LABEL)),
               _no_state, _manual_step))
 register(Mode("hold", "Hold pose",
               "The device holds the pose it had when the mode started (joint PID, gravity compensated).",
-              (Param("stiffness", 1.0, 0.1, 1.0, "", "scale of the joint PID gains"),), _hold_init, _hold_step))
+              (Param("stiffness", 1.0, 0.1, 1.0, "", "scale of the joint PID gains", label="Holding stiffness",
+                     display_scale=100.0, display_unit="%"),), _hold_init, _hold_step))

@@ -16,6 +16,7 @@ import asyncio
 import numpy as np
 
 from controller import modes as M
+from controller.errors import InputError
 from protocols.spec import Protocol
 from controller.trial import Move
 
@@ -45,17 +46,31 @@ class ProtocolRunner:
         self._abort = False
         self.auto_reset = auto_reset
         self.faults_seen = 0
+        self.pause_reason = ""
+        # a protocol belongs to the session it started in (one patient per session)
+        self.session_id = getattr(server, "session_id", None)
+        self.patient_id = getattr(server, "patient_id", None)
+
+    @property
+    def active(self) -> bool:
+        return self.state in ("running", "paused")
 
     # ------------------------------------------------------------------ control
-    def pause(self) -> None:
+    def pause(self, reason: str = "paused by the therapist") -> None:
         if self.state == "running":
             self.state = "paused"
+            self.pause_reason = reason
             self._resume.clear()
-            self.server.event("protocol_pause")
+            self.server.event("protocol_pause", reason=reason)
 
     def resume(self) -> None:
         if self.state == "paused":
+            current = getattr(self.server, "session_id", None)
+            if current != self.session_id:
+                raise InputError("protocol", f"belongs to session {self.session_id} (patient {self.patient_id}), "
+                                             f"not to the open session {current}", "abort it; start it again in this session")
             self.state = "running"
+            self.pause_reason = ""
             self._resume.set()
             self.server.event("protocol_resume")
 
@@ -137,8 +152,10 @@ class ProtocolRunner:
         self.trial = None
         if faulted:
             self.faults_seen += 1
-            if not self.auto_reset:
-                self.pause()  # the therapist looks, resets, resumes
+            if not self.auto_reset:  # the therapist looks, resets, resumes
+                codes = srv.snapshot().get("faults") or []
+                self.pause(f"paused after a fault in trial {self.done_trials} ({', '.join(codes)}): reset the faults "
+                           "on the Device page, then Resume")
 
     async def _clear_faults(self) -> None:
         srv = self.server

@@ -175,13 +175,19 @@ def _cmd_serve(args) -> int:
         device, options = "can", {"config": args.device_config} if args.device_config else {}
     else:
         device, options = "mock", {"patient": args.patient_sim}
-    simulated = args.sim_speed is not None
-    if simulated and not args.mock:
+    if args.sim_speed is not None and not args.mock:
         raise InputError("--sim-speed", "is for the mock device", "use it with --mock")
-    if simulated and not 0.0 <= args.sim_speed <= 100.0:
+    if args.sim_speed is not None and not 0.0 <= args.sim_speed <= 100.0:
         raise InputError("--sim-speed", f"is {args.sim_speed}", "0 (as fast as possible) .. 100")
-    cfg = ServerConfig(device=device, device_options=options, realtime=not simulated, rate_hz=args.rate,
-                       data_dir=Path(args.data))
+    if args.sim_speed is not None and args.realtime:
+        raise InputError("--realtime", "was given with --sim-speed", "one of them")
+    from dataclasses import replace
+
+    from server.app import loop_choice as LC
+
+    choice = LC.first_choice(args.mock, args.realtime, args.sim_speed, LC.usable_cpus())
+    cfg = ServerConfig(device=device, device_options=options, realtime=choice is None or choice.realtime,
+                       rate_hz=args.rate, data_dir=Path(args.data))
 
     # the browser UI is not server's to import: `exo-clinic` (clinic_ui.cli) hands in a factory
     make_ui = args.ui_factory(args) if getattr(args, "ui_factory", None) and not args.no_ui else None
@@ -189,12 +195,28 @@ def _cmd_serve(args) -> int:
         print("this command has no browser UI: run `exo-clinic serve` (clinic_ui.cli) for it", flush=True)
 
     async def main():
+        nonlocal choice
         server = ClinicServer(cfg)
         print(f"starting the clinic on the {device} device (a first start on this machine compiles the control "
               "kernels: up to a minute; later starts take seconds) ...", flush=True)
         await server.start()
-        if simulated:
-            server.drive(args.sim_speed)
+        if choice is None:  # a short warm-up of the real-time loop decides, the device braked meanwhile
+            print(f"measuring whether this machine holds the {cfg.rate_hz:g} Hz loop ({LC.WARMUP_S:g} s) ...", flush=True)
+            ticks, overruns = await server.measure_rate(LC.WARMUP_S)
+            why = LC.judge_warmup(ticks, overruns, LC.WARMUP_S, cfg.rate_hz)
+            if why is None:
+                choice = LC.LoopChoice(True, None, f"{ticks:,} ticks and {overruns} late in a {LC.WARMUP_S:g} s warm-up")
+            else:
+                await server.stop()
+                if not args.mock:
+                    raise LC.CannotHoldRate(f"the device is not started: {why}")
+                choice = LC.LoopChoice(False, 1.0, f"{why}. Force the real-time loop with --realtime")
+                server = ClinicServer(replace(cfg, realtime=False))
+                await server.start()
+        if not choice.realtime:
+            server.drive(choice.sim_speed)
+        server.loop_choice = choice
+        print(f"loop: {choice.describe()}", flush=True)
         ui = None
         try:
             if not server.store.therapists():
@@ -281,7 +303,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--port", type=int, default=8080, help="UI port (default 8080; a busy port is an error)")
     s.add_argument("--sim-speed", type=float, metavar="S",
                    help="mock only: run on simulated time at S x real time (0 = as fast as the CPU allows) in "
-                        "this process instead of the 1 kHz real-time loop process (small machines, demos, tests)")
+                        "this process instead of the 1 kHz real-time loop process. Without it or --realtime, "
+                        "serve --mock chooses at start (fewer than 3 CPUs, or a warm-up that misses periods: "
+                        "simulated time at x1)")
+    s.add_argument("--realtime", action="store_true",
+                   help="mock: run the 1 kHz real-time loop process even where the start-up check would choose "
+                        "simulated time")
     s.add_argument("--no-ui", action="store_true", help="run without the browser UI")
     s.add_argument("--verbose", action="store_true", help="print the loop's state every second")
     s.set_defaults(func=_cmd_serve)

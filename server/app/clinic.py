@@ -139,8 +139,10 @@ class ClinicServer:
         self._last_batch = time.monotonic()
         self.loop_error: str | None = None
         self.started = False
-        self.health = {"ticks": 0, "overruns": 0}
-        self.sim_speed: float | None = None  # set by ``drive``  # ticks seen and ticks started a period or more late
+        self.health = {"ticks": 0, "overruns": 0}  # ticks seen and ticks started a period or more late
+        self.sim_speed: float | None = None  # set by ``drive``
+        self.loop_choice = None  # server.app.loop_choice.LoopChoice: which loop `serve` chose and why
+        self.protocol = None  # the protocol runner started in the open session (protocols.runner)
 
     # ------------------------------------------------------------------ life cycle
     async def start(self) -> None:
@@ -265,6 +267,12 @@ class ClinicServer:
     def _t(self) -> float:
         return float(self.latest[self.layout.slices["t_s"]]) if self.latest is not None else 0.0
 
+    async def measure_rate(self, seconds: float) -> tuple[int, int]:
+        """Real time: the ticks seen and the late ones over the next ``seconds`` (a warm-up)."""
+        t0, o0 = self.health["ticks"], self.health["overruns"]
+        await asyncio.sleep(seconds)
+        return self.health["ticks"] - t0, self.health["overruns"] - o0
+
     # ------------------------------------------------------------------ simulated time
     def drive(self, speed: float = 1.0, chunk_s: float = 0.02) -> None:
         """Simulated time, served: a task advances the simulation by itself, paced to ``speed``
@@ -332,8 +340,17 @@ class ClinicServer:
     def patients(self):
         return self.store.patients()
 
+    def protocol_blocks(self, action: str) -> None:
+        """One patient per session: refuse ``action`` while a protocol runs or is paused."""
+        r = self.protocol
+        if r is not None and r.active:
+            raise InputError(action, f"is refused: protocol {r.protocol.name} is {r.state} in session {r.session_id} "
+                                     f"(patient {r.patient_id})", "abort the protocol on the Protocol page first")
+
     def select_patient(self, patient_id: str) -> int:
-        """Start a session (and its recording) for ``patient_id``; ends any session open."""
+        """Start a session (and its recording) for ``patient_id``; ends any session open.
+        Refused while a protocol of the open session runs or is paused."""
+        self.protocol_blocks("starting a session")
         patient = self.store.patient(patient_id)
         self.end_session()
         stamp = time.strftime("%Y%m%d-%H%M%S")
@@ -422,7 +439,8 @@ class ClinicServer:
         snap = decode_row(self.latest, self.layout) if self.latest is not None else {}
         snap.update({"status": self.status, "session_id": self.session_id, "patient_id": self.patient_id,
                      "events": self.events[-20:], "loop_error": self.loop_error,
-                     "realtime": self.config.realtime, "sim_speed": self.sim_speed})
+                     "realtime": self.config.realtime, "sim_speed": self.sim_speed,
+                     "loop_choice": self.loop_choice.describe() if self.loop_choice else None})
         return snap
 
 

@@ -75,6 +75,7 @@ class Patient:
     created_s: float = 0.0
 
 
+NOTES_MAX_CHARS = 2000
 PATIENT_RANGES = {"height_m": (1.0, 2.3, " m"), "mass_kg": (25, 250, " kg"), "upper_arm_m": (0.2, 0.4, " m"),
                   "forearm_m": (0.18, 0.36, " m"), "device_height_m": (0.6, 1.1, " m")}
 
@@ -161,7 +162,10 @@ class Store:
         values = {"height_m": height_m, "mass_kg": mass_kg, "upper_arm_m": upper_arm_m, "forearm_m": forearm_m,
                   "device_height_m": device_height_m}
         checked = {k: validate.scalar(v, k, *PATIENT_RANGES[k]) for k, v in values.items()}
-        p = Patient(id=patient_id, side=side, notes=str(notes)[:2000], created_s=time.time(), **checked)
+        notes = "" if notes is None else str(notes)
+        if len(notes) > NOTES_MAX_CHARS:
+            raise InputError("notes", f"is {len(notes):,} characters long", f"at most {NOTES_MAX_CHARS:,} characters")
+        p = Patient(id=patient_id, side=side, notes=notes, created_s=time.time(), **checked)
         with self._tx() as db:
             if db.execute("SELECT 1 FROM patients WHERE id = ?", (patient_id,)).fetchone():
                 raise InputError("patient id", f"{patient_id!r} already exists", "a new pseudonymous id")

@@ -27,6 +27,9 @@ def test_patient_add_list_show(tmp_path):
     r = cli("patient", "add", "P-2", "--side", "right", "--height", "7", "--mass", "65", "--upper-arm", "0.29",
             "--forearm", "0.26", "--device-height", "0.82", data=tmp_path)
     assert r.returncode == 2 and "height_m" in r.stderr and "1 .. 2.3 m" in r.stderr
+    r = cli("patient", "add", "P-3", "--side", "right", "--height", "1.7", "--mass", "65", "--upper-arm", "0.29",
+            "--forearm", "0.26", "--device-height", "0.82", "--notes", "n" * 2001, data=tmp_path)
+    assert r.returncode == 2 and "notes: is 2,001 characters long; allowed: at most 2,000 characters" in r.stderr
     r = cli("patient", "list", "--json", data=tmp_path)
     assert [p["id"] for p in json.loads(r.stdout.splitlines()[-1])["patients"]] == ["P-CLI"]
     r = cli("patient", "show", "P-CLI", "--json", data=tmp_path)

@@ -5,6 +5,7 @@ signed-out client; a second client cannot control; a forged button event from an
 unauthenticated websocket is ignored; the share tunnel and a busy port are refused. The tests
 run in file order and share one server. Screenshots of each page go to test-artifacts/."""
 
+import json
 import os
 import re
 import signal
@@ -45,8 +46,9 @@ def clinic(tmp_path_factory):
         assert r.returncode == 0, r.stderr
     port = free_port()
     log = open(data / "serve.log", "w")
+    # the README's demo command: on a machine too small for the real-time loop it chooses simulated time
     proc = subprocess.Popen([sys.executable, "-m", "clinic_ui.cli", "--data", str(data), "serve", "--mock",
-                             "--sim-speed", "1", "--port", str(port)], stdout=log, stderr=subprocess.STDOUT,
+                             "--port", str(port)], stdout=log, stderr=subprocess.STDOUT,
                             cwd=ROOT, env=dict(os.environ, PYTHONPATH=ROOT))
     url = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + 180  # a cold numba cache compiles the kernels first (~45 s)
@@ -74,6 +76,10 @@ def clinic(tmp_path_factory):
 # ---------------------------------------------------------------- page helpers
 def field(page, label):
     return page.locator(f'xpath=//label[normalize-space()="{label}"]/../../..//input').first
+
+
+def area(page, label):
+    return page.locator(f'xpath=//label[normalize-space()="{label}"]/../../..//textarea').first
 
 
 def click(page, name):
@@ -154,6 +160,10 @@ def test_sign_in_add_a_patient_and_switch_the_mode(clinic, artifacts_dir):
     assert page.get_by_role("tab").all_inner_texts() == ["Patient", "Device", "Mode", "Protocol", "Fits", "Reports"]
     # out of range: refused, with the allowed range shown beside the field and in the message
     assert field(page, "Height [1 .. 2.3 m]").count() == 1
+    log = (clinic["data"] / "serve.log").read_text()
+    if len(os.sched_getaffinity(0)) < 3:  # this 2-core machine: the demo chose simulated time, and says why
+        assert "loop: simulated time paced to x1 of the wall clock: this machine gives the server" in log, log
+        page.get_by_text(re.compile(r"Loop chosen at start: simulated time paced to x1 .*this machine gives")).wait_for(timeout=10000)
     field(page, "Patient id").fill("P-UI-1")
     field(page, "Height [1 .. 2.3 m]").fill("7")
     page.wait_for_timeout(300)
@@ -169,15 +179,16 @@ def test_sign_in_add_a_patient_and_switch_the_mode(clinic, artifacts_dir):
     shot(page, artifacts_dir, "patient")
     page.get_by_role("tab", name="Mode").click()
     choose(page, "Treatment mode", "gravity")
-    gain = field(page, "gravity_support [0.5 .. 1]")
-    gain.fill("1.5")
+    gain = field(page, "Weight support [50 .. 100 %]")  # a therapist's label; the engineering name in the help
+    gain.fill("150")
     page.wait_for_timeout(300)
     click(page, "Apply mode")
-    page.get_by_text(re.compile(r"Refused:.*gravity_support.*0\.5 \.\. 1")).wait_for(timeout=10000)
-    gain.fill("1")
+    page.get_by_text(re.compile(r"Refused: Weight support: is 150 %; allowed: 50 \.\. 100 %")).wait_for(timeout=10000)
+    gain.fill("100")
     page.wait_for_timeout(300)
     click(page, "Apply mode")
     wait_status(page, "Mode gravity |")
+    page.get_by_text("mode gravity: weight support 100 %").wait_for(timeout=5000)
     shot(page, artifacts_dir, "mode")
     page.get_by_role("tab", name="Device").click()
     page.get_by_text("Force sensors (N)").wait_for(timeout=5000)
@@ -187,6 +198,77 @@ def test_sign_in_add_a_patient_and_switch_the_mode(clinic, artifacts_dir):
     page.get_by_text(re.compile(r"biceps: 25 kOhm, acceptable for easy conditions")).wait_for(timeout=5000)
     page.get_by_text("Not ready").wait_for(timeout=5000)
     shot(page, artifacts_dir, "device")
+
+
+def refused(page, pattern, timeout_ms=10000):
+    page.get_by_text(re.compile(r"Refused: .*" + pattern)).wait_for(timeout=timeout_ms)
+
+
+def test_forms_refuse_blank_fields_exponents_nan_and_long_notes_instead_of_guessing(clinic):
+    """Item 4: a blank number is refused (not the last value), 1e3 is 1000 (not 13), NaN is
+    refused, a note over the limit is refused with the limit (not cut); nothing is stored."""
+    page = clinic["pages"]["anna"]
+    page.get_by_role("tab", name="Patient").click()
+    field(page, "Patient id").fill("P-FORM")
+    height, mass = field(page, "Height [1 .. 2.3 m]"), field(page, "Mass [25 .. 250 kg]")
+    for typed_h, typed_m, pattern in (("", "70", r"height_m: is blank; allowed: 1 \.\. 2\.3 m"),
+                                      ("1.7", "1e3", r"mass_kg: is 1000 kg; allowed: 25 \.\. 250 kg"),
+                                      ("NaN", "70", r"height_m: is 'NaN', not a finite number")):
+        height.fill(typed_h)
+        mass.fill(typed_m)
+        page.wait_for_timeout(300)
+        click(page, "Add patient")
+        refused(page, pattern)
+    height.fill("1.7")
+    mass.fill("1e2")  # an exponent is read as the number it is
+    area(page, "Notes (at most 2,000 characters)").fill("x" * 2001)
+    page.wait_for_timeout(400)
+    click(page, "Add patient")
+    refused(page, r"notes: is 2,001 characters long; allowed: at most 2,000 characters")
+    ids = [p["id"] for p in json.loads(cli("patient", "list", "--json", data=clinic["data"]).stdout.splitlines()[-1])["patients"]]
+    assert "P-FORM" not in ids
+    area(page, "Notes (at most 2,000 characters)").fill("x" * 2000)
+    page.wait_for_timeout(400)
+    click(page, "Add patient")
+    page.get_by_text("patient P-FORM added").wait_for(timeout=10000)
+    shown = json.loads(cli("patient", "show", "P-FORM", "--json", data=clinic["data"]).stdout.splitlines()[-1])
+    assert shown["patient"]["mass_kg"] == 100.0 and len(shown["patient"]["notes"]) == 2000
+
+
+def test_one_patient_per_session_and_ending_a_session_asks_first(clinic):
+    """Item 3: while a protocol of one patient runs or is paused, a session for another is
+    refused; the protocol cannot resume into another session; ending a session asks first."""
+    page = clinic["pages"]["anna"]
+    page.get_by_role("tab", name="Patient").click()
+    choose(page, "Patient", "P-UI-1")
+    click(page, "Start session with this patient")
+    first = int(page.get_by_text(re.compile(r"session \d+ started for P-UI-1")).inner_text().split()[1])
+    page.get_by_role("tab", name="Protocol").click()
+    click(page, "Start protocol")
+    page.get_by_text(re.compile(r"peg-in-hole-short \(session \d+, patient P-UI-1\): running")).wait_for(timeout=15000)
+    click(page, "Pause")
+    page.get_by_text(re.compile(r": paused; trial \d of 2 - paused by the therapist")).wait_for(timeout=15000)
+    page.get_by_role("tab", name="Patient").click()
+    choose(page, "Patient", "P-FORM")
+    click(page, "Start session with this patient")
+    refused(page, rf"starting a session: is refused: protocol peg-in-hole-short is paused in session {first} "
+                  r"\(patient P-UI-1\)")
+    wait_status(page, f"Patient P-UI-1 (session {first})")
+    click(page, "End session")
+    refused(page, r"ending the session: is refused: protocol peg-in-hole-short is paused")
+    page.get_by_role("tab", name="Protocol").click()
+    click(page, "Abort")
+    page.get_by_text(re.compile(r"peg-in-hole-short \(session \d+, patient P-UI-1\): aborted")).wait_for(timeout=60000)
+    page.get_by_role("tab", name="Patient").click()
+    click(page, "End session")
+    page.get_by_text(re.compile(rf"end session {first} of patient P-UI-1\?")).wait_for(timeout=10000)
+    wait_status(page, f"(session {first})")  # asked, not ended
+    click(page, "Yes, end the session")
+    page.get_by_text(f"session {first} ended; its recording is stored").wait_for(timeout=10000)
+    wait_status(page, "Patient P-UI-1 (session -)")
+    choose(page, "Patient", "P-UI-1")
+    click(page, "Start session with this patient")
+    page.get_by_text(re.compile(r"session \d+ started for P-UI-1")).wait_for(timeout=10000)
 
 
 def test_a_short_peg_in_hole_protocol_runs_to_the_end_and_its_report_opens(clinic, artifacts_dir):
@@ -199,16 +281,17 @@ def test_a_short_peg_in_hole_protocol_runs_to_the_end_and_its_report_opens(clini
     page.get_by_role("tab", name="Protocol").click()
     assert field(page, "Protocol").input_value() == "peg-in-hole-short"
     click(page, "Start protocol")
-    page.get_by_text(re.compile(r"peg-in-hole-short: running; trial \d of 2")).wait_for(timeout=15000)
+    page.get_by_text(re.compile(r"peg-in-hole-short \(session \d+, patient P-UI-1\): running; trial \d of 2")).wait_for(timeout=15000)
     page.get_by_text(re.compile(r"now target \d in manual")).wait_for(timeout=30000)
     shot(page, artifacts_dir, "protocol")
-    page.get_by_text(re.compile(r"peg-in-hole-short: done; trial 2 of 2")).wait_for(timeout=240000)
+    page.get_by_text(re.compile(r"peg-in-hole-short \(session \d+, patient P-UI-1\): done; trial 2 of 2")).wait_for(timeout=240000)
     page.get_by_text("unavailable: joint-admittance").wait_for(timeout=5000)
     page.get_by_role("tab", name="Fits").click()
     page.get_by_text("not built in this version").wait_for(timeout=5000)
     shot(page, artifacts_dir, "fits")
     page.get_by_role("tab", name="Reports").click()
     click(page, "End the session and write its report")
+    click(page, "Yes, end the session and write its report")
     report = page.locator(".exo-report")
     wait_or_explain(report.locator("svg").first, 120000, page, clinic)
     assert report.locator("h3").all_inner_texts()[:4] == ["Force and torque (table 4.2)", "Path length (table 4.3)",
@@ -221,18 +304,42 @@ def test_a_short_peg_in_hole_protocol_runs_to_the_end_and_its_report_opens(clini
 
 
 def test_a_second_client_may_watch_but_not_control(browser, clinic, artifacts_dir):
+    """Item 5: a watcher sees every control disabled, who controls, and may ask for control; a
+    patient added from the CLI reaches every signed-in client's list."""
     page = open_page(browser, clinic, "ben")
     sign_in(page, "ben")
-    page.get_by_text("watching: anna controls the device").wait_for(timeout=5000)
-    page.get_by_role("tab", name="Mode").click()
-    choose(page, "Treatment mode", "hold")
-    page.wait_for_timeout(300)
-    click(page, "Apply mode")
-    page.get_by_text(re.compile(r"Refused: set_mode: only the controlling client")).wait_for(timeout=10000)
-    click(page, "Take control")
-    page.get_by_text(re.compile(r"Refused: anna controls the device")).wait_for(timeout=10000)
+    page.get_by_text("signed in as ben (therapist); watching: anna controls the device").wait_for(timeout=5000)
+    page.get_by_text("Watching: anna controls the device; every control is disabled here").wait_for(timeout=10000)
+    for tab, names in (("Patient", ("Start session with this patient", "Add patient", "End session")),
+                       ("Device", ("Reset faults", "Check electrodes")), ("Mode", ("Apply mode",)),
+                       ("Protocol", ("Start protocol", "Pause", "Abort"))):
+        page.get_by_role("tab", name=tab).click()
+        for name in names:
+            assert page.get_by_role("button", name=name, exact=True).is_disabled(), (tab, name)
+    assert field(page, "Treatment mode").is_disabled()
+    anna = clinic["pages"]["anna"]
+    anna.get_by_role("tab", name="Mode").click()
+    assert anna.get_by_role("button", name="Apply mode", exact=True).is_enabled()
+    assert page.get_by_role("button", name="Take control", exact=True).count() == 0  # anna has it: ask instead
+    click(page, "Ask for control")
+    page.get_by_text("asked anna for control").wait_for(timeout=10000)
+    anna.get_by_text("ben asks for control of the device").wait_for(timeout=10000)
+    r = cli("patient", "add", "P-CLI-1", "--side", "left", "--height", "1.6", "--mass", "60", "--upper-arm", "0.28",
+            "--forearm", "0.25", "--device-height", "0.8", data=clinic["data"])
+    assert r.returncode == 0, r.stderr
+    for p in (page, anna):
+        p.get_by_role("tab", name="Patient").click()
+        deadline = time.monotonic() + 15
+        while True:
+            field(p, "Patient").click()
+            found = p.get_by_role("option", name="P-CLI-1", exact=True).count()
+            p.keyboard.press("Escape")
+            if found:
+                break
+            assert time.monotonic() < deadline, "a patient added from the CLI never reached the list"
+            p.wait_for_timeout(500)
     page.wait_for_timeout(500)
-    assert "Mode manual |" in status(page) and "Mode manual |" in status(clinic["pages"]["anna"])
+    assert "Mode manual |" in status(page) and "Mode manual |" in status(anna)
     shot(page, artifacts_dir, "watcher")
 
 
@@ -263,7 +370,7 @@ def test_forged_button_events_from_an_unauthenticated_client_are_ignored(clinic)
     anna = clinic["pages"]["anna"]
     anna.get_by_role("tab", name="Mode").click()
     apply_id = anna.get_by_role("button", name="Apply mode", exact=True).get_attribute("id")
-    take_id = anna.get_by_role("button", name="Take control", exact=True).get_attribute("id")
+    take_id = anna.get_by_role("button", name="Release control", exact=True).get_attribute("id")
     assert apply_id and take_id
     ws, seen = _raw_client(clinic)
     assert b"E-STOP" in seen and b"Sign in" in seen and b"Apply mode" not in seen and b"Treatment mode" not in seen
@@ -287,9 +394,17 @@ def test_estop_from_a_signed_out_client_stops_the_device_for_everyone(browser, c
         assert "Brakes on" in status(clinic["pages"][name])
     shot(page, artifacts_dir, "estop")
     anna = clinic["pages"]["anna"]
+    for name in ("guest", "anna", "ben"):  # the banner, full width, with its cause in words
+        banner = clinic["pages"][name].locator(".exo-safety-banner")
+        banner.wait_for(timeout=10000)
+        assert "E-STOP: device stopped" in banner.inner_text() and "the E-STOP was pressed" in banner.inner_text()
+        assert banner.bounding_box()["width"] >= 1279
+        wait_status(clinic["pages"][name], "Mode stopped |")
     anna.get_by_role("tab", name="Device").click()
     click(anna, "Reset faults")
+    anna.get_by_text("reset: cleared estop").wait_for(timeout=10000)
     wait_status(anna, "Faults none")
+    assert anna.locator(".exo-safety-banner").count() == 0
 
 
 def test_the_controlling_client_leaving_puts_the_device_in_a_safe_hold(clinic):

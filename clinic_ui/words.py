@@ -1,0 +1,84 @@
+"""The device's state in a therapist's words: every latched fault with its cause, the safety
+banner, what a reset cleared. Pure functions over the server's snapshot, no viser."""
+
+from __future__ import annotations
+
+import html
+
+CAUSE = {
+    "estop": "the E-STOP was pressed",
+    "joint_position": "a joint went past its limit",
+    "joint_velocity": "a joint moved faster than its limit",
+    "joint_acceleration": "a joint accelerated harder than normal motion can (a collision or a runaway)",
+    "drive": "a motor drive reports a fault",
+    "stale_feedback": "the device stopped sending fresh data",
+    "sensor_nan": "a force sensor sends invalid numbers",
+    "sensor_saturated": "a force sensor is at the end of its range (too much force at a strap)",
+    "sensor_stuck": "a force sensor's reading froze",
+    "sensor_jump": "a force sensor's reading jumped more than a real force can",
+    "loop_overrun": "the loop missed {overruns:,} periods: this machine is overloaded",
+    "server_watchdog": "the clinic server stopped answering the hardware loop",
+    "angle_nan": "a joint angle reading is invalid",
+    "client_lost": "the therapist's browser in control went away",
+    "loop_stalled": "the hardware loop stopped ticking and was ended",
+    "loop_dead": "the hardware loop process stopped",
+}
+
+# faults a reset leaves latched while their cause is still present (server.realtime.safety.reset)
+WAIT_FOR_CAUSE = {"stale_feedback": "the device still sends no fresh data",
+                  "drive": "a drive still reports its fault; check the drive and its cable"}
+
+
+def cause(code: str, overruns: int = 0) -> str:
+    return CAUSE.get(code, code.replace("_", " ")).format(overruns=overruns)
+
+
+def faults_in_words(faults: list[dict], overruns: int = 0) -> list[str]:
+    """One line per latched fault: its cause, then the supervisor's detail (which joint or
+    sensor, the allowed range)."""
+    lines = []
+    for f in faults:
+        text = cause(f["code"], overruns)
+        detail = f.get("message") or ""
+        arm = f" ({f['arm']} arm)" if f.get("arm") else ""
+        lines.append(text + arm + (f" - {detail}" if detail and f["code"] != "loop_overrun" else ""))
+    return lines
+
+
+def shown_mode(status: dict, loop_error: str | None) -> str:
+    """The mode as the status line shows it: "stopped" while a fault is latched or the loop is gone."""
+    if loop_error or status.get("faults"):
+        return "stopped"
+    return str(status.get("mode", "?"))
+
+
+BANNER_STYLE = ("position:fixed;left:0;right:0;bottom:0;z-index:100000;pointer-events:none;"
+                "background:#b71c1c;color:#fff;font:600 22px/1.35 sans-serif;padding:14px 22px;"
+                "box-shadow:0 -2px 12px rgba(0,0,0,.4)")
+
+
+def banner_html(status: dict, loop_error: str | None, overruns: int = 0) -> str:
+    """The full-width safety banner, or "" when nothing is latched. Fixed to the bottom of the
+    window (it never covers the E-STOP) and transparent to clicks."""
+    faults = status.get("faults") or []
+    if not faults and not loop_error:
+        return ""
+    estop = any(f["code"] == "estop" for f in faults)
+    head = "E-STOP: device stopped" if estop else "FAULT: device stopped"
+    lines = faults_in_words(faults, overruns)
+    if loop_error:
+        lines.append(loop_error)
+    body = "<br>".join(html.escape(s) for s in lines)
+    return (f"<div class='exo-safety-banner' role='alert' style='{BANNER_STYLE}'>{head} (zero torque, brakes on)"
+            f"<div style='font-size:17px;font-weight:500'>{body}</div>"
+            "<div style='font-size:15px;font-weight:400'>When the cause is gone: Device page, Reset faults.</div></div>")
+
+
+def reset_report(before: list[dict], after: list[dict], overruns: int = 0) -> str:
+    """What a reset cleared and what is still latched, and why."""
+    gone = [f["code"] for f in before if f["code"] not in {a["code"] for a in after}]
+    parts = ["reset: cleared " + (", ".join(gone) if gone else "nothing (no fault was latched)")]
+    for f in after:
+        why = WAIT_FOR_CAUSE.get(f["code"], "its cause is still present: " + cause(f["code"], overruns))
+        parts.append(f"still latched: {f['code']} ({why})")
+    return "; ".join(parts)

@@ -1,0 +1,52 @@
+"""The UI's pure parts: numbers typed as text (clinic_ui/forms.py) and the safety state in
+words (clinic_ui/words.py)."""
+
+import pytest
+
+from clinic_ui import forms, words
+from controller.errors import InputError
+
+
+@pytest.mark.parametrize("typed, value", [("1e3", 1000.0), (" 1.8 ", 1.8), ("2", 2.0), ("-0", 0.0)])
+def test_numbers_are_read_as_typed(typed, value):
+    assert forms.parse_number(typed, "x", -1e6, 1e6) == value
+
+
+@pytest.mark.parametrize("typed, said", [("", "is blank"), ("   ", "is blank"), (None, "is blank"),
+                                         ("nan", "not a finite number"), ("inf", "not a finite number"),
+                                         ("1,8", "use a dot for decimals"), ("13 kg", "is not a number")])
+def test_what_is_not_a_number_is_refused_with_the_field_and_range(typed, said):
+    with pytest.raises(InputError, match=said) as e:
+        forms.parse_number(typed, "mass_kg", 25, 250, " kg")
+    assert e.value.field == "mass_kg" and e.value.allowed == "25 .. 250 kg"
+
+
+def test_ranges_whole_numbers_and_text_limits():
+    with pytest.raises(InputError, match="is 1000 kg"):
+        forms.parse_number("1e3", "mass_kg", 25, 250, " kg")
+    assert forms.parse_int("1e2", "seed", 0, 10**6) == 100
+    with pytest.raises(InputError, match="not a whole number"):
+        forms.parse_int("2.5", "seed", 0, 10**6)
+    assert forms.check_text("x" * 10, "notes", 10) == "x" * 10
+    with pytest.raises(InputError, match="11 characters long; allowed: at most 10 characters"):
+        forms.check_text("x" * 11, "notes", 10)
+
+
+def test_the_banner_names_each_fault_in_words():
+    assert words.banner_html({"faults": []}, None) == ""
+    status = {"faults": [{"code": "loop_overrun", "message": "5 overruns in 100 ticks"},
+                         {"code": "sensor_saturated", "message": "handle Fz 250 N outside -240 .. 240 N"}]}
+    b = words.banner_html(status, None, overruns=1203)
+    assert "FAULT: device stopped" in b and "the loop missed 1,203 periods: this machine is overloaded" in b
+    assert "too much force at a strap" in b and "handle Fz 250 N" in b and "position:fixed" in b
+    assert "E-STOP" in words.banner_html({"faults": [{"code": "estop", "message": "pressed (ui)"}]}, None)
+    assert words.shown_mode({"mode": "gravity", "faults": status["faults"]}, None) == "stopped"
+    assert words.shown_mode({"mode": "gravity", "faults": []}, None) == "gravity"
+    assert words.shown_mode({"mode": "gravity", "faults": []}, "loop gone") == "stopped"
+
+
+def test_a_reset_says_what_it_cleared_and_what_is_still_latched():
+    before = [{"code": "estop"}, {"code": "stale_feedback"}]
+    said = words.reset_report(before, [{"code": "stale_feedback"}])
+    assert said == "reset: cleared estop; still latched: stale_feedback (the device still sends no fresh data)"
+    assert words.reset_report([], []) == "reset: cleared nothing (no fault was latched)"
