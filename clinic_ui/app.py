@@ -20,6 +20,7 @@ import socket
 import threading
 import time
 import traceback
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -54,7 +55,10 @@ def _range_label(label: str, lo, hi, unit: str) -> str:
     return f"{label} [{lo:g} .. {hi:g}{unit}]"
 
 
-PATIENTS_REFRESH_S = 2.0  # a patient added from the CLI or another browser reaches every list this soon
+DEVICE_PAGE_HZ = 5.0  # the force readout: readable, and a browser is not kept busy re-rendering it
+PATIENTS_REFRESH_S = 2.0
+PATIENT_PATH = "/patient"  # the websocket path of the patient's screen
+SUCCESS_CUE_S = 3.0  # the success cue stays this long after a completed trial  # a patient added from the CLI or another browser reaches every list this soon
 
 
 class ClinicUI:
@@ -75,6 +79,10 @@ class ClinicUI:
         self.updates = 0  # updater frames, for the benchmark
         self._health = {"t_wall": None, "seq": None, "rate_hz": 0.0}
         self._patients: tuple = ()
+        self._codes: tuple = ()
+        self._estop_pending_until = 0.0
+        self._device_t = 0.0
+        self._urgent = threading.Event()  # a safety change: draw now, not at the next 30 Hz frame
         self._patients_t = 0.0
 
     # ------------------------------------------------------------------ life cycle
@@ -121,6 +129,7 @@ class ClinicUI:
 
     def stop(self) -> None:
         self._stop.set()
+        self._urgent.set()
         if self._on_snapshot in self.server.listeners:
             self.server.listeners.remove(self._on_snapshot)
         if self._thread is not None:
@@ -130,7 +139,12 @@ class ClinicUI:
 
     # ------------------------------------------------------------------ plumbing
     def _on_snapshot(self, snap: dict) -> None:
-        self._snap = snap  # on the server's loop: keep it, nothing more
+        """On the server's loop: keep it; wake the updater at once when the safety state changed."""
+        codes = tuple(f["code"] for f in snap.get("status", {}).get("faults", ())) + (bool(snap.get("loop_error")),)
+        self._snap = snap
+        if codes != self._codes:
+            self._codes = codes
+            self._urgent.set()
 
     def _call(self, fn, *args, timeout: float = 30.0, **kwargs):
         """Run a facade call on the server's loop and return its result (exceptions re-raised)."""
@@ -170,10 +184,26 @@ class ClinicUI:
         return cb
 
     # ------------------------------------------------------------------ clients
+    def _client_path(self, client_id: int) -> str:
+        """The path the page's websocket asked for ("/" for the therapist's UI; the patient's
+        screen connects to ``PATIENT_PATH``, see ``patient_url``)."""
+        try:
+            return self.viser._websock_server._live_connections[client_id].request.path.partition("?")[0]
+        except Exception:  # a viser without it: every page is the therapist's
+            return "/"
+
+    def patient_url(self) -> str:
+        """The patient's screen: viser's page, its websocket on PATIENT_PATH (viser serves one
+        page; its ``websocket`` search parameter names the socket)."""
+        return f"http://{self.host}:{self.port}/?websocket=ws://{self.host}:{self.port}{PATIENT_PATH}"
+
     def _on_connect(self, client) -> None:
         c = self.access.connect(client.client_id)
         g = client.gui
         c.handles["client"] = client
+        if self._client_path(client.client_id) == PATIENT_PATH:
+            self._build_patient_screen(c)
+            return
         c.handles["status"] = g.add_markdown("connecting ...", order=0)
         estop = g.add_button("E-STOP", color="red", icon=None, order=1, hint="Stops the device: zero torque, brakes on")
         estop.on_click(lambda event: self._estop(event))
@@ -182,6 +212,14 @@ class ClinicUI:
         client.camera.position = (1.3, -1.1, 0.5)
         client.camera.look_at = (0.0, 0.35, -0.35)
         self._build_sign_in(c)
+
+    def _build_patient_screen(self, c: Client) -> None:
+        """Read-only: the current target, the cues, the arm and the targets in 3D; no controls."""
+        client = c.handles["client"]
+        client.gui.configure_theme(control_width="large", show_share_button=False, show_logo=False)
+        c.handles["patient_screen"] = client.gui.add_html(words.patient_screen_html(None, None, False, None, False))
+        client.camera.position = (1.3, -1.1, 0.5)
+        client.camera.look_at = (0.0, 0.35, -0.35)
 
     def _on_disconnect(self, client) -> None:
         was_controller = self.access.disconnect(client.client_id)
@@ -192,7 +230,14 @@ class ClinicUI:
                 pass
 
     def _estop(self, event) -> None:
-        """Anyone may press it, signed in or not, as on the device."""
+        """Anyone may press it, signed in or not, as on the device. Every page says at once that
+        it was pressed; the banner then says the device stopped when the loop reports it."""
+        pending = words.pending_estop_html()
+        self._estop_pending_until = time.monotonic() + 2.0  # the loop reports the stop well within this
+        for c in list(self.access.clients.values()):
+            h = c.handles.get("banner")
+            if h is not None and not h.content:
+                h.content = pending
         self._call(self.server.estop, f"ui client {event.client_id}")
 
     def _clear_pages(self, c: Client) -> None:
@@ -200,7 +245,9 @@ class ClinicUI:
             if key in ("client", "status", "message", "banner"):
                 continue
             try:
-                c.handles[key].remove()
+                with warnings.catch_warnings():  # a widget inside a removed folder is gone already
+                    warnings.simplefilter("ignore", UserWarning)
+                    c.handles[key].remove()
             except Exception:
                 pass
             del c.handles[key]
@@ -646,7 +693,12 @@ class ClinicUI:
         period = 1.0 / UPDATE_HZ
         next_t = time.monotonic()
         while not self._stop.is_set():
-            next_t += period
+            urgent = self._urgent.wait(max(0.0, next_t - time.monotonic()))
+            self._urgent.clear()
+            if not urgent:
+                next_t += period
+                if next_t < time.monotonic() - period:  # fell behind: do not try to catch up
+                    next_t = time.monotonic()
             snap = self._snap
             if snap:
                 try:
@@ -654,7 +706,6 @@ class ClinicUI:
                 except Exception:  # a drawing error must never take the UI down
                     pass
                 self.updates += 1
-            time.sleep(max(0.0, next_t - time.monotonic()))
 
     def _loop_health(self, snap: dict) -> dict:
         h, now, seq = self._health, time.monotonic(), snap.get("seq")
@@ -688,6 +739,10 @@ class ClinicUI:
         if snap.get("loop_error"):
             line += f"\n\n**Loop stopped:** {html.escape(str(snap['loop_error']))}"
         banner = words.banner_html(status, snap.get("loop_error"), overruns)
+        if banner:
+            self._estop_pending_until = 0.0
+        elif time.monotonic() < self._estop_pending_until:
+            banner = words.pending_estop_html()
         r = self.runner
         proto, total = "", 1
         if r is not None:
@@ -702,24 +757,36 @@ class ClinicUI:
         if time.monotonic() - self._patients_t > PATIENTS_REFRESH_S:
             self._refresh_patients()
         holder = self.access.controller_name()
+        last_end = next((e for e in reversed(snap.get("events", [])) if e.get("kind") == "trial_end"), None)
+        if last_end is not None and snap.get("t_s", 0.0) - last_end.get("t_s", 0.0) > SUCCESS_CUE_S:
+            last_end = None
+        screen = words.patient_screen_html(r.state if r else None, r.trial if r else None, bool(snap.get("enable")),
+                                           last_end, mode == "stopped")
+        now = time.monotonic()
+        device_due = now - self._device_t >= 1.0 / DEVICE_PAGE_HZ or bool(faults)
+        if device_due:
+            self._device_t = now
         for c in list(self.access.clients.values()):
             h = c.handles
+            if "patient_screen" in h:
+                _set(h["patient_screen"], "content", screen)
+                continue
             if "status" in h:
-                h["status"].content = line
+                _set(h["status"], "content", line)
             if "banner" in h and h["banner"].content != banner:
                 h["banner"].content = banner
             if c.signed_in:
                 self._show_control(c, holder)
             if "protocol_md" in h and r is not None:
-                h["protocol_md"].content = proto
-                h["protocol_bar"].value = 100.0 * r.done_trials / max(1, total)
-            if "device_md" in h:
+                _set(h["protocol_md"], "content", proto)
+                _set(h["protocol_bar"], "value", 100.0 * r.done_trials / max(1, total))
+            if "device_md" in h and device_due:
                 w = np.asarray(snap.get("wrench", np.zeros(24))).reshape(4, 6)
-                h["device_md"].content = (
+                _set(h["device_md"], "content", (
                     "**Faults:** " + ("; ".join(html.escape(t) for t in words.faults_in_words(status.get("faults", []), overruns))
                                       or "none") + "\n\n**Force sensors (N):** " +
                     ", ".join(f"{n} {np.linalg.norm(w[k, :3]):.1f}" for k, n in
-                              enumerate(("upper arm", "forearm", "handle", "tip"))))
+                              enumerate(("upper arm", "forearm", "handle", "tip")))))
 
     def _show_control(self, c: Client, holder: str | None) -> None:
         """A watching client sees every control disabled and who is in control; the controller
@@ -744,6 +811,14 @@ class ClinicUI:
                            ("give", controlling)):
             if name in h:
                 h[name].visible = show
+
+
+def _set(handle, prop: str, value) -> None:
+    """Send a property to the page only when it changed: every update is a message each
+    browser must render, and a page's main thread kept busy re-rendering delays what matters
+    (the E-STOP banner)."""
+    if getattr(handle, prop) != value:
+        setattr(handle, prop, value)
 
 
 def validate_seed(value) -> int:

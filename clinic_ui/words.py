@@ -69,9 +69,16 @@ def banner_html(status: dict, loop_error: str | None, overruns: int = 0) -> str:
     if loop_error:
         lines.append(loop_error)
     body = "<br>".join(html.escape(s) for s in lines)
-    return (f"<div class='exo-safety-banner' role='alert' style='{BANNER_STYLE}'>{head} (zero torque, brakes on)"
+    return (f"<div class='exo-safety-banner' data-state='stopped' role='alert' style='{BANNER_STYLE}'>{head} "
+            "(zero torque, brakes on)"
             f"<div style='font-size:17px;font-weight:500'>{body}</div>"
             "<div style='font-size:15px;font-weight:400'>When the cause is gone: Device page, Reset faults.</div></div>")
+
+
+def pending_estop_html() -> str:
+    """Shown on every page the moment the E-STOP is pressed, until the loop reports the stop."""
+    return (f"<div class='exo-safety-banner' data-state='pending' role='alert' style='{BANNER_STYLE}'>"
+            "E-STOP pressed: stopping the device</div>")
 
 
 def reset_report(before: list[dict], after: list[dict], overruns: int = 0) -> str:
@@ -82,3 +89,30 @@ def reset_report(before: list[dict], after: list[dict], overruns: int = 0) -> st
         why = WAIT_FOR_CAUSE.get(f["code"], "its cause is still present: " + cause(f["code"], overruns))
         parts.append(f"still latched: {f['code']} ({why})")
     return "; ".join(parts)
+
+
+BIG = "font:700 64px/1.2 sans-serif"
+MID = "font:600 40px/1.3 sans-serif"
+
+
+def patient_screen_html(state: str | None, trial: dict | None, enable: bool, last_end: dict | None,
+                        stopped: bool) -> str:
+    """The patient's screen: the current target, a cue to press the enable button, a success cue
+    after a completed trial; large enough to read from 2 m (64 px headings). No names, no
+    numbers a patient need not read."""
+    if stopped:
+        head, cue, color = "Please relax", "The device has stopped. Your therapist will help you.", "#b71c1c"
+    elif last_end is not None and last_end.get("status") == "complete":
+        head, cue, color = "Well done!", "Target reached. Rest a moment.", "#1b5e20"
+    elif trial:
+        head = f"Target {html.escape(str(trial.get('target', '')))}"
+        cue = ("Move to the target, then back to the start. Release the button at the end." if enable else
+               "Press and hold the enable button to start.")
+        color = "#0d47a1"
+    elif state == "paused":
+        head, cue, color = "Short pause", "Your therapist will continue soon.", "#424242"
+    else:
+        head, cue, color = "Welcome", "Your therapist will start the exercise.", "#424242"
+    return (f"<div class='exo-patient-screen' style='color:{color};padding:12px'>"
+            f"<div class='exo-patient-head' style='{BIG}'>{head}</div>"
+            f"<div class='exo-patient-cue' style='{MID};margin-top:16px'>{cue}</div></div>")

@@ -231,6 +231,9 @@ def _cmd_serve(args) -> int:
             if make_ui is not None:
                 ui = make_ui(server)
                 await ui.start()
+                if hasattr(ui, "patient_url"):
+                    print(f"the patient's screen (read-only, for a display facing the patient): {ui.patient_url()}",
+                          flush=True)
                 print(f"clinic UI on http://{args.host}:{args.port}  (Ctrl-C to stop)", flush=True)
             else:
                 print(f"clinic server running on the {device} device without a UI; data in {args.data} "

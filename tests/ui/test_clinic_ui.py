@@ -271,16 +271,41 @@ def test_one_patient_per_session_and_ending_a_session_asks_first(clinic):
     page.get_by_text(re.compile(r"session \d+ started for P-UI-1")).wait_for(timeout=10000)
 
 
-def test_a_short_peg_in_hole_protocol_runs_to_the_end_and_its_report_opens(clinic, artifacts_dir):
+def test_a_short_peg_in_hole_protocol_runs_to_the_end_and_its_report_opens(browser, clinic, artifacts_dir):
     page = clinic["pages"]["anna"]
     page.get_by_role("tab", name="Mode").click()
     choose(page, "Treatment mode", "manual")
     page.wait_for_timeout(300)
     click(page, "Apply mode")
     wait_status(page, "Mode manual |")
+    # the patient's screen: read-only, large type, its address printed by serve
+    log = (clinic["data"] / "serve.log").read_text()
+    url = re.search(r"the patient's screen \(read-only, for a display facing the patient\): (\S+)", log).group(1)
+    screen = browser.new_context(viewport={"width": 1280, "height": 900}).new_page()
+    screen.set_default_timeout(90000)
+    screen.goto(url)
+    head = screen.locator(".exo-patient-head")
+    head.wait_for()
+    assert head.inner_text() == "Welcome"
+    ours = {"E-STOP", "Sign in", "Start protocol", "Reset faults", "Apply mode", "Take control"}
+    assert not set(screen.get_by_role("button").all_inner_texts()) & ours  # (viser's own panel buttons stay)
+    ours_inputs = screen.locator("input, textarea").evaluate_all(  # ours carry viser's uuids (its own: mantine-*)
+        "els => els.filter(e => /^[0-9a-f]{8}-[0-9a-f]{4}-/.test(e.id)).length")
+    assert ours_inputs == 0  # read-only: nothing to type into
+    assert head.evaluate("e => parseFloat(getComputedStyle(e).fontSize)") >= 48  # readable from 2 m
+    clinic["pages"]["patient-screen"] = screen
     page.get_by_role("tab", name="Protocol").click()
     assert field(page, "Protocol").input_value() == "peg-in-hole-short"
     click(page, "Start protocol")
+    seen, deadline = set(), time.monotonic() + 240
+    while not {"target", "press", "well done"} <= seen:  # the cues of a trial, in the patient's words
+        assert time.monotonic() < deadline, f"the patient's screen showed only {seen}"
+        text = screen.locator(".exo-patient-screen").inner_text()
+        seen |= {k for k, said in (("target", "Target "), ("press", "Press and hold the enable button"),
+                                   ("well done", "Well done!")) if said in text}
+        screen.wait_for_timeout(100)
+    shot(screen, artifacts_dir, "patient-screen")
+    screen.context.close()
     page.get_by_text(re.compile(r"peg-in-hole-short \(session \d+, patient P-UI-1\): running; trial \d of 2")).wait_for(timeout=15000)
     page.get_by_text(re.compile(r"now target \d in manual")).wait_for(timeout=30000)
     shot(page, artifacts_dir, "protocol")
