@@ -74,16 +74,22 @@ def _profiles_figure(a: SessionAnalysis, kind: str, title: str, unit: str):
     fig, axes = plt.subplots(1, len(names), figsize=(3.0 * len(names), 2.6), sharex=True)
     x = np.linspace(0, 100, PROFILE_POINTS)
     for ax, name in zip(axes, names):
+        drawn = False
         for c, mode in enumerate(a.modes()):
             curves = [t.profiles[name] for t in a.trials if t.mode == mode and t.status == "complete" and name in t.profiles]
             if curves:
                 ax.plot(x, np.mean(curves, axis=0), color=COLORS[c % len(COLORS)], label=mode, lw=1.4)
+                drawn = True
+        if not drawn:  # an empty plot says so, rather than showing bare axes
+            ax.text(0.5, 0.5, "no completed trials", ha="center", va="center", transform=ax.transAxes, fontsize=8,
+                    color="#777")
         label = name.split(".", 1)[1]
         ax.set_title(SENSOR_LABELS.get(label, label.capitalize()), fontsize=9)
         ax.set_xlabel("task completion (%)", fontsize=8)
         ax.tick_params(labelsize=7)
     axes[0].set_ylabel(unit, fontsize=8)
-    axes[-1].legend(fontsize=7)
+    if axes[-1].get_legend_handles_labels()[0]:
+        axes[-1].legend(fontsize=7)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     return fig
@@ -164,7 +170,12 @@ def _html_tables(summary: dict) -> str:
 
 def _html_comparisons(summary: dict) -> str:
     if not summary["comparisons"]:
-        return "<p>Only one mode has completed trials: no comparison between modes.</p>"
+        done = [m for m, v in summary["modes"].items() if v.get("complete", 0) > 0]
+        if not done:
+            return "<p>No mode has completed trials: nothing to compare.</p>"
+        if len(done) == 1:
+            return f"<p>Only one mode ({html.escape(done[0])}) has completed trials: no comparison between modes.</p>"
+        return "<p>Too few completed trials per mode for a comparison between modes.</p>"
     rows = []
     for key, c in summary["comparisons"].items():
         a = c["anova"].get("mode", {})

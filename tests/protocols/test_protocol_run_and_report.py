@@ -188,3 +188,13 @@ def test_the_ui_writes_reports_in_a_child_process_the_same_as_the_cli(run, writt
     assert got["summary"]["modes"] == written["cli"]["summary"]["modes"]
     with pytest.raises(ExoError, match=r"session: 9999 is not in the store"):
         write_report_in_child(data, run["dir"] / "nope.html", session_id=9999)
+
+
+def test_the_comparison_line_counts_the_modes_that_completed_trials():
+    """Never "only one mode" for zero (issue 13, item 6)."""
+    def summary(**complete):
+        return {"comparisons": {}, "modes": {m: {"complete": n, "trials": 2} for m, n in complete.items()}}
+
+    assert R._html_comparisons(summary(manual=0)) == "<p>No mode has completed trials: nothing to compare.</p>"
+    assert "Only one mode (manual) has completed trials" in R._html_comparisons(summary(manual=2, hold=0))
+    assert "Too few completed trials" in R._html_comparisons(summary(manual=1, hold=1))
