@@ -366,6 +366,7 @@ class ClinicUI:
     def _patient_page(self, c: Client, g) -> None:
         ids = list(self._patient_ids())
         pick = g.add_dropdown("Patient", tuple(ids) or ("(none yet)",))  # watchers may browse (reports)
+        history = g.add_markdown("")
         start = g.add_button("Start session with this patient")
         end = g.add_button("End session")
         confirm = g.add_button("Yes, end the session", color="orange", visible=False)
@@ -383,12 +384,19 @@ class ClinicUI:
         notes = self._ctl(c, g.add_text(f"Notes (at most {NOTES_MAX_CHARS:,} characters)", "", multiline=True,
                                         hint="clinical notes; no names"))
         add = g.add_button("Add patient")
-        c.handles.update(patient_pick=pick, end_confirm=confirm, end_cancel=cancel)
+        c.handles.update(patient_pick=pick, end_confirm=confirm, end_cancel=cancel, history=history)
+
+        def show_history(_=None):
+            history.content = self._history_md(pick.value)
+
+        pick.on_update(lambda e: self.access.may_view(e.client_id, "patient_history") and show_history())
+        show_history()
 
         def do_start(event):
             if pick.value not in self._patient_ids():
                 raise InputError("patient", "is not chosen", "a patient from the list, or add one")
             sid = self._call(self.server.select_patient, pick.value)
+            show_history()
             self._say(c, f"session {sid} started for {html.escape(pick.value)}; recording")
 
         def do_end(event):
@@ -407,6 +415,7 @@ class ClinicUI:
                 raise InputError("session", "is not open", "start a session first")
             self._call(self.server.protocol_blocks, "ending the session")
             self._call(self.server.end_session)
+            show_history()
             self._say(c, f"session {sid} ended; its recording is stored")
 
         def do_cancel(event):
@@ -425,6 +434,23 @@ class ClinicUI:
         self._on(c, confirm, "end_session", do_confirm)
         self._on(c, cancel, "end_session", do_cancel)
         self._on(c, add, "add_patient", do_add)
+
+    def _history_md(self, patient_id: str) -> str:
+        """The chosen patient's sessions, newest first: when, how long, how it ended, the reports."""
+        if patient_id not in self._patients:
+            return ""
+        sessions = self._call(self.server.store.sessions, patient_id)
+        reports = {r["session_id"] for r in self._call(self.server.store.reports, patient_id) if r.get("session_id")}
+        if not sessions:
+            return "**Session history:** no sessions yet"
+        lines = []
+        for r in reversed(sessions[-10:]):
+            when = time.strftime("%Y-%m-%d %H:%M", time.localtime(r["started_s"]))
+            minutes = f", {(r['ended_s'] - r['started_s']) / 60:.0f} min" if r.get("ended_s") else ""
+            lines.append(f"- session {r['id']}: {when}{minutes}, {r['status']}"
+                         + (", report written" if r["id"] in reports else ""))
+        more = f"\n\n({len(sessions) - 10} earlier)" if len(sessions) > 10 else ""
+        return "**Session history** (newest first):\n\n" + "\n".join(lines) + more
 
     def _patient_ids(self) -> tuple:
         self._patients = tuple(p.id for p in self._call(self.server.patients))

@@ -267,6 +267,9 @@ def test_one_patient_per_session_and_ending_a_session_asks_first(clinic):
     page.get_by_text(f"session {first} ended; its recording is stored").wait_for(timeout=10000)
     wait_status(page, "Patient P-UI-1 (session -)")
     choose(page, "Patient", "P-UI-1")
+    # item 7: the patient page shows the session history, newest first
+    page.get_by_text("Session history (newest first):").wait_for(timeout=10000)
+    page.get_by_text(re.compile(rf"session {first}: \d{{4}}-\d\d-\d\d \d\d:\d\d, \d+ min, closed")).wait_for(timeout=10000)
     click(page, "Start session with this patient")
     page.get_by_text(re.compile(r"session \d+ started for P-UI-1")).wait_for(timeout=10000)
 
