@@ -285,14 +285,20 @@ def write_progress_report(patient_id: str, sessions: list[dict], out: str | Path
     fig, axes = plt.subplots(1, len(PROGRESS), figsize=(3.2 * len(PROGRESS), 2.6))
     modes = sorted({r["mode"] for r in rows})
     for ax, (key, label) in zip(axes, PROGRESS):
+        drawn = False
         for c, mode in enumerate(modes):
             pts = [(i, r[key], r[key + ".ci95"]) for i, r in enumerate(rows) if r["mode"] == mode and r[key] is not None]
             if pts:
                 ax.errorbar([p[0] for p in pts], [p[1] for p in pts], yerr=[p[2] or 0 for p in pts], marker="o",
                             color=COLORS[c % len(COLORS)], label=mode, capsize=3)
+                drawn = True
+        if not drawn:  # an empty plot says so (and no empty legend: matplotlib warned on the console)
+            ax.text(0.5, 0.5, "no completed trials", ha="center", va="center", transform=ax.transAxes, fontsize=8,
+                    color="#777")
         ax.set_title(label, fontsize=9)
         ax.set_xlabel("session", fontsize=8)
-    axes[-1].legend(fontsize=7)
+    if axes[-1].get_legend_handles_labels()[0]:
+        axes[-1].legend(fontsize=7)
     fig.tight_layout()
     svg = _svg(fig)
     pdf_path, csv_path = out.with_suffix(".pdf"), out.with_suffix(".csv")

@@ -198,3 +198,26 @@ def test_the_comparison_line_counts_the_modes_that_completed_trials():
     assert R._html_comparisons(summary(manual=0)) == "<p>No mode has completed trials: nothing to compare.</p>"
     assert "Only one mode (manual) has completed trials" in R._html_comparisons(summary(manual=2, hold=0))
     assert "Too few completed trials" in R._html_comparisons(summary(manual=1, hold=1))
+
+
+def test_a_progress_report_without_completed_trials_says_so_and_warns_nothing(tmp_path):
+    """`exo-clinic report --patient` for a patient with a session but no trial: no matplotlib
+    warning on the console (it printed "No artists with labels found"), the plots say why."""
+    import asyncio
+
+    from server.app.clinic import ClinicServer, ServerConfig
+
+    async def session():
+        async with ClinicServer(ServerConfig(realtime=False, data_dir=tmp_path, device_options={"patient": None})) as s:
+            s.add_patient(patient_id="P-NONE", side="right", height_m=1.7, mass_kg=70, upper_arm_m=0.3,
+                          forearm_m=0.27, device_height_m=0.86)
+            s.select_patient("P-NONE")
+            await s.run_for(0.5)
+
+    asyncio.run(session())
+    r = subprocess.run([sys.executable, "-m", "server.app.cli", "--data", str(tmp_path), "report", "--patient",
+                        "P-NONE", "--out", str(tmp_path / "progress.html")], capture_output=True, text=True,
+                       cwd=ROOT, env=dict(os.environ, PYTHONPATH=ROOT), timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "Warning" not in r.stderr and "warn" not in r.stderr.lower(), r.stderr
+    assert "no completed trials" in (tmp_path / "progress.html").read_text()
