@@ -214,7 +214,11 @@ def test_a_progress_report_without_completed_trials_says_so_and_warns_nothing(tm
             s.select_patient("P-NONE")
             await s.run_for(0.5)
 
-    asyncio.run(session())
+    import threading
+
+    t = threading.Thread(target=lambda: asyncio.run(session()))  # (the browser tests' loop runs in this thread)
+    t.start()
+    t.join(timeout=120)
     r = subprocess.run([sys.executable, "-m", "server.app.cli", "--data", str(tmp_path), "report", "--patient",
                         "P-NONE", "--out", str(tmp_path / "progress.html")], capture_output=True, text=True,
                        cwd=ROOT, env=dict(os.environ, PYTHONPATH=ROOT), timeout=300)
