@@ -17,35 +17,14 @@ import argparse
 import json
 import os
 import re
-import shutil
-import signal
-import socket
-import subprocess
 import sys
-import tempfile
 import time
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from browser_clinic import chromium, choose, click, field, running_clinic, sign_in  # noqa: E402
+
 PASSWORD = "demo-password-12"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def field(page, label):
-    return page.locator(f'xpath=//label[normalize-space()="{label}"]/../../..//input').first
-
-
-def click(page, name):
-    page.get_by_role("button", name=name, exact=True).click()
-
-
-def choose(page, label, option):
-    field(page, label).click()
-    page.get_by_role("option", name=option, exact=True).click()
 
 
 def recording_facts(path: str) -> dict:
@@ -71,30 +50,13 @@ def main() -> None:
     args = ap.parse_args()
     from playwright.sync_api import sync_playwright
 
-    exe = shutil.which("chromium") or shutil.which("chromium-browser")
-    if exe is None:
-        sys.exit("bench/demo.py needs Debian's chromium (apt-get install -y chromium)")
-    data = tempfile.mkdtemp(prefix="exo-bench-demo-")
-    env = dict(os.environ, PYTHONPATH=ROOT)
-    cli = [sys.executable, "-m", "clinic_ui.cli", "--data", data]
-    subprocess.run(cli + ["therapist", "add", "demo", "--role", "admin", "--password-stdin"], input=PASSWORD + "\n",
-                   text=True, check=True, capture_output=True, env=env, cwd=ROOT)
-    port = free_port()
-    log_path = os.path.join(data, "serve.log")
-    log = open(log_path, "w")
-    t0 = time.monotonic()
-    server = subprocess.Popen(cli + ["serve", "--mock", "--port", str(port)], stdout=log, stderr=subprocess.STDOUT,
-                              env=env, cwd=ROOT)
+    exe = chromium()
     out: dict = {"minutes": args.minutes, "protocol": args.protocol}
-    try:
-        while "clinic UI on" not in open(log_path).read():
-            if server.poll() is not None or time.monotonic() - t0 > 300:
-                sys.exit("the clinic did not start:\n" + open(log_path).read())
-            time.sleep(0.2)
-        text = open(log_path).read()
-        out["start_s"] = round(time.monotonic() - t0, 1)
-        out["loop"] = next((ln.split("loop: ", 1)[1] for ln in text.splitlines() if ln.startswith("loop: ")), None)
-        patient_url = re.search(r"the patient's screen \(read-only, for a display facing the patient\): (\S+)", text).group(1)
+    with running_clinic("exo-bench-demo-", "demo", PASSWORD) as clinic:
+        out["start_s"], out["loop"] = clinic["start_s"], clinic["loop"]
+        patient_url = re.search(r"the patient's screen \(read-only, for a display facing the patient\): (\S+)",
+                                clinic["log"]).group(1)
+        t0, data, port = clinic["t0"], clinic["data"], clinic["port"]
         with sync_playwright() as p:
             b = p.chromium.launch(executable_path=exe, headless=True, args=["--no-sandbox"])
             screen = b.new_page(viewport={"width": 1280, "height": 800})
@@ -102,11 +64,7 @@ def main() -> None:
             page = b.new_page(viewport={"width": 1280, "height": 900})
             page.set_default_timeout(120000)
             page.goto(f"http://127.0.0.1:{port}")
-            field(page, "Username").fill("demo")
-            field(page, "Password").fill(PASSWORD)
-            page.wait_for_timeout(300)
-            click(page, "Sign in")
-            page.get_by_text("signed in as demo").wait_for()
+            sign_in(page, "demo", PASSWORD)
             field(page, "Patient id").fill("DEMO-1")
             page.wait_for_timeout(300)
             click(page, "Add patient")
@@ -139,14 +97,6 @@ def main() -> None:
         out.update(recording_facts(rec))
         out["wall_s"] = round(time.monotonic() - t0, 1)
         print(json.dumps(out) if args.json else json.dumps(out, indent=2))
-    finally:
-        server.send_signal(signal.SIGTERM)
-        try:
-            server.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            server.kill()
-        log.close()
-        shutil.rmtree(data, ignore_errors=True)
 
 
 if __name__ == "__main__":

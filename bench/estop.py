@@ -19,16 +19,15 @@ import argparse
 import json
 import os
 import random
-import shutil
-import signal
-import socket
 import statistics
-import subprocess
 import sys
-import tempfile
-import time
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import subprocess  # noqa: E402
+
+from browser_clinic import ENV, chromium, running_clinic, sign_in  # noqa: E402
+
 PASSWORD = "bench-password-1"
 LOAD = r"""
 import sys, time
@@ -68,16 +67,6 @@ WATCH = r"""() => {
 }"""
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def field(page, label):
-    return page.locator(f'xpath=//label[normalize-space()="{label}"]/../../..//input').first
-
-
 def percentile(xs, q):
     xs = sorted(xs)
     return xs[min(len(xs) - 1, max(0, round(q / 100 * (len(xs) - 1))))]
@@ -91,85 +80,57 @@ def main() -> None:
     args = ap.parse_args()
     from playwright.sync_api import sync_playwright
 
-    exe = shutil.which("chromium") or shutil.which("chromium-browser")
-    if exe is None:
-        sys.exit("bench/estop.py needs Debian's chromium (apt-get install -y chromium)")
-    data = tempfile.mkdtemp(prefix="exo-bench-estop-")
-    env = dict(os.environ, PYTHONPATH=ROOT)
-    cli = [sys.executable, "-m", "clinic_ui.cli", "--data", data]
-    subprocess.run(cli + ["therapist", "add", "bench", "--role", "admin", "--password-stdin"], input=PASSWORD + "\n",
-                   text=True, check=True, capture_output=True, env=env, cwd=ROOT)
-    port = free_port()
-    url = f"http://127.0.0.1:{port}"
-    log = open(os.path.join(data, "serve.log"), "w")
-    server = subprocess.Popen(cli + ["serve", "--mock", "--port", str(port)], stdout=log, stderr=subprocess.STDOUT,
-                              env=env, cwd=ROOT)
+    exe = chromium()
     load = None
-    try:
-        deadline = time.monotonic() + 300
-        while "clinic UI on" not in open(os.path.join(data, "serve.log")).read():
-            if server.poll() is not None or time.monotonic() > deadline:
-                sys.exit("the clinic did not start:\n" + open(os.path.join(data, "serve.log")).read())
-            time.sleep(0.2)
-        load = subprocess.Popen([sys.executable, "-c", LOAD, url, exe, str(max(1, args.viewers - 1))],
-                                stdout=subprocess.PIPE, text=True, env=env)
-        assert load.stdout.readline().strip() == "ready"
-        press_ms, stopped_ms, viewer_ms = [], [], []
-        with sync_playwright() as p:
-            b = p.chromium.launch(executable_path=exe, headless=True, args=["--no-sandbox"])
-            page = b.new_page(viewport={"width": 1280, "height": 800})
-            viewer = b.new_page(viewport={"width": 1024, "height": 700})
-            for pg in (page, viewer):
-                pg.set_default_timeout(60000)
-                pg.goto(url)
-                pg.get_by_role("button", name="E-STOP").wait_for()
-            field(page, "Username").fill("bench")
-            field(page, "Password").fill(PASSWORD)
-            page.wait_for_timeout(300)
-            page.get_by_role("button", name="Sign in").click()
-            page.get_by_text("signed in as bench").wait_for()
-            page.get_by_role("tab", name="Device").click()
-            banner_p, banner_v = page.locator(".exo-safety-banner"), viewer.locator(".exo-safety-banner")
-            for pg in (page, viewer):  # in-page clocks: the press and the banner's arrival, no driver overhead
-                pg.evaluate(WATCH)
-            button = page.get_by_role("button", name="E-STOP")
-            for k in range(args.presses):
-                print(f"press {k + 1} of {args.presses}", file=sys.stderr, flush=True)
-                button.wait_for()
-                button.click()
-                page.locator(".exo-safety-banner[data-state=stopped]").wait_for(state="visible")
-                viewer.locator(".exo-safety-banner[data-state=stopped]").wait_for(state="visible")
-                t_press = page.evaluate("window.__exo.press")
-                press_ms.append(page.evaluate("window.__exo.banner") - t_press)
-                stopped_ms.append(page.evaluate("window.__exo.stopped") - t_press)
-                # the two pages' clocks share the browser's time origin (performance.timeOrigin)
-                viewer_ms.append(viewer.evaluate("performance.timeOrigin + window.__exo.stopped")
-                                 - page.evaluate("performance.timeOrigin") - t_press)
-                page.get_by_role("button", name="Reset faults").click()
-                banner_p.wait_for(state="detached")
-                banner_v.wait_for(state="detached")
-                page.wait_for_timeout(random.uniform(300, 800))
-            b.close()
-        out = {"presses": args.presses, "viewers": args.viewers, "sign_in_attempts": True,
-               "loop": next((line.split("loop: ", 1)[1].strip() for line in open(os.path.join(data, "serve.log"))
-                             if line.startswith("loop: ")), None)}
-        for name, xs in (("pressed_shown_on_pressing_page", press_ms), ("stopped_shown_on_pressing_page", stopped_ms),
-                         ("stopped_shown_on_viewer_page", viewer_ms)):
-            out[name] = {"p50_ms": round(statistics.median(xs), 1), "p95_ms": round(percentile(xs, 95), 1),
-                         "max_ms": round(max(xs), 1)}
-        print(json.dumps(out) if args.json else json.dumps(out, indent=2))
-    finally:
-        if load is not None:
-            load.kill()
-            load.wait()
-        server.send_signal(signal.SIGTERM)
+    with running_clinic("exo-bench-estop-", "bench", PASSWORD) as clinic:
+        url = clinic["url"]
         try:
-            server.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            server.kill()
-        log.close()
-        shutil.rmtree(data, ignore_errors=True)
-
+            load = subprocess.Popen([sys.executable, "-c", LOAD, url, exe, str(max(1, args.viewers - 1))],
+                                    stdout=subprocess.PIPE, text=True, env=ENV)
+            assert load.stdout.readline().strip() == "ready"
+            press_ms, stopped_ms, viewer_ms = [], [], []
+            with sync_playwright() as p:
+                b = p.chromium.launch(executable_path=exe, headless=True, args=["--no-sandbox"])
+                page = b.new_page(viewport={"width": 1280, "height": 800})
+                viewer = b.new_page(viewport={"width": 1024, "height": 700})
+                for pg in (page, viewer):
+                    pg.set_default_timeout(60000)
+                    pg.goto(url)
+                    pg.get_by_role("button", name="E-STOP").wait_for()
+                sign_in(page, "bench", PASSWORD)
+                page.get_by_role("tab", name="Device").click()
+                banner_p, banner_v = page.locator(".exo-safety-banner"), viewer.locator(".exo-safety-banner")
+                for pg in (page, viewer):  # in-page clocks: the press and the banner's arrival, no driver overhead
+                    pg.evaluate(WATCH)
+                button = page.get_by_role("button", name="E-STOP")
+                for k in range(args.presses):
+                    print(f"press {k + 1} of {args.presses}", file=sys.stderr, flush=True)
+                    button.wait_for()
+                    button.click()
+                    page.locator(".exo-safety-banner[data-state=stopped]").wait_for(state="visible")
+                    viewer.locator(".exo-safety-banner[data-state=stopped]").wait_for(state="visible")
+                    t_press = page.evaluate("window.__exo.press")
+                    press_ms.append(page.evaluate("window.__exo.banner") - t_press)
+                    stopped_ms.append(page.evaluate("window.__exo.stopped") - t_press)
+                    # the two pages' clocks share the browser's time origin (performance.timeOrigin)
+                    viewer_ms.append(viewer.evaluate("performance.timeOrigin + window.__exo.stopped")
+                                     - page.evaluate("performance.timeOrigin") - t_press)
+                    page.get_by_role("button", name="Reset faults").click()
+                    banner_p.wait_for(state="detached")
+                    banner_v.wait_for(state="detached")
+                    page.wait_for_timeout(random.uniform(300, 800))
+                b.close()
+            out = {"presses": args.presses, "viewers": args.viewers, "sign_in_attempts": True,
+                   "loop": clinic["loop"]}
+            for name, xs in (("pressed_shown_on_pressing_page", press_ms), ("stopped_shown_on_pressing_page", stopped_ms),
+                             ("stopped_shown_on_viewer_page", viewer_ms)):
+                out[name] = {"p50_ms": round(statistics.median(xs), 1), "p95_ms": round(percentile(xs, 95), 1),
+                             "max_ms": round(max(xs), 1)}
+            print(json.dumps(out) if args.json else json.dumps(out, indent=2))
+        finally:
+            if load is not None:
+                load.kill()
+                load.wait()
 
 if __name__ == "__main__":
     main()

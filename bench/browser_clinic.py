@@ -1,0 +1,86 @@
+"""What the browser benchmarks share (bench/demo.py, bench/estop.py): the README's
+`exo-clinic serve --mock` started in a fresh data folder with one admin account, Debian's
+Chromium, and the page helpers."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ENV = dict(os.environ, PYTHONPATH=ROOT)
+
+
+def chromium() -> str:
+    exe = shutil.which("chromium") or shutil.which("chromium-browser")
+    if exe is None:
+        sys.exit("this benchmark needs Debian's chromium (apt-get install -y chromium)")
+    return exe
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextlib.contextmanager
+def running_clinic(prefix: str, user: str, password: str, start_timeout_s: float = 300.0):
+    """`serve --mock` with ``user`` (admin); yields url, port, data folder, log path, start time
+    and the log's text at start; stops it and removes the folder after."""
+    data = tempfile.mkdtemp(prefix=prefix)
+    cli = [sys.executable, "-m", "clinic_ui.cli", "--data", data]
+    subprocess.run(cli + ["therapist", "add", user, "--role", "admin", "--password-stdin"], input=password + "\n",
+                   text=True, check=True, capture_output=True, env=ENV, cwd=ROOT)
+    port = free_port()
+    log_path = os.path.join(data, "serve.log")
+    log = open(log_path, "w")
+    t0 = time.monotonic()
+    server = subprocess.Popen(cli + ["serve", "--mock", "--port", str(port)], stdout=log, stderr=subprocess.STDOUT,
+                              env=ENV, cwd=ROOT)
+    try:
+        while "clinic UI on" not in open(log_path).read():
+            if server.poll() is not None or time.monotonic() - t0 > start_timeout_s:
+                sys.exit("the clinic did not start:\n" + open(log_path).read())
+            time.sleep(0.2)
+        text = open(log_path).read()
+        yield {"url": f"http://127.0.0.1:{port}", "port": port, "data": data, "log_path": log_path, "t0": t0,
+               "start_s": round(time.monotonic() - t0, 1),
+               "loop": next((ln.split("loop: ", 1)[1] for ln in text.splitlines() if ln.startswith("loop: ")), None),
+               "log": text}
+    finally:
+        server.send_signal(signal.SIGTERM)
+        try:
+            server.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            server.kill()
+        log.close()
+        shutil.rmtree(data, ignore_errors=True)
+
+
+def field(page, label):
+    return page.locator(f'xpath=//label[normalize-space()="{label}"]/../../..//input').first
+
+
+def click(page, name):
+    page.get_by_role("button", name=name, exact=True).click()
+
+
+def choose(page, label, option):
+    field(page, label).click()
+    page.get_by_role("option", name=option, exact=True).click()
+
+
+def sign_in(page, user: str, password: str) -> None:
+    field(page, "Username").fill(user)
+    field(page, "Password").fill(password)
+    page.wait_for_timeout(300)  # the text inputs reach the server
+    click(page, "Sign in")
+    page.get_by_text(f"signed in as {user}").wait_for()
