@@ -26,7 +26,7 @@ _WARM: dict = {}  # module name -> its warm-up function
 _WARMED: set = set()  # modules warmed (or being warmed) in this process
 
 # The modules that hold kernels, imported by ``warm_up`` (a process may not have imported them yet).
-KERNEL_MODULES = ("controller.frames", "controller.gravity", "controller.joint_control", "controller.swivel",
+KERNEL_MODULES = ("controller.frames", "controller.ik", "controller.gravity", "controller.joint_control", "controller.swivel",
                   "controller.estimate", "controller.emg_filter")
 
 
@@ -50,6 +50,12 @@ def kernel_fast(fn):
     k = numba.njit(cache=True, nogil=True, error_model="numpy", fastmath=FAST)(fn)
     KERNELS.append(k)
     return k
+
+
+def inline(fn):
+    """Compile a small helper that compiled kernels call (``controller.vec3``); not a kernel of
+    its own: called from Python it runs compiled too, and its specialisations follow its callers."""
+    return fn if DISABLED else numba.njit(cache=True, nogil=True)(fn)
 
 
 def buffer(x, dtype=np.float64) -> np.ndarray:

@@ -28,7 +28,7 @@ from functools import lru_cache
 import numpy as np
 import pinocchio as pin
 
-from controller import validate
+from controller import ik, validate
 from controller import vec3 as v3
 from controller.errors import InputError, SingularConfiguration, UnreachablePose
 from controller.model import FRAME_NAMES, N_JOINTS, Arm
@@ -332,46 +332,29 @@ def swivel_angle(a: Arm, q) -> float:
 def subproblem_one(w, point_r, p0, pd) -> float:
     """Appendix C, eq. C.2-C.4: the angle about unit axis ``w`` through ``point_r`` taking p0 to pd.
 
-    Returns 0 when p0 lies on the axis (every angle is a solution).
-    """
-    u = v3.reject(v3.sub(p0, point_r), w)
-    v = v3.reject(v3.sub(pd, point_r), w)
-    return math.atan2(v3.dot(w, v3.cross(u, v)), v3.dot(u, v))
+    Returns 0 when p0 lies on the axis (every angle is a solution). (``controller.ik``'s.)"""
+    return ik.subproblem_one(*(tuple(float(x) for x in v) for v in (w, point_r, p0, pd)))
 
 
 def subproblem_two(wi, wj, point_r, p0, pd, branch: float) -> tuple[float, float]:
     """Appendix D, eq. D.2-D.7: (theta_i, theta_j) with T_i(theta_i) T_j(theta_j) p0 = pd.
 
     ``branch`` (+1 or -1) is the sign of the square root in eq. D.2. A slightly negative gamma
-    (rounding at tangency) is taken as zero.
+    (rounding at tangency) is taken as zero. (``controller.ik``'s, raising on no intersection.)
     """
-    u = v3.sub(p0, point_r)
-    v = v3.sub(pd, point_r)
-    wij = v3.dot(wi, wj)
-    den = wij * wij - 1.0
-    alpha = (wij * v3.dot(wj, u) - v3.dot(wi, v)) / den
-    beta = (wij * v3.dot(wi, v) - v3.dot(wj, u)) / den
-    c = v3.cross(wi, wj)
-    uu = v3.dot(u, u)
-    gamma = (uu - alpha * alpha - beta * beta - 2.0 * alpha * beta * wij) / v3.dot(c, c)
-    if gamma < 0.0:
-        if gamma < -1e-9 * uu:
-            raise UnreachablePose("no intersection of the two circles of subproblem two (appendix D)",
-                                  math.sqrt(-gamma))
-        gamma = 0.0
-    s = branch * math.sqrt(gamma)
-    pg = tuple(alpha * wi[k] + beta * wj[k] + s * c[k] + point_r[k] for k in range(3))
-    return subproblem_one(wi, point_r, pg, pd), subproblem_one(wj, point_r, p0, pg)
+    ti, tj, short = ik.subproblem_two(*(tuple(float(x) for x in v) for v in (wi, wj, point_r, p0, pd)), float(branch))
+    if short > 0.0:
+        raise UnreachablePose("no intersection of the two circles of subproblem two (appendix D)", short)
+    return ti, tj
 
 
-def _about(rot, point, p):
-    """Apply the rotation ``rot`` about ``point`` to ``p``: R (p - point) + point."""
-    return v3.add(v3.matvec(rot, v3.sub(p, point)), point)
+_ik_consts = threading.local()
 
 
 def inverse(a: Arm, tool_pose, swivel_rad: float) -> np.ndarray:
     """Closed-form IK: joint angles q (7,) that put the tool at ``tool_pose`` (4x4, world) with the
-    elbow at swivel angle ``swivel_rad`` (section 2.2, appendix F, natural-arm branches).
+    elbow at swivel angle ``swivel_rad`` (section 2.2, appendix F, natural-arm branches), by the
+    compiled ``controller.ik.inverse_kernel``.
 
     Raises ``UnreachablePose`` (with the distance out of reach) when the wrist target is outside
     the arm's shell, ``SingularConfiguration`` on the joint 1 swivel-reference singularity, and
@@ -381,41 +364,32 @@ def inverse(a: Arm, tool_pose, swivel_rad: float) -> np.ndarray:
     a = _check_arm(a)
     rd, td = validate.pose_rows(tool_pose, "tool_pose")
     phi = validate.scalar(swivel_rad, "swivel_rad", unit=" rad")
-    c = _consts(a)
-    w, shoulder, elbow0, wrist0 = c.w, c.shoulder, c.elbow0, c.wrist0
-    upper, lower = a.upper_length_m, a.lower_length_m
-    # G = T1 ... T7 = g_d g_st^-1, as rotation rg and translation tg.
-    rg = v3.matmul(rd, c.tool0_inv[0])
-    tg = v3.add(v3.matvec(rd, c.tool0_inv[1]), td)
-    wrist = v3.add(v3.matvec(rg, wrist0), tg)
-    # theta 4, eq. 2.8 (bottom sign): the elbow angle from the shoulder-wrist distance.
-    circle = _circle(c, a, wrist)  # checks the reach
-    d = v3.norm(v3.sub(wrist, shoulder))
-    cos_e = min(1.0, max(-1.0, (lower * lower + upper * upper - d * d) / (2.0 * lower * upper)))
-    th4 = math.pi - math.acos(cos_e)
-    # theta 1, 2 from the elbow point, eq. 2.5 and appendix D.
-    th1, th2 = subproblem_two(w[0], w[1], shoulder, elbow0, circle.elbow(phi), c.branch12)
-    r12 = v3.matmul(v3.rotation(w[0], th1), v3.rotation(w[1], th2))
-    # theta 3, eq. 2.15: T3 T4 P_w0 = (T1 T2)^-1 P_w (joints 1-3 turn about the shoulder).
-    r4 = v3.rotation(w[3], th4)
-    p0 = _about(r4, elbow0, wrist0)
-    pd = v3.add(v3.mat_t_vec(r12, v3.sub(wrist, shoulder)), shoulder)
-    off = v3.reject(v3.sub(p0, shoulder), w[2])
-    th3 = subproblem_one(w[2], shoulder, p0, pd) if v3.dot(off, off) > 1e-24 else 0.0
-    # theta 5, 6, eq. 2.19: T5 T6 P_7 = (T1..T4)^-1 G P_7. Undo T1 T2 T3 about the shoulder,
-    # then T4 about the elbow.
-    r123 = v3.matmul(r12, v3.rotation(w[2], th3))
-    def undo_1234(p):
-        p = v3.add(v3.mat_t_vec(r123, v3.sub(p, shoulder)), shoulder)
-        return v3.add(v3.mat_t_vec(r4, v3.sub(p, elbow0)), elbow0)
-    pd56 = undo_1234(v3.add(v3.matvec(rg, c.p7), tg))
-    th5, th6 = subproblem_two(w[4], w[5], wrist0, c.p7, pd56, c.branch56)
-    # theta 7, eq. 2.25: T7 P = (T1..T6)^-1 G P for a point P off axis 7.
-    r56 = v3.matmul(v3.rotation(w[4], th5), v3.rotation(w[5], th6))
-    pd7 = undo_1234(v3.add(v3.matvec(rg, c.p_th7), tg))
-    pd7 = v3.add(v3.mat_t_vec(r56, v3.sub(pd7, wrist0)), wrist0)
-    th7 = subproblem_one(w[6], wrist0, c.p_th7, pd7)
-    return np.array([th1, th2, th3, th4, th5, th6, th7])
+    consts = _ik_consts.__dict__.setdefault("by_arm", {})
+    c = consts.get(a)
+    if c is None:
+        c = consts[a] = ik.IkConsts(a)
+    pose = np.eye(4)
+    pose[:3, :3], pose[:3, 3] = rd, td
+    out, result = np.empty(N_JOINTS), np.zeros(2)
+    c.solve(pose, phi, out, result)
+    status, metres = int(result[0]), float(result[1])
+    if status == ik.OUT_OF_REACH:
+        lo, hi = abs(a.upper_length_m - a.lower_length_m), a.upper_length_m + a.lower_length_m
+        d = _wrist_distance(a, pose)
+        raise UnreachablePose(f"tool_pose: its wrist point is {d:.4f} m from the shoulder; allowed: {lo:.4f} .. "
+                              f"{hi:.4f} m", metres)
+    if status == ik.SINGULAR_REFERENCE:
+        raise SingularConfiguration(
+            "the shoulder-wrist line is parallel to joint 1's axis: the swivel reference (eq. 1.2) is undefined",
+            "swivel")
+    if status == ik.NO_INTERSECTION:
+        raise UnreachablePose("no intersection of the two circles of subproblem two (appendix D)", metres)
+    return out
+
+
+def _wrist_distance(a: Arm, pose: np.ndarray) -> float:
+    g = pose @ _inv(a.tool0)
+    return float(np.linalg.norm(g[:3, :3] @ a.wrist0_m + g[:3, 3] - a.shoulder_m))
 
 
 def singularity_distance(a: Arm, q) -> tuple[float, float]:
