@@ -5,7 +5,8 @@ the server's other tasks busy; tick statistics from the recording.
                          [--isolate-loop-cpu]
 
 ``--mode``: one of the registered treatment modes, or several separated by commas (each its own
-session, in turn). Prints one JSON object per mode (under ``modes``): ticks, overruns (period >
+session, in turn). With the patient, it reaches for a target and back every 10 s (the enable
+switch held about 8 s of each 10), so a mode's active path is measured. Prints one JSON object per mode (under ``modes``): ticks, overruns (period >
 1.5 ms), period error |period - 1/rate| p50/p99/max, tick compute p50/p99 (the controller's
 pipeline), device I/O p50/p99, and what the loop process got from the OS (CPU, scheduling).
 Targets on a 2-core machine (the tick issue): compute p50 <= 50 us and p99 <= 150 us.
@@ -61,15 +62,35 @@ async def run(seconds: float, rate: float, patient: bool, listeners: int, mode: 
         server.listeners.append(lambda snap: sink.append(json.dumps(snap, default=str)[:10]))
     stop = asyncio.Event()
     burner = asyncio.create_task(busy(stop))
+    reacher = asyncio.create_task(reaches(server, stop)) if patient else None
     await asyncio.sleep(seconds)
     stop.set()
     await burner
+    if reacher is not None:
+        await reacher
     path = server.recorder.path
     setup = server.runner.info.get("setup", {})
     await server.stop()
     setup = dict(setup, loop_stats=server.runner.stats)
     return dict(tick_figures(path, rate), mode=mode, seconds=seconds, expected_ticks=int(seconds * rate),
                 patient=patient, ui_listeners=listeners, loop_process=setup)
+
+
+async def reaches(server, stop: asyncio.Event, period_s: float = 10.0) -> None:
+    """The virtual patient reaches for chapter 4's target 3 and back every ``period_s``, so that a
+    mode's active path (the enable switch held, the device moving) is what the ticks measure."""
+    from controller.trial import Move
+    from protocols import spec
+
+    h = 0.86
+    pre, deep = spec.peg_target(3, h, "right", 0.04), spec.peg_target(3, h, "right", -0.02)
+    while not stop.is_set():
+        server.device_call("perform", [Move(pre, dwell_s=0.2), Move(deep, duration_s=0.8, dwell_s=0.3),
+                                       Move(pre, duration_s=0.6), Move(None)])
+        try:
+            await asyncio.wait_for(stop.wait(), period_s)
+        except asyncio.TimeoutError:
+            pass
 
 
 def tick_figures(path, rate: float) -> dict:

@@ -7,6 +7,9 @@ In order, for one arm:
 - joint angles and velocities from the motor's through the cable coupling, theta_J = (D^P)^-1
   theta_M (eq. 3.1-3.9);
 - every link and sensor frame and the sensors' Jacobians (``controller.frames``, eq. 2.4, 4.25-4.29);
+- the tare: at each press of the enable switch, the offset becomes the mean raw reading of the
+  still, braked device over the last ``REST_TAU_S`` (so a sensor's bias never enters a mode's
+  integrators or a trial's metrics; ``auto_tare``);
 - the wrenches minus the tare offset, in the sensor frames and rotated into the world frame,
   each about its sensor's origin (eq. 4.1-4.5: the sensors' rotations R_k from the frames);
 - the gravity torque of the arm's model (``controller.gravity``, section 1.5.2);
@@ -33,13 +36,17 @@ from controller.gravity import gravity_torque
 from controller.swivel import swivel_kernel
 
 N_SENSORS = len(SENSOR_NAMES)
+REST_TAU_S = 0.2  # the still device's mean reading: a running mean, then this time constant
+REST_MIN_TICKS = 50  # fewer braked ticks before a press: no automatic tare (the last one stays)
 _NO_EMG = np.zeros((0, 1))
 
 
 @jit.kernel
-def ingest_kernel(position_inv, angle_motor, velocity_motor, wrench_raw, tare, q, qd, wrench) -> int:
-    """q = P^-1 theta_M, qd = P^-1 dtheta_M, wrench = raw - tare. Returns bit 1 if an angle or
-    velocity is not finite, bit 2 if a wrench is not finite (then nothing is written)."""
+def ingest_kernel(position_inv, angle_motor, velocity_motor, wrench_raw, tare, q, qd, wrench, rest, rest_alpha) -> int:
+    """q = P^-1 theta_M, qd = P^-1 dtheta_M, wrench = raw - tare; with ``rest_alpha`` > 0 (the
+    device braked, still) the raw wrench's running mean ``rest`` moves toward it by that
+    fraction. Returns bit 1 if an angle or velocity is not finite, bit 2 if a wrench is not
+    finite (then nothing is written)."""
     bad = 0
     for i in range(angle_motor.shape[0]):
         if not (math.isfinite(angle_motor[i]) and math.isfinite(velocity_motor[i])):
@@ -62,6 +69,8 @@ def ingest_kernel(position_inv, angle_motor, velocity_motor, wrench_raw, tare, q
         for i in range(wrench_raw.shape[0]):
             for j in range(wrench_raw.shape[1]):
                 wrench[i, j] = wrench_raw[i, j] - tare[i, j]
+                if rest_alpha > 0.0:
+                    rest[i, j] += rest_alpha * (wrench_raw[i, j] - rest[i, j])
     return bad
 
 
@@ -90,11 +99,11 @@ def world_kernel(links, frames, axes_world, sensor_index, tool_index, wrench, pa
 def estimate_kernel(position_inv, angle_motor, velocity_motor, wrench_raw, tare, q, qd, wrench, axes, points,
                     frame_parent, frame_pose0, links, frames, axes_world, jac, sensor_index, tool_index, params,
                     gravity, wrench_world, tau_gravity, points_out, emg_block, emg_pre, emg_post, emg_zi_pre,
-                    emg_zi_post, emg_inv_mvc, emg_last, result) -> None:
+                    emg_zi_post, emg_inv_mvc, emg_last, rest, rest_alpha, result) -> None:
     """The stage in one call: ``ingest_kernel``, then (with finite angles) ``frames_kernel`` at q,
     then ``world_kernel``, then the EMG envelope of the block (``envelope_last_kernel``; a block
     with another number of channels is left out). result (2,): the finiteness bits, the swivel."""
-    bad = ingest_kernel(position_inv, angle_motor, velocity_motor, wrench_raw, tare, q, qd, wrench)
+    bad = ingest_kernel(position_inv, angle_motor, velocity_motor, wrench_raw, tare, q, qd, wrench, rest, rest_alpha)
     if bad & 1 == 0:
         frames_kernel(axes, points, frame_parent, frame_pose0, q, links, frames, axes_world, jac)
     result[0] = bad
@@ -110,7 +119,7 @@ class Estimate:
     and keeps copies of what it needs beyond the tick."""
 
     def __init__(self, a: Arm, gravity_params: np.ndarray, position_inv: np.ndarray, emg_channels: int = 7,
-                 emg_rate_hz: float = 2000.0, buffers: dict | None = None):
+                 emg_rate_hz: float = 2000.0, buffers: dict | None = None, auto_tare: bool = True):
         """``buffers``: arrays to use for q, qd (7,), wrench_sensor (4, 6) and points (3, 3)
         instead of its own (the loop passes views of its record row)."""
         b = buffers or {}
@@ -128,6 +137,10 @@ class Estimate:
         self.wrench_sensor = b.get("wrench_sensor", np.zeros((N_SENSORS, 6)))  # tared, each sensor's frame [f; tau]
         self.wrench_world = np.zeros((N_SENSORS, 6))  # the same, world frame, about each sensor's origin
         self.tare = np.zeros((N_SENSORS, 6))
+        self.auto_tare = auto_tare
+        self.rest = np.zeros((N_SENSORS, 6))  # the braked device's mean raw reading
+        self._rest_ticks = 0
+        self.tared = False  # the tare was taken at this tick's press
         self.tau_gravity = np.zeros(N_JOINTS)
         self.points = b.get("points", np.zeros((3, 3)))  # elbow, wrist, tool (m, world)
         for name, arr in (("q", self.q), ("qd", self.qd), ("wrench_sensor", self.wrench_sensor), ("points", self.points)):
@@ -170,16 +183,25 @@ class Estimate:
         block = sample.emg_v
         if block.ndim != 2:
             block = _NO_EMG
+        enable = bool(sample.enable)
+        pressed = enable and not self.enable
+        self.tared = pressed and self.auto_tare and self._rest_ticks >= REST_MIN_TICKS
+        if self.tared:
+            self.tare[:] = self.rest
+        braked = self.brakes and bool(sample.brakes_engaged) and not enable
+        self._rest_ticks = self._rest_ticks + 1 if braked else 0
+        alpha = max(1.0 / self._rest_ticks, dt_s / REST_TAU_S) if braked else 0.0
         estimate_kernel(self.position_inv, sample.angle_motor_rad, sample.velocity_motor_radps,
                         sample.wrenches_in_sensor, self.tare, self.q, self.qd, self.wrench_sensor, c.axes, c.points,
                         c.parent, c.pose0, fs.links, fs.frames, fs.axes, fs.jac, self.sensor_index, self.tool_index,
                         self.gravity_params, self.gravity_vector, self.wrench_world, self.tau_gravity, self.points,
-                        block, e.pre, e.post, e.zi_pre, e.zi_post, e.inv_mvc, e.last, r)
+                        block, e.pre, e.post, e.zi_pre, e.zi_post, e.inv_mvc, e.last, self.rest, alpha, r)
         bad = int(r[0])
         self.angles_finite, self.wrenches_finite = not bad & 1, not bad & 2
+        if bad & 2:
+            self._rest_ticks = 0  # a reading that is not finite spoils the mean: start it again
         self.swivel_rad = r[1]
-        enable = bool(sample.enable)
-        self.pressed, self.released = enable and not self.enable, self.enable and not enable
+        self.pressed, self.released = pressed, self.enable and not enable
         self.enable, self.brakes = enable, bool(sample.brakes_engaged)
 
     def set_tare(self, wrench_raw: np.ndarray) -> None:

@@ -20,6 +20,8 @@ Modes here (section 1.5):
   compensation (0 by default: the patient back-drives the device, as chapter 4's manual mode).
 - ``gravity``: gravity compensation only (with some friction compensation).
 - ``hold``: PID hold of the pose the device had when the mode started.
+- the admittance modes of chapter 4 (``controller.admittance_modes``): ``joint-admittance``,
+  ``task-admittance``, ``task-admittance-vg``, ``handle-admittance``.
 """
 
 from __future__ import annotations
@@ -220,3 +222,5 @@ register(Mode("hold", "Hold pose",
               "The device holds the pose it had when the mode started (joint PID, gravity compensated).",
               (Param("stiffness", 1.0, 0.1, 1.0, "", "scale of the joint PID gains", label="Holding stiffness",
                      display_scale=100.0, display_unit="%"),), _hold_init, _hold_step))
+
+from controller import admittance_modes  # noqa: E402,F401  (registers the admittance modes, chapter 4)

@@ -78,7 +78,8 @@ def loop_reference(seconds: float) -> dict:
 
     clock = SimClock()
     dev = MockDevice("p01_mild", clock=clock)
-    core = LoopCore(dev.arm, LoopConfig(initial_mode="gravity"))
+    # (the reference was recorded before the automatic tare at each press: off here, as then)
+    core = LoopCore(dev.arm, LoopConfig(initial_mode="gravity", auto_tare=False))
     runner = SimRunner(core, dev, clock)
     cfg = dev.cfg
     runner.run(0.2)

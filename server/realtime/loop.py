@@ -97,6 +97,7 @@ class LoopConfig:
     limits: SafetyLimits = SafetyLimits()
     transition_s: float = 0.3  # cross-fade on mode and gain changes
     initial_mode: str = "manual"
+    auto_tare: bool = True  # tare the sensors from the still device at each enable press (controller.estimate)
 
 
 class _ModeRun:
@@ -126,7 +127,7 @@ class ArmChannel:
         view = {name: row[sl] for name, sl in fields.items() if isinstance(sl, slice)}
         self.est = Estimate(a, gravity.params, self.decoupler.position_inv, buffers={
             "q": view["q_rad"], "qd": view["qd_radps"], "wrench_sensor": view["wrench"].reshape(4, 6),
-            "points": row[fields["elbow_m"].start:fields["tool_m"].stop].reshape(3, 3)})
+            "points": row[fields["elbow_m"].start:fields["tool_m"].stop].reshape(3, 3)}, auto_tare=config.auto_tare)
         self.q_des, self.tau_joint, self.tau_motor = view["q_des_rad"], view["tau_joint_nm"], view["tau_motor_nm"]
         self.current: _ModeRun | None = None
         self.previous: _ModeRun | None = None
@@ -240,6 +241,8 @@ class LoopCore:
         if self._tare_pending:
             self._tare(ch, s)
         est.update(s, dt)  # 1. sample in and estimate
+        if est.tared:
+            self._auto_tare_event(ch)
         tau = self._run(ch.current, est, ch.q_des)  # 2-3. mode, joint control
         if ch.previous is not None:
             tau = self._blend(ch, tau)
@@ -259,6 +262,8 @@ class LoopCore:
             if self._tare_pending:
                 self._tare(ch, s)
             ch.est.update(s, dt)
+            if ch.est.tared:
+                self._auto_tare_event(ch)
         any_fault = False
         for ch, s in zip(self.channels, samples):  # 2-4. mode, joint control, safety
             tau = self._run(ch.current, ch.est, ch.q_des)
@@ -285,6 +290,9 @@ class LoopCore:
             self._event("tare", arm=ch.arm.side, offset=ch.est.tare.tolist())
         if ch is self.channels[-1]:
             self._tare_pending = False
+
+    def _auto_tare_event(self, ch: ArmChannel) -> None:
+        self._event("tare", arm=ch.arm.side, offset=ch.est.tare.tolist(), reason="enable pressed")
 
     def _blend(self, ch: ArmChannel, tau: np.ndarray) -> np.ndarray:
         """The cross-fade after a mode or gain change: the old mode keeps running, its torque's

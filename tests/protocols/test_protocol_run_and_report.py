@@ -16,13 +16,13 @@ from protocols.spec import load
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-# Two of chapter 4's targets, one repetition, two built modes and one not built yet.
+# Two of chapter 4's targets, one repetition, two built modes and one not built yet (chapter 6's).
 SMALL = """
 name = "peg-small"
 title = "Peg in hole, two targets"
 kind = "peg"
 repetitions = 1
-modes = ["manual", "gravity", "joint-admittance"]
+modes = ["manual", "gravity", "emg-admittance"]
 rest_between_s = 0.5
 instructions = ["Press and hold the button, put the peg in the hole, come back, release."]
 [targets.3]
@@ -57,13 +57,13 @@ def test_the_run_reports_per_mode_means_and_unavailable_modes(run):
     s = run["summary"]
     assert s["protocol"] == "peg-small" and s["seed"] == 11
     assert list(s["modes"]) == ["manual", "gravity"]
-    assert s["unavailable_modes"] == ["joint-admittance"]
+    assert s["unavailable_modes"] == ["emg-admittance"]
     for mode, m in s["modes"].items():
         assert m["trials"] == 2 and m["complete"] == 2, (mode, s["issues"])
         t = m["metrics"]["duration_s"]
         assert t["n"] == 2 and 2.0 < t["mean"] < 20.0 and t["ci95"] > 0
         assert m["metrics"]["path_tip_m"]["mean"] > 0.3  # out to the plate and back
-    assert "joint-admittance" in run["stdout"] and "unavailable" in run["stdout"]
+    assert "emg-admittance" in run["stdout"] and "unavailable" in run["stdout"]
     assert s["comparisons"]["duration_s"]["anova"]["mode"]["df"] == 1
 
 
@@ -132,7 +132,7 @@ def test_the_report_renders_in_chromium_with_every_plot_and_table(run, written, 
     headings = page.locator("h3").all_inner_texts()
     assert headings == list(R.TABLES)
     assert page.locator("table.metrics").count() == len(R.TABLES) + 1  # + the comparisons
-    assert "joint-admittance" in page.inner_text("body")
+    assert "emg-admittance" in page.inner_text("body")
     page.screenshot(path=os.path.join(artifacts_dir, "report-session.png"), full_page=True)
     # every number in the tables is the run's JSON, formatted
     s = run["summary"]
@@ -159,7 +159,7 @@ def test_the_pdf_has_every_page_and_the_csv_the_tables(run, written, tmp_path):
     text = subprocess.run(["pdftotext", str(pdf), "-"], capture_output=True, text=True).stdout
     s = run["summary"]
     t = s["modes"]["manual"]["metrics"]["duration_s"]
-    assert R._fmt(t["mean"]) in text and "joint-admittance" in text
+    assert R._fmt(t["mean"]) in text and "emg-admittance" in text
     rows = list(csv.DictReader(open(written["csv"])))
     assert len(rows) == sum(len(v) for v in R.TABLES.values()) * len(s["modes"])
     for row in rows:

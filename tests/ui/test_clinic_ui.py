@@ -247,7 +247,7 @@ def test_one_patient_per_session_and_ending_a_session_asks_first(clinic):
     click(page, "Start protocol")
     page.get_by_text(re.compile(r"peg-in-hole-short \(session \d+, patient P-UI-1\): running")).wait_for(timeout=15000)
     click(page, "Pause")
-    page.get_by_text(re.compile(r": paused; trial \d of 2 - paused by the therapist")).wait_for(timeout=15000)
+    page.get_by_text(re.compile(r": paused; trial \d of 4 - paused by the therapist")).wait_for(timeout=15000)
     page.get_by_role("tab", name="Patient").click()
     choose(page, "Patient", "P-FORM")
     click(page, "Start session with this patient")
@@ -309,11 +309,10 @@ def test_a_short_peg_in_hole_protocol_runs_to_the_end_and_its_report_opens(brows
         screen.wait_for_timeout(100)
     shot(screen, artifacts_dir, "patient-screen")
     screen.context.close()
-    page.get_by_text(re.compile(r"peg-in-hole-short \(session \d+, patient P-UI-1\): running; trial \d of 2")).wait_for(timeout=15000)
+    page.get_by_text(re.compile(r"peg-in-hole-short \(session \d+, patient P-UI-1\): running; trial \d of 4")).wait_for(timeout=15000)
     page.get_by_text(re.compile(r"now target \d in manual")).wait_for(timeout=30000)
     shot(page, artifacts_dir, "protocol")
-    page.get_by_text(re.compile(r"peg-in-hole-short \(session \d+, patient P-UI-1\): done; trial 2 of 2")).wait_for(timeout=240000)
-    page.get_by_text("unavailable: joint-admittance").wait_for(timeout=5000)
+    page.get_by_text(re.compile(r"peg-in-hole-short \(session \d+, patient P-UI-1\): done; trial 4 of 4")).wait_for(timeout=240000)
     page.get_by_role("tab", name="Fits").click()
     page.get_by_text("not built in this version").wait_for(timeout=5000)
     shot(page, artifacts_dir, "fits")
@@ -326,7 +325,7 @@ def test_a_short_peg_in_hole_protocol_runs_to_the_end_and_its_report_opens(brows
                                                           "Completion time (table 4.4)", "Interaction energy (table 4.5)"]
     assert report.locator("div.figure svg").count() == 4
     text = report.inner_text()
-    assert "manual: 2 of 2 complete" in text and "joint-admittance" in text
+    assert "manual: 2 of 2 complete" in text and "joint-admittance: 2 of 2 complete" in text
     assert (clinic["data"] / "reports").is_dir() and list((clinic["data"] / "reports").glob("session-*.pdf"))
     shot(page, artifacts_dir, "reports")
 
