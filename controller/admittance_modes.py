@@ -218,3 +218,31 @@ register(Mode("task-admittance-vg", "Task-space admittance, variable gain",
 register(Mode("handle-admittance", "Handle admittance (1 sensor, baseline)",
               "A mass-damper at the handle only, as a single-sensor admittance controller does; the elbow is left "
               "free. For comparison with the four-sensor modes.", _HANDLE + _SUPPORT, _handle_init, _handle_step))
+
+
+@__import__("controller.jit", fromlist=["warms"]).warms
+def _warm() -> None:
+    """Compile (or load) the admittance kernels before any loop ticks: each mode's step, active."""
+    from controller.decoupling import Decoupler
+    from controller.estimate import Estimate
+    from controller.gravity import table_parameters
+    from controller.model import arm
+    from types import SimpleNamespace
+
+    a = arm("right")
+    est = Estimate(a, table_parameters(a), Decoupler(a).position_inv)
+    z = np.zeros(7)
+    sample = SimpleNamespace(t_s=0.0, angle_motor_rad=np.radians([10.0, 20.0, 0.0, 40.0, 0.0, 0.0, 0.0]),
+                             velocity_motor_radps=z, enable=True, brakes_engaged=False,
+                             wrenches_in_sensor=np.ones((4, 6)), emg_v=np.zeros((2, 7)))
+    est.update(sample, 0.001)
+    est.pressed, est.brakes, est.enable = False, False, True
+    for name in ("joint-admittance", "task-admittance", "task-admittance-vg", "handle-admittance"):
+        from controller.modes import get
+
+        mode = get(name)
+        p = mode.check_params({})
+        st = mode.init(est, p, {})
+        cmd = ModeCommand()
+        for _ in range(2):  # the first tick resets, the second runs the law
+            st = mode.step(st, est, p, {}, cmd)
