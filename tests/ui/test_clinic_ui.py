@@ -328,6 +328,12 @@ def test_a_short_peg_in_hole_protocol_runs_to_the_end_and_its_report_opens(brows
     assert "manual: 2 of 2 complete" in text and "joint-admittance: 2 of 2 complete" in text
     assert (clinic["data"] / "reports").is_dir() and list((clinic["data"] / "reports").glob("session-*.pdf"))
     shot(page, artifacts_dir, "reports")
+    # the protocol ends in its last mode (joint-space admittance): back to manual, as a therapist would
+    page.get_by_role("tab", name="Mode").click()
+    choose(page, "Treatment mode", "manual")
+    page.wait_for_timeout(300)
+    click(page, "Apply mode")
+    wait_status(page, "Mode manual |")
 
 
 def test_a_second_client_may_watch_but_not_control(browser, clinic, artifacts_dir):
