@@ -1,6 +1,6 @@
 """What the browser benchmarks share (bench/demo.py, bench/estop.py): the README's
 `exo-clinic serve --mock` started in a fresh data folder with one admin account, Debian's
-Chromium, and the page helpers."""
+Chromium, and the page helpers (tests/ui/pages.py)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,6 @@ import contextlib
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -16,6 +15,9 @@ import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 ENV = dict(os.environ, PYTHONPATH=ROOT)
+sys.path.insert(0, ROOT)
+
+from tests.ui.pages import choose, click, field, free_port  # noqa: E402,F401  (the page helpers, shared)
 
 
 def chromium() -> str:
@@ -24,11 +26,6 @@ def chromium() -> str:
         sys.exit("this benchmark needs Debian's chromium (apt-get install -y chromium)")
     return exe
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @contextlib.contextmanager
@@ -65,17 +62,10 @@ def running_clinic(prefix: str, user: str, password: str, start_timeout_s: float
         shutil.rmtree(data, ignore_errors=True)
 
 
-def field(page, label):
-    return page.locator(f'xpath=//label[normalize-space()="{label}"]/../../..//input').first
 
 
-def click(page, name):
-    page.get_by_role("button", name=name, exact=True).click()
 
 
-def choose(page, label, option):
-    field(page, label).click()
-    page.get_by_role("option", name=option, exact=True).click()
 
 
 def sign_in(page, user: str, password: str) -> None:

@@ -32,9 +32,8 @@ PASSWORD = "bench-password-1"
 LOAD = r"""
 import sys, time
 from playwright.sync_api import sync_playwright
+from tests.ui.pages import field
 url, exe, viewers = sys.argv[1], sys.argv[2], int(sys.argv[3])
-def field(page, label):
-    return page.locator(f'xpath=//label[normalize-space()="{label}"]/../../..//input').first
 with sync_playwright() as p:
     b = p.chromium.launch(executable_path=exe, headless=True, args=["--no-sandbox"])
     pages = []

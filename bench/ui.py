@@ -39,8 +39,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def session(seconds: float, browser: bool, burner: bool = False) -> dict:
-    """One session in its own process (clinic_ui.benchmark); the loop's figures from its recording."""
-    cmd = [sys.executable, "-m", "clinic_ui.benchmark", "--seconds", str(seconds)]
+    """One session in its own process (bench/ui_session.py); the loop's figures from its recording."""
+    cmd = [sys.executable, os.path.join(ROOT, "bench", "ui_session.py"), "--seconds", str(seconds)]
     cmd += (["--browser"] if browser else []) + (["--burner"] if burner else [])
     out = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=dict(os.environ, PYTHONPATH=ROOT),
                          check=True).stdout

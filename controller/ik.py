@@ -158,6 +158,7 @@ class IkConsts:
         self.tool0_inv = jit.buffer(t)
         self.branch = jit.buffer([c.branch12, c.branch56])
         self.lengths = jit.buffer([a.upper_length_m, a.lower_length_m])
+        self.wrist_in_tool = jit.buffer(t[:3, :3] @ np.asarray(c.wrist0) + t[:3, 3])  # the wrist point, tool frame
 
     def solve(self, tool_pose: np.ndarray, phi: float, out: np.ndarray, result: np.ndarray) -> None:
         inverse_kernel(self.w, self.pts, self.tool0_inv, self.branch, self.lengths, tool_pose, phi, out, result)

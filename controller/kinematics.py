@@ -348,7 +348,9 @@ def subproblem_two(wi, wj, point_r, p0, pd, branch: float) -> tuple[float, float
     return ti, tj
 
 
-_ik_consts = threading.local()
+@lru_cache(maxsize=16)
+def _ik(a: Arm) -> ik.IkConsts:
+    return ik.IkConsts(a)
 
 
 def inverse(a: Arm, tool_pose, swivel_rad: float) -> np.ndarray:
@@ -362,16 +364,10 @@ def inverse(a: Arm, tool_pose, swivel_rad: float) -> np.ndarray:
     theta_5 takes the whole rotation about the arm's axis (docs/kinematics.md).
     """
     a = _check_arm(a)
-    rd, td = validate.pose_rows(tool_pose, "tool_pose")
+    pose = np.ascontiguousarray(validate.pose(tool_pose, "tool_pose"))
     phi = validate.scalar(swivel_rad, "swivel_rad", unit=" rad")
-    consts = _ik_consts.__dict__.setdefault("by_arm", {})
-    c = consts.get(a)
-    if c is None:
-        c = consts[a] = ik.IkConsts(a)
-    pose = np.eye(4)
-    pose[:3, :3], pose[:3, 3] = rd, td
     out, result = np.empty(N_JOINTS), np.zeros(2)
-    c.solve(pose, phi, out, result)
+    _ik(a).solve(pose, phi, out, result)
     status, metres = int(result[0]), float(result[1])
     if status == ik.OUT_OF_REACH:
         lo, hi = abs(a.upper_length_m - a.lower_length_m), a.upper_length_m + a.lower_length_m

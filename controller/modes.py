@@ -20,7 +20,7 @@ Modes here (section 1.5):
   compensation (0 by default: the patient back-drives the device, as chapter 4's manual mode).
 - ``gravity``: gravity compensation only (with some friction compensation).
 - ``hold``: PID hold of the pose the device had when the mode started.
-- the admittance modes of chapter 4 (``controller.admittance_modes``): ``joint-admittance``,
+- the admittance modes of chapter 4 (``controller.admittance.modes``): ``joint-admittance``,
   ``task-admittance``, ``task-admittance-vg``, ``handle-admittance``.
 """
 
@@ -185,13 +185,24 @@ _FRICTION = Param("friction_comp", 0.0, 0.0, 1.0, "", "fraction of the modelled 
                   **_FRICTION_LABEL)
 
 
+# the support of every mode that moves with the patient (gravity compensation, the admittance modes)
+SUPPORT = (Param("gravity_support", 1.0, 0.5, 1.0, "", "fraction of the device's weight the motors carry", **_WEIGHT),
+           Param("friction_comp", 0.5, 0.0, 1.0, "", "fraction of the modelled joint friction compensated",
+                 **_FRICTION_LABEL))
+
+
+def support(cmd: ModeCommand, p: dict) -> None:
+    """The weight support and friction compensation of ``SUPPORT`` (or manual's) into the command."""
+    cmd.gravity_support = p["gravity_support"]
+    cmd.friction_comp = p["friction_comp"]
+
+
 def _no_state(est, p: dict, data: dict):
     return None
 
 
 def _manual_step(state, est, p: dict, data: dict, cmd: ModeCommand):
-    cmd.gravity_support = p["gravity_support"]
-    cmd.friction_comp = p["friction_comp"]
+    support(cmd, p)
     return state
 
 
@@ -200,27 +211,24 @@ def _hold_init(est, p: dict, data: dict):
 
 
 def _hold_step(state, est, p: dict, data: dict, cmd: ModeCommand):
-    cmd.hold_at(state, _ZERO)
+    cmd.hold_at(state, ZERO_7)
     cmd.gravity_support = 1.0
     cmd.stiffness_scale = p["stiffness"]
     return state
 
 
-_ZERO = np.zeros(N_JOINTS)
-_ZERO.flags.writeable = False
+ZERO_7 = np.zeros(N_JOINTS)
+ZERO_7.flags.writeable = False
 
 register(Mode("manual", "Manual (back-driven)",
               "No control effort: the patient moves the device, optionally with some of its weight and friction "
               "taken by the motors.", (_GRAVITY, _FRICTION), _no_state, _manual_step))
 register(Mode("gravity", "Gravity compensation",
               "The motors carry the device's weight; the patient moves it against friction and inertia only.",
-              (Param("gravity_support", 1.0, 0.5, 1.0, "", "fraction of the device's weight the motors carry", **_WEIGHT),
-               Param("friction_comp", 0.5, 0.0, 1.0, "", "fraction of the modelled joint friction compensated",
-                     **_FRICTION_LABEL)),
-              _no_state, _manual_step))
+              SUPPORT, _no_state, _manual_step))
 register(Mode("hold", "Hold pose",
               "The device holds the pose it had when the mode started (joint PID, gravity compensated).",
               (Param("stiffness", 1.0, 0.1, 1.0, "", "scale of the joint PID gains", label="Holding stiffness",
                      display_scale=100.0, display_unit="%"),), _hold_init, _hold_step))
 
-from controller import admittance_modes  # noqa: E402,F401  (registers the admittance modes, chapter 4)
+from controller.admittance import modes as _admittance  # noqa: E402,F401  (registers chapter 4's modes)

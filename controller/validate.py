@@ -57,32 +57,6 @@ def pose(value, name: str, tol: float = 1e-6) -> np.ndarray:
     return arr
 
 
-def pose_rows(value, name: str, tol: float = 1e-6) -> tuple[tuple, tuple]:
-    """Like ``pose`` but returns (rotation rows, translation) as tuples: the IK's fast path."""
-    rows = value.tolist() if isinstance(value, np.ndarray) and value.shape == (4, 4) else None
-    if rows is None:
-        arr = pose(value, name, tol)
-        rows = arr.tolist()
-    r0, r1, r2, last = rows
-    if not all(math.isfinite(x) for row in rows for x in row):
-        raise InputError(name, "contains NaN or infinity", "a finite (4, 4) matrix")
-    rot = (tuple(r0[:3]), tuple(r1[:3]), tuple(r2[:3]))
-    worst = 0.0
-    for i in range(3):
-        for j in range(i, 3):
-            d = rot[0][i] * rot[0][j] + rot[1][i] * rot[1][j] + rot[2][i] * rot[2][j] - (i == j)
-            worst = max(worst, abs(d))
-    det = (rot[0][0] * (rot[1][1] * rot[2][2] - rot[1][2] * rot[2][1])
-           - rot[0][1] * (rot[1][0] * rot[2][2] - rot[1][2] * rot[2][0])
-           + rot[0][2] * (rot[1][0] * rot[2][1] - rot[1][1] * rot[2][0]))
-    if worst > tol or det < 0:
-        raise InputError(name, f"rotation block is not a rotation (orthonormality error {worst:.1e})",
-                         f"a proper rotation, R^T R = I within {tol:g}")
-    if max(abs(last[0]), abs(last[1]), abs(last[2]), abs(last[3] - 1.0)) > tol:
-        raise InputError(name, f"last row is {last}", "[0, 0, 0, 1]")
-    return rot, (r0[3], r1[3], r2[3])
-
-
 def scalar(value, name: str, lower: float = -math.inf, upper: float = math.inf, unit: str = "") -> float:
     """Return ``value`` as a finite float inside [lower, upper]."""
     try:

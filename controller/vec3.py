@@ -85,3 +85,29 @@ def rotation(axis, theta):
     return ((c + x * x * v, x * y * v - z * s, x * z * v + y * s),
             (y * x * v + z * s, c + y * y * v, y * z * v - x * s),
             (z * x * v - y * s, z * y * v + x * s, c + z * z * v))
+
+
+@inline
+def matmul_t(a, b):
+    """a b^T."""
+    return ((dot(a[0], b[0]), dot(a[0], b[1]), dot(a[0], b[2])),
+            (dot(a[1], b[0]), dot(a[1], b[1]), dot(a[1], b[2])),
+            (dot(a[2], b[0]), dot(a[2], b[1]), dot(a[2], b[2])))
+
+
+@inline
+def exp_rotation(r):
+    """The rotation of rotation vector ``r`` (axis times angle; eq. 4.13-4.15)."""
+    th = norm(r)
+    if th < 1e-12:
+        return ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+    return rotation(scale(1.0 / th, r), th)
+
+
+@inline
+def log_rotation(m):
+    """The rotation vector of rotation ``m`` (angles below pi)."""
+    c = min(1.0, max(-1.0, 0.5 * (m[0][0] + m[1][1] + m[2][2] - 1.0)))
+    th = math.acos(c)
+    k = 0.5 if th < 1e-9 else 0.5 * th / math.sin(th)
+    return (k * (m[2][1] - m[1][2]), k * (m[0][2] - m[2][0]), k * (m[1][0] - m[0][1]))

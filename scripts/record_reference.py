@@ -74,7 +74,8 @@ def mock_reference(patient: str, seconds: float, controller: str, plate_target: 
 
 
 def loop_reference(seconds: float) -> dict:
-    from server.realtime.loop import TICK_LAYOUT, LoopConfig, LoopCore, SetMode, SimRunner
+    from server.realtime.loop import TICK_LAYOUT, LoopConfig, LoopCore, SetMode
+    from server.realtime.runners import SimRunner
 
     clock = SimClock()
     dev = MockDevice("p01_mild", clock=clock)

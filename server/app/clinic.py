@@ -1,7 +1,7 @@
 """The clinic server: owns the hardware loop, the recorder and the patient store, and exposes one
 facade (``ClinicServer``) to the UI, the CLI and the protocol runners.
 
-Two ways to run the loop, same code (``server.realtime.loop.LoopCore``):
+Two ways to run the loop, same code (``server.realtime.loop.LoopCore``, ticked by ``server.realtime.runners``):
 - real time (``realtime=True``): the loop in its own process (``server.realtime.process``), the server
   pumping its batches into the recorder every few ms and beating the loop's heartbeat;
 - simulated time (``realtime=False``, mock only): the loop ticks in-process only while a caller
@@ -29,7 +29,8 @@ from server.storage import recording
 from server.devices.clock import SimClock
 from controller.records import TICK_LAYOUT, TickLayout
 from server.realtime.commands import ClientLost, DeviceCall, EStop, Reset, SetMode, Tare
-from server.realtime.loop import LoopConfig, LoopCore, SimRunner
+from server.realtime.loop import LoopConfig, LoopCore
+from server.realtime.runners import SimRunner
 from server.realtime.safety import FAULT_BIT
 from server.storage.store import Store
 

@@ -25,7 +25,8 @@ import traceback
 import numpy as np
 
 from controller.records import TickLayout
-from server.realtime.loop import LoopConfig, LoopCore, Stop, realtime_setup, run_realtime
+from server.realtime.loop import LoopConfig, LoopCore, Stop
+from server.realtime.runners import realtime_setup, run_realtime
 
 
 class _PipeOut:

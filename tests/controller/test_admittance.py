@@ -10,8 +10,9 @@ import math
 import numpy as np
 import pytest
 
-from controller import admittance as A
 from controller import kinematics as K
+from controller.admittance import joint as J
+from controller.admittance import task as T
 from controller.frames import FrameSet
 from controller.ik import IkConsts
 from controller.model import SENSOR_NAMES, arm, random_configurations
@@ -27,26 +28,24 @@ def test_eq_4_1_puts_the_cuff_force_on_the_wrist_sphere():
     shoulder = np.zeros(3)
     for _ in range(500):
         sensor, wrist, f = RNG.normal(size=3) * 0.3, RNG.normal(size=3) * 0.5, RNG.normal(size=3) * 20
-        out = np.empty(3)
-        A.upper_force_at_wrist(f, sensor, shoulder, wrist, out)
+        out = np.array(T.upper_force_at_wrist(f, sensor, shoulder, wrist))
         u, w = _unit(sensor), _unit(wrist)
         tangential = f - (f @ u) * u
         assert abs(out @ w) < 1e-9 * np.linalg.norm(f)  # tangent to the wrist's sphere
         assert np.linalg.norm(out) == pytest.approx(np.linalg.norm(tangential), rel=1e-12)
         normal = _unit(np.cross(u, w))  # eq. 4.1's x: normal to the arm's plane, kept
         assert out @ normal == pytest.approx(tangential @ normal, abs=1e-9)
-        radial = np.empty(3)
-        A.upper_force_at_wrist(5.0 * u, sensor, shoulder, wrist, radial)  # the mechanism resists it
+        radial = T.upper_force_at_wrist(5.0 * u, sensor, shoulder, wrist)  # the mechanism resists it
         assert np.linalg.norm(radial) < 1e-12
-    same = np.empty(3)  # an arm straight along the cuff's radius: only the radial part goes
-    A.upper_force_at_wrist(np.array([1.0, 2.0, 3.0]), np.array([0.0, 0.0, -0.2]), shoulder,
-                           np.array([0.0, 0.0, -0.5]), same)
+    # an arm straight along the cuff's radius: only the radial part goes
+    same = T.upper_force_at_wrist(np.array([1.0, 2.0, 3.0]), np.array([0.0, 0.0, -0.2]), shoulder,
+                                  np.array([0.0, 0.0, -0.5]))
     assert np.allclose(same, [1.0, 2.0, 0.0])
 
 
 def _weights(w=(1.0, 1.0, 1.0, 1.0)):
-    p = np.zeros(A.N_JOINT_PARAMS)
-    p[A.J_W0:A.J_W0 + 4] = w
+    p = np.zeros(J.N_PARAMS)
+    p[J.P_W0:J.P_W0 + 4] = w
     return p
 
 
@@ -60,7 +59,7 @@ def test_eq_4_25_to_4_30_is_the_virtual_work_of_the_four_wrenches():
         wrench = RNG.normal(size=(4, 6)) * np.array([10, 10, 10, 0.5, 0.5, 0.5])
         weights = RNG.uniform(0.2, 2.0, 4)
         gamma = np.empty(7)
-        A.joint_torque_kernel(wrench, fs.jac, index, _weights(weights), gamma)
+        J.torque_kernel(wrench, fs.jac, index, _weights(weights), gamma)
         base = K.forward(a, q)
         for j in range(7):
             dq = np.zeros(7)
@@ -76,13 +75,13 @@ def test_eq_4_25_to_4_30_is_the_virtual_work_of_the_four_wrenches():
 
 
 def _task_params(**kw):
-    p = np.zeros(A.N_TASK_PARAMS)
-    p[A.P_W0:A.P_W0 + 4] = 1.0
-    p[A.P_KI], p[A.P_MAXE], p[A.P_DECAY] = 0.02, 0.03, 0.5
-    p[A.P_KO], p[A.P_MAXO], p[A.P_KS], p[A.P_MAXS] = 1.0, 0.3, 0.5, 0.3
-    p[A.P_TABLE_Z] = -0.45
+    p = np.zeros(T.N_PARAMS)
+    p[T.P_W0:T.P_W0 + 4] = 1.0
+    p[T.P_KI], p[T.P_MAXE], p[T.P_DECAY] = 0.015, 0.03, 0.5
+    p[T.P_KO], p[T.P_MAXO], p[T.P_KS], p[T.P_MAXS] = 1.0, 0.3, 0.5, 0.3
+    p[T.P_TABLE_Z] = -0.45
     for k, v in kw.items():
-        p[getattr(A, k)] = v
+        p[getattr(T, k)] = v
     return p
 
 
@@ -102,9 +101,7 @@ def test_the_swivel_torque_is_the_work_per_radian_of_swivel():
         tool = fs.pose("tool").copy()
         wrench = np.zeros((4, 6))
         wrench[0] = RNG.normal(size=6) * np.array([10, 10, 10, 0.5, 0.5, 0.5])
-        f_e, tau_w = np.empty(3), np.empty(3)
-        tau_n = A.task_inputs_kernel(wrench, fs.frames, index, fs.links[0, :3, 3], fs.links[4, :3, 3], tool[2, 3], p,
-                                     f_e, tau_w)
+        _, _, tau_n = T.inputs(wrench, fs.frames, index, fs.links[0, :3, 3], fs.links[4, :3, 3], tool[2, 3], p)
         h = 1e-6
         q2 = K.inverse(a, tool, phi + h)
         jac = fs.jacobian("upper_sensor")
@@ -114,84 +111,103 @@ def test_the_swivel_torque_is_the_work_per_radian_of_swivel():
     assert checked >= 10
 
 
-def _est(a, q):
-    fs = FrameSet(a)
-    fs.update(q)
-    return fs, np.array([fs.c.index[n] for n in SENSOR_NAMES]), fs.c.index["tool"]
+class _Arm:
+    """One arm at q with a task-admittance state reset there, stepped as a device that does not
+    move (or, with ``follow``, one that tracks its target perfectly)."""
+
+    def __init__(self, q):
+        self.a = arm("right")
+        self.q = np.array(q, dtype=float)
+        self.fs = FrameSet(self.a)
+        self.fs.update(self.q)
+        self.index = np.array([self.fs.c.index[n] for n in SENSOR_NAMES])
+        self.tool = self.fs.c.index["tool"]
+        self.ik = IkConsts(self.a)
+        lim = np.array(self.a.joint_limits_rad)
+        self.lo, self.hi = np.ascontiguousarray(lim[:, 0]), np.ascontiguousarray(lim[:, 1])
+        self.s, self.work = np.zeros(T.N_STATE), np.zeros(T.N_WORK)
+        T.reset_kernel(self.s, self.fs.links, self.fs.frames[self.tool], K.swivel_angle(self.a, self.q), self.q)
+
+    def step(self, wrench, p=None, follow=False):
+        q_des, qd_des, ik = np.empty(7), np.empty(7), self.ik
+        ok = T.step_kernel(_task_params() if p is None else p, 0.001, wrench, self.fs.frames, self.index, self.tool,
+                           self.fs.links, self.fs.axes, self.q, np.zeros(7), K.swivel_angle(self.a, self.q),
+                           np.full(3, math.nan), ik.w, ik.pts, ik.tool0_inv, ik.branch, ik.lengths, ik.wrist_in_tool,
+                           self.lo, self.hi, self.s, self.work, q_des, qd_des)
+        if follow:
+            self.q = q_des.copy()
+            self.fs.update(self.q)
+        return ok, q_des, qd_des
 
 
-def _step(a, fs, index, tool_index, p, s, wrench, ik, q, target=None):
-    lim = np.array(a.joint_limits_rad)
-    q_des, qd_des = np.empty(7), np.empty(7)
-    ok = A.task_step_kernel(p, 0.001, wrench, fs.frames, index, tool_index, fs.links, fs.axes, q, np.zeros(7),
-                            K.swivel_angle(a, q), np.full(3, math.nan) if target is None else target, ik.w, ik.pts,
-                            ik.tool0_inv, ik.branch, ik.lengths, np.ascontiguousarray(lim[:, 0]),
-                            np.ascontiguousarray(lim[:, 1]), s, q_des, qd_des)
-    return ok, q_des, qd_des
+Q = np.radians([20.0, 30.0, 10.0, 60.0, 10.0, -10.0, 5.0])
 
 
 def test_with_no_force_the_task_target_is_the_current_pose():
-    a = arm("right")
-    q = np.radians([20.0, 30.0, 10.0, 60.0, 10.0, -10.0, 5.0])
-    fs, index, tool_index = _est(a, q)
-    s, ik = np.zeros(A.N_TASK_STATE), IkConsts(a)
-    A.task_reset_kernel(s, fs.links, fs.frames[tool_index, :3, :3], K.swivel_angle(a, q), q)
+    arm_ = _Arm(Q)
     for _ in range(50):
-        ok, q_des, qd_des = _step(a, fs, index, tool_index, _task_params(), s, np.zeros((4, 6)), ik, q)
+        ok, q_des, qd_des = arm_.step(np.zeros((4, 6)))
         assert ok
-    assert np.max(np.abs(q_des - q)) < 1e-9 and np.max(np.abs(qd_des)) < 1e-6
+    assert np.max(np.abs(q_des - Q)) < 1e-9 and np.max(np.abs(qd_des)) < 1e-6
 
 
 def test_a_push_moves_the_wrist_target_along_it_and_saturates():
-    a = arm("right")
-    q = np.radians([20.0, 30.0, 10.0, 60.0, 10.0, -10.0, 5.0])
-    fs, index, tool_index = _est(a, q)
-    s, ik = np.zeros(A.N_TASK_STATE), IkConsts(a)
-    A.task_reset_kernel(s, fs.links, fs.frames[tool_index, :3, :3], K.swivel_angle(a, q), q)
+    arm_ = _Arm(Q)
     wrench = np.zeros((4, 6))
     wrench[1, :3] = (0.0, 10.0, 0.0)  # the forearm cuff pushed forward by 10 N, the device held still
     for _ in range(2000):
-        ok, q_des, _ = _step(a, fs, index, tool_index, _task_params(), s, wrench, ik, q)
+        ok, q_des, _ = arm_.step(wrench)
         assert ok
-    lead = s[A.S_Z:A.S_Z + 3] - fs.links[4, :3, 3]
-    assert np.linalg.norm(lead) == pytest.approx(0.03, rel=1e-9)  # saturated at max_lead
-    assert _unit(lead) @ np.array([0.0, 1.0, 0.0]) > 0.999
-    wrist_des = K.forward(a, q_des).wrist
-    assert np.linalg.norm(wrist_des - s[A.S_Z:A.S_Z + 3]) < 1e-9  # the IK put the wrist on the target
+    lead = arm_.s[T.S_Z:T.S_Z + 3] - arm_.fs.links[4, :3, 3]
+    assert np.linalg.norm(lead) <= 0.03 + 1e-12  # saturated at max_lead
+    n = _unit(arm_.fs.links[4, :3, 3] - arm_.fs.links[0, :3, 3])
+    tangential, push = lead - (lead @ n) * n, np.array([0.0, 1.0, 0.0]) - n[1] * n
+    assert _unit(tangential) @ _unit(push) > 0.999 and lead @ n > 0  # along the push, outward
+    ik_answer = arm_.s[T.S_QIK:T.S_QIK + 7]
+    # its radial part is what turns the elbow by MAX_ELBOW_LEAD_RAD to first order (the 2.6 cm
+    # tangential part adds its own second-order reach: measured 0.110 rad; unlimited, the 3 cm lead
+    # would have asked for about 0.2)
+    assert abs(ik_answer[3] - Q[3]) == pytest.approx(T.MAX_ELBOW_LEAD_RAD, rel=0.15)
+    ik_answer = arm_.s[T.S_QIK:T.S_QIK + 7]  # the IK put the wrist on the target ...
+    assert np.linalg.norm(K.forward(arm_.a, ik_answer).wrist - arm_.s[T.S_Z:T.S_Z + 3]) < 1e-9
+    speed = np.array(T.TARGET_SPEED_RADPS) * 0.001  # ... and the joint target goes there at its speed limit
+    assert np.all(np.abs(q_des - Q) <= 2000 * speed + 1e-12) and np.max(np.abs(q_des - ik_answer)) < 1e-12
 
 
 def test_an_ik_answer_that_would_jump_is_refused_and_the_target_held():
-    a = arm("right")
-    q = np.radians([20.0, 30.0, 10.0, 60.0, 10.0, -10.0, 5.0])
-    fs, index, tool_index = _est(a, q)
-    s, ik = np.zeros(A.N_TASK_STATE), IkConsts(a)
-    A.task_reset_kernel(s, fs.links, fs.frames[tool_index, :3, :3], K.swivel_angle(a, q), q)
-    held = q + 0.2  # the last valid target, far from what the IK now answers (as after a branch change)
-    s[A.S_QV:A.S_QV + 7] = held
-    s[A.S_QP:A.S_QP + 7] = held
+    arm_ = _Arm(Q)
+    held = Q + 0.2  # the IK's last valid answer, far from what it now answers (as after a branch change)
+    arm_.s[T.S_QIK:T.S_QIK + 7] = held
+    arm_.s[T.S_QV:T.S_QV + 7] = held
+    arm_.s[T.S_QP:T.S_QP + 7] = held
     wrench = np.zeros((4, 6))
     wrench[2, :3] = (0.0, 0.0, 30.0)
-    for _ in range(100):
-        ok, q_des, qd_des = _step(a, fs, index, tool_index, _task_params(), s, wrench, ik, q)
+    for _ in range(T.REANCHOR_AFTER - 1):
+        ok, q_des, qd_des = arm_.step(wrench)
         assert not ok and np.array_equal(q_des, held) and np.all(np.isfinite(qd_des))
-    assert np.allclose(s[A.S_Z:A.S_Z + 3], s[A.S_ZV:A.S_ZV + 3])  # no windup beyond the held target
+        assert np.allclose(arm_.s[T.S_Z:T.S_Z + 3], arm_.s[T.S_ZV:T.S_ZV + 3])  # no windup beyond the held target
+    # then, never a lock: the task target starts again from the arm's pose and the joint target goes
+    # there at its speed limit
+    ok, q_des, _ = arm_.step(wrench)
+    assert not ok and arm_.s[T.S_REFUSED] == T.REANCHOR_AFTER and arm_.s[T.S_RUN] == 0
+    assert np.allclose(arm_.s[T.S_Z:T.S_Z + 3], arm_.fs.links[4, :3, 3])
+    speed = np.array(T.TARGET_SPEED_RADPS) * 0.001
+    assert np.allclose(held - q_des, speed)  # one step toward the arm (held = Q + 0.2 on every joint)
+    ok, _, _ = arm_.step(wrench)
+    assert ok  # the IK's answers near the arm's pose are valid again
 
 
 def test_pushing_out_of_the_shell_keeps_the_elbow_flexed_and_never_jumps():
-    a = arm("right")
-    q = np.radians([10.0, 60.0, 0.0, 15.0, 0.0, 0.0, 0.0])  # nearly straight, reaching forward
-    fs, index, tool_index = _est(a, q)
-    s, ik = np.zeros(A.N_TASK_STATE), IkConsts(a)
-    A.task_reset_kernel(s, fs.links, fs.frames[tool_index, :3, :3], K.swivel_angle(a, q), q)
+    arm_ = _Arm(np.radians([10.0, 60.0, 0.0, 15.0, 0.0, 0.0, 0.0]))  # nearly straight, reaching forward
     wrench = np.zeros((4, 6))
-    wrench[2, :3] = 40.0 * _unit(fs.links[4, :3, 3] - fs.links[0, :3, 3])  # pull the hand straight out
-    last = q.copy()
+    wrench[2, :3] = 40.0 * _unit(arm_.fs.links[4, :3, 3] - arm_.fs.links[0, :3, 3])  # pull the hand straight out
+    last = arm_.q.copy()
+    speed = np.array(T.TARGET_SPEED_RADPS) * 0.001
     for _ in range(3000):
-        ok, q_des, _ = _step(a, fs, index, tool_index, _task_params(P_MAXE=0.08), s, wrench, ik, q)
-        assert np.all(np.isfinite(q_des)) and np.max(np.abs(q_des - last)) <= A.MAX_IK_STEP_RAD + 1e-12
+        ok, q_des, _ = arm_.step(wrench, _task_params(P_MAXE=0.08), follow=True)
+        assert np.all(np.isfinite(q_des)) and np.all(np.abs(q_des - last) <= speed + 1e-12)
         last = q_des.copy()
-        q = q_des.copy()  # a device that tracks perfectly
-        fs.update(q)
-    assert q[3] >= A.MIN_ELBOW_RAD - 1e-6  # the elbow stops short of straight
-    lim = np.array(a.joint_limits_rad)
-    assert np.all(q >= lim[:, 0]) and np.all(q <= lim[:, 1])
+    assert arm_.q[3] >= T.MIN_ELBOW_RAD - 1e-6  # the elbow stops short of straight
+    assert arm_.q[3] < T.MIN_ELBOW_RAD + 0.02  # ... having been pulled to it
+    lim = np.array(arm_.a.joint_limits_rad)
+    assert np.all(arm_.q >= lim[:, 0]) and np.all(arm_.q <= lim[:, 1])

@@ -186,6 +186,7 @@ def test_the_same_source_passes_as_plain_python():
         pytest.skip("already running as plain Python")
     env = dict(os.environ, NUMBA_DISABLE_JIT="1", EXO_KERNEL_CASES="300", EXO_REFERENCE_TICKS="600", PYTHONPATH=ROOT)
     r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", __file__,
+                        os.path.join(ROOT, "tests", "controller", "test_admittance.py"),
                         os.path.join(ROOT, "tests", "server", "test_reference.py")],
                        cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]

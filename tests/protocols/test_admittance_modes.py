@@ -11,7 +11,8 @@ from controller import modes as M
 from controller.errors import InputError
 from protocols import spec
 from server.devices.clock import SimClock
-from server.realtime.loop import LoopConfig, LoopCore, SetMode, SimRunner
+from server.realtime.loop import LoopConfig, LoopCore, SetMode
+from server.realtime.runners import SimRunner
 from server.sim import MockDevice, Move
 from server.sim import config as patient_config
 
@@ -30,6 +31,7 @@ def _trial(mode, params=None, patient="p01_mild", target=3, switch_to=None, data
     deep = spec.peg_target(target, cfg.device_height_m, cfg.side, -0.02)
     runner.send(SetMode(mode, params or {}, data or {}))
     runner.run(0.5)
+    assert core.mode.name == mode, runner.drain()[2]  # (a refused SetMode would leave manual mode running)
     end = dev.perform([Move(pre, dwell_s=0.2), Move(deep, duration_s=0.8, dwell_s=0.3), Move(pre, duration_s=0.6),
                        Move(None)])
     if switch_to:
@@ -53,7 +55,7 @@ def manual():
 @pytest.mark.parametrize("mode, most", [("joint-admittance", 0.70), ("task-admittance", 0.75)])
 def test_four_sensor_admittance_takes_force_off_the_straps(manual, mode, most):
     """Measured on p01, target 3 (2026-12-21): manual 48.7 N in all, joint space 29.0 N (-40 %),
-    task space 31.4 N (-35 %); the chapter 4 experiment over the cohort is docs/admittance.md's."""
+    task space 34.0 N (-30 %); the figures over six targets and three patients: docs/admittance.md."""
     r = _trial(mode)
     assert not r["faults"], r["faults"]
     assert r["force"].sum() < most * manual["force"].sum(), (r["force"], manual["force"])
@@ -128,3 +130,26 @@ def test_each_press_tares_the_sensors_from_the_still_device():
     assert np.max(np.abs(offset[:, :3] - dev.sensor_bias[:, :3])) < 0.5
     assert np.max(np.abs(offset[:, 3:] - dev.sensor_bias[:, 3:])) < 0.05
     assert np.max(np.abs(dev.sensor_bias[:, :3])) > 0.3  # so the test could tell a missing tare
+
+
+def test_task_space_through_the_six_targets_in_a_row_never_faults():
+    """The six peg targets one after the other on p01, from and back to the rest posture (4-10 deg
+    of elbow flexion, where the task-space law hands over to the joint-space one and back). With
+    the wrist's gain at 1 rad/(N m s), 2 of these 6 trials faulted on joint 7's speed (4 of 6 on
+    joint 5's with the handover): the default is 3 (2026-12-21)."""
+    clock = SimClock()
+    dev = MockDevice("p01_mild", clock=clock)
+    cfg = dev.cfg
+    core = LoopCore(dev.arm, LoopConfig())
+    runner = SimRunner(core, dev, clock)
+    runner.send(SetMode("task-admittance"))
+    runner.run(0.5)
+    assert core.mode.name == "task-admittance"
+    for target in (3, 1, 5, 2, 4, 6):
+        pre = spec.peg_target(target, cfg.device_height_m, cfg.side, 0.04)
+        deep = spec.peg_target(target, cfg.device_height_m, cfg.side, -0.02)
+        end = dev.perform([Move(pre, dwell_s=0.2), Move(deep, duration_s=0.8, dwell_s=0.3),
+                           Move(pre, duration_s=0.6), Move(None)])
+        runner.run(end - clock.now() + 1.0)
+        _, _, events = runner.drain()
+        assert not [e for e in events if e["kind"] == "fault"], (target, events)

@@ -6,7 +6,8 @@ import pytest
 from controller.errors import InputError
 from server.devices.clock import SimClock
 from server.sim import MockDevice, Move
-from server.realtime.loop import TICK_LAYOUT, EStop, LoopConfig, LoopCore, Reset, SetMode, SimRunner
+from server.realtime.loop import TICK_LAYOUT, EStop, LoopConfig, LoopCore, Reset, SetMode
+from server.realtime.runners import SimRunner
 from server.realtime.safety import FAULT_BIT
 
 SL = TICK_LAYOUT.slices

@@ -8,7 +8,8 @@ import numpy as np
 from controller import jit
 from protocols import spec
 from server.devices.clock import SimClock
-from server.realtime.loop import LoopConfig, LoopCore, SetMode, SimRunner
+from server.realtime.loop import LoopConfig, LoopCore, SetMode
+from server.realtime.runners import SimRunner
 from server.sim import MockDevice, Move, Plate
 
 

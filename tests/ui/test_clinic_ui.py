@@ -9,7 +9,6 @@ import json
 import os
 import re
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -17,6 +16,8 @@ import time
 import msgspec
 import pytest
 import zstandard
+
+from tests.ui.pages import area, choose, click, field, free_port
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 PASSWORDS = {"anna": "anna-password-1", "ben": "ben-password-22"}
@@ -31,11 +32,6 @@ def cli(*args, data, stdin=None, timeout=60):
                           capture_output=True, text=True, cwd=ROOT, env=dict(os.environ, PYTHONPATH=ROOT),
                           timeout=timeout)
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="module")
@@ -73,22 +69,9 @@ def clinic(tmp_path_factory):
     assert proc.returncode == 0, (data / "serve.log").read_text()
 
 
-# ---------------------------------------------------------------- page helpers
-def field(page, label):
-    return page.locator(f'xpath=//label[normalize-space()="{label}"]/../../..//input').first
+# ---------------------------------------------------------------- page helpers (and tests/ui/pages.py)
 
 
-def area(page, label):
-    return page.locator(f'xpath=//label[normalize-space()="{label}"]/../../..//textarea').first
-
-
-def click(page, name):
-    page.get_by_role("button", name=name, exact=True).click()
-
-
-def choose(page, label, option):
-    field(page, label).click()
-    page.get_by_role("option", name=option, exact=True).click()
 
 
 def status(page) -> str:

@@ -3,56 +3,62 @@
 ``handle-admittance`` (the single-sensor baseline).
 
 Each mode holds the arm where it is while the device is braked or the enable switch is up, and
-starts its integrators afresh at the current pose at every press (so the cross-fade of a mode or
-gain change and every new trial start bumpless); the estimator tares the sensors at that press.
-The motors carry the device's weight (``gravity_support``) and part of its friction; the PID
-tracks the admittance's target with its rate as velocity reference. Gains and bounds: tested on
-the mock at every bound with the stiffest strap (tests/controller/test_admittance_modes.py).
+starts its target at the current pose at its first tick and at every press, so the cross-fade of
+a mode or gain change and every trial start bumpless; the estimator tares the sensors at that
+press. The motors carry the device's weight and part of its friction (``controller.modes.SUPPORT``);
+the PID tracks the admittance's target with its rate as velocity reference. Gains and bounds: the
+largest that keep the mock stable (tested at every bound with stiffer straps,
+tests/protocols/test_admittance_modes.py; docs/admittance.md).
 """
 
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 
-from controller import admittance as A
+from controller import jit
+from controller.admittance import handle as H
+from controller.admittance import joint as J
+from controller.admittance import task as T
 from controller.ik import IkConsts
-from controller.modes import DataParam, Mode, ModeCommand, Param, register
+from controller.modes import SUPPORT, ZERO_7, DataParam, Mode, ModeCommand, Param, get, register, support
 
-_WEIGHT = dict(label="Weight support", display_scale=100.0, display_unit="%")
-_FRICTION = dict(label="Friction help", display_scale=100.0, display_unit="%")
-_SUPPORT = (Param("gravity_support", 1.0, 0.5, 1.0, "", "fraction of the device's weight the motors carry", **_WEIGHT),
-            Param("friction_comp", 0.5, 0.0, 1.0, "", "fraction of the modelled joint friction compensated", **_FRICTION))
 _WEIGHTS = tuple(Param(f"weight_{n}", 1.0, 0.0, 2.0, "", f"weight of the {t} sensor in the sum (eq. 4.6, 4.30)",
                        label=f"{t.capitalize()} sensor weight", display_scale=100.0, display_unit="%")
                  for n, t in (("upper", "upper-arm cuff"), ("forearm", "forearm cuff"), ("handle", "handle"),
                               ("tip", "tip")))
 
 
-def _limits(est):
-    lim = np.array(est.arm.joint_limits_rad)
-    return np.ascontiguousarray(lim[:, 0]), np.ascontiguousarray(lim[:, 1])
+_WEIGHT_NAMES = tuple(w.name for w in _WEIGHTS)
+
+
+def _weights(p: dict) -> tuple:
+    return tuple(p[n] for n in _WEIGHT_NAMES)
 
 
 class _State:
-    """A mode's arrays: parameters packed for its kernel, its state, constants, outputs."""
+    """A mode's arrays on one arm: its parameters packed for its kernel, its state, scratch, the
+    joint limits, the outputs."""
 
-    def __init__(self, est, params: np.ndarray, n_state: int):
+    def __init__(self, est, params: np.ndarray, n_state: int, n_work: int = 0):
         self.p = params
         self.s = np.zeros(n_state)
-        self.lo, self.hi = _limits(est)
-        self.ik = IkConsts(est.arm)
+        self.work = np.zeros(n_work)
+        lim = np.array(est.arm.joint_limits_rad)
+        self.lo, self.hi = np.ascontiguousarray(lim[:, 0]), np.ascontiguousarray(lim[:, 1])
         self.q_des, self.qd_des = np.zeros(7), np.zeros(7)
-        self.target = np.full(3, math.nan)
-        self.refused = 0
-        self.fresh = True  # the first tick starts at the current pose (a switch mid-reach is bumpless)
 
 
-def _idle(st: _State, est) -> bool:
-    """Braked, the switch up, or its press: the target resets to the current pose (and at the first tick)."""
-    fresh, st.fresh = st.fresh, False
-    return fresh or est.brakes or not est.enable or est.pressed
+def _idle(est) -> bool:
+    """Braked, the switch up, or its press: the target goes back to the current pose."""
+    return est.brakes or not est.enable or est.pressed
+
+
+def _hold(est, cmd: ModeCommand) -> None:
+    """Where the arm is, moving as it moves (a start mid-reach)."""
+    cmd.hold_at(est.q, est.qd if est.enable and not est.brakes else ZERO_7)
 
 
 # ------------------------------------------------------------------ task space
@@ -65,7 +71,7 @@ _TASK = (
     Param("max_lead", 0.03, 0.005, 0.08, "m", "saturation of the target's lead over the wrist (anti-windup)",
           label="Largest lead", display_scale=100.0, display_unit="cm"),
     Param("decay", 0.5, 0.0, 5.0, "1/s", "rate at which the target falls back to the current pose", label="Decay"),
-    Param("gain_orientation", 1.0, 0.2, 2.0, "rad/(N m s)", "wrist rotation speed per N m (eq. 4.13-4.16)",
+    Param("gain_orientation", 3.0, 0.2, 5.0, "rad/(N m s)", "wrist rotation speed per N m (eq. 4.13-4.16)",
           label="Wrist assistance"),
     Param("max_lead_orientation", 0.3, 0.05, 0.6, "rad", "saturation of the orientation target's lead",
           label="Largest wrist lead"),
@@ -90,41 +96,64 @@ _VG = (
 
 
 def _task_params(p: dict, variable: bool) -> np.ndarray:
-    v = np.zeros(A.N_TASK_PARAMS)
-    v[A.P_KI], v[A.P_KP], v[A.P_KD], v[A.P_MAXE], v[A.P_DECAY] = (p["gain"], p["compliance"], p["force_rate"],
-                                                                  p["max_lead"], p["decay"])
-    v[A.P_KO], v[A.P_MAXO], v[A.P_KS], v[A.P_MAXS] = (p["gain_orientation"], p["max_lead_orientation"],
-                                                      p["gain_swivel"], p["max_lead_swivel"])
-    v[A.P_W0:A.P_W0 + 4] = p["weight_upper"], p["weight_forearm"], p["weight_handle"], p["weight_tip"]
-    v[A.P_TABLE_Z], v[A.P_TABLE_K] = p["table_z"], p["table_stiffness"]
+    v = np.zeros(T.N_PARAMS)
+    v[[T.P_KI, T.P_KP, T.P_KD, T.P_MAXE, T.P_DECAY, T.P_KO, T.P_MAXO, T.P_KS, T.P_MAXS, T.P_TABLE_Z, T.P_TABLE_K]] = (
+        p["gain"], p["compliance"], p["force_rate"], p["max_lead"], p["decay"], p["gain_orientation"],
+        p["max_lead_orientation"], p["gain_swivel"], p["max_lead_swivel"], p["table_z"], p["table_stiffness"])
+    v[T.P_W0:T.P_W0 + 4] = _weights(p)
     if variable:
-        v[A.P_VG], v[A.P_KNEAR], v[A.P_VFAST] = 1.0, min(p["gain_near"], p["gain"]), p["fast"]
-        v[A.P_DNEAR], v[A.P_DFAR] = p["near"], max(p["far"], p["near"] + 0.01)
+        v[[T.P_VG, T.P_KNEAR, T.P_VFAST, T.P_DNEAR, T.P_DFAR]] = (
+            1.0, min(p["gain_near"], p["gain"]), p["fast"], p["near"], max(p["far"], p["near"] + 0.01))
     return v
 
 
 def _task_init(variable: bool):
     def init(est, p: dict, data: dict):
-        st = _State(est, _task_params(p, variable), A.N_TASK_STATE)
-        if data.get("target_m") is not None:
-            st.target[:] = data["target_m"]
+        st = _State(est, _task_params(p, variable), T.N_STATE, T.N_WORK)
+        st.ik = IkConsts(est.arm)
+        st.target = np.array(data["target_m"] if data.get("target_m") is not None else np.full(3, math.nan))
+        # near a straight elbow: the joint-space law at its defaults, with these sensor weights
+        st.joint = _joint_init(est, dict(get("joint-admittance").defaults(), **{n: p[n] for n in _WEIGHT_NAMES}), {})
+        st.q_out, st.qd_out = np.zeros(7), np.zeros(7)
+        _task_reset(st, est)
         return st
     return init
 
 
+def _task_reset(st: _State, est) -> None:
+    T.reset_kernel(st.s, est.frames.links, est.frames.frames[est.tool_index], est.swivel_rad, est.q)
+    J.reset_kernel(st.joint.s, est.q)
+    st.share = 1.0 if est.q[3] >= T.JOINT_BELOW_RAD else 0.0  # the task-space law's share of the target
+
+
+def _handover(st: _State, est) -> None:
+    """The task law's share moves toward 1 above TASK_ABOVE_RAD of elbow flexion and toward 0
+    below JOINT_BELOW_RAD, over HANDOVER_S; the law with no share is kept at the current pose."""
+    elbow = est.q[3]
+    goal = 1.0 if elbow > T.TASK_ABOVE_RAD else 0.0 if elbow < T.JOINT_BELOW_RAD else round(st.share)
+    step = est.dt_s / T.HANDOVER_S
+    st.share = min(st.share + step, 1.0) if goal > st.share else max(st.share - step, 0.0)
+    if st.share == 0.0:
+        T.reset_kernel(st.s, est.frames.links, est.frames.frames[est.tool_index], est.swivel_rad, est.q)
+    elif st.share == 1.0:
+        J.reset_kernel(st.joint.s, est.q)
+
+
 def _task_step(st: _State, est, p: dict, data: dict, cmd: ModeCommand):
-    fs = est.frames
-    if _idle(st, est):
-        A.task_reset_kernel(st.s, fs.links, fs.frames[est.tool_index, :3, :3], est.swivel_rad, est.q)
-        cmd.hold_at(est.q, est.qd if est.enable and not est.brakes else _ZERO)
+    if _idle(est):
+        _task_reset(st, est)
+        _hold(est, cmd)
     else:
-        ik = st.ik
-        if not A.task_step_kernel(st.p, est.dt_s, est.wrench_world, fs.frames, est.sensor_index, est.tool_index,
-                                  fs.links, fs.axes, est.q, est.qd, est.swivel_rad, st.target, ik.w, ik.pts,
-                                  ik.tool0_inv, ik.branch, ik.lengths, st.lo, st.hi, st.s, st.q_des, st.qd_des):
-            st.refused += 1
-        cmd.hold_at(st.q_des, st.qd_des)
-    cmd.gravity_support, cmd.friction_comp = p["gravity_support"], p["friction_comp"]
+        fs, ik, jt = est.frames, st.ik, st.joint
+        _handover(st, est)
+        T.step_kernel(st.p, est.dt_s, est.wrench_world, fs.frames, est.sensor_index, est.tool_index, fs.links, fs.axes,
+                      est.q, est.qd, est.swivel_rad, st.target, ik.w, ik.pts, ik.tool0_inv, ik.branch, ik.lengths,
+                      ik.wrist_in_tool, st.lo, st.hi, st.s, st.work, st.q_des, st.qd_des)
+        J.step_kernel(jt.p, est.dt_s, est.wrench_world, fs.jac, est.sensor_index, est.q, est.qd, st.lo, st.hi, jt.s,
+                      jt.q_des, jt.qd_des)
+        T.blend_kernel(st.share, st.q_des, st.qd_des, jt.q_des, jt.qd_des, st.q_out, st.qd_out)
+        cmd.hold_at(st.q_out, st.qd_out)
+    support(cmd, p)
     return st
 
 
@@ -142,22 +171,24 @@ _JOINT = (
 
 
 def _joint_init(est, p: dict, data: dict):
-    v = np.zeros(A.N_JOINT_PARAMS)
-    v[A.J_KI_ARM], v[A.J_KI_WRIST], v[A.J_KP], v[A.J_KD] = p["gain"], p["gain_wrist"], p["compliance"], p["force_rate"]
-    v[A.J_MAXE], v[A.J_DECAY] = p["max_lead"], p["decay"]
-    v[A.J_W0:A.J_W0 + 4] = p["weight_upper"], p["weight_forearm"], p["weight_handle"], p["weight_tip"]
-    return _State(est, v, A.N_JOINT_STATE)
+    v = np.zeros(J.N_PARAMS)
+    v[[J.P_KI_ARM, J.P_KI_WRIST, J.P_KP, J.P_KD, J.P_MAXE, J.P_DECAY]] = (
+        p["gain"], p["gain_wrist"], p["compliance"], p["force_rate"], p["max_lead"], p["decay"])
+    v[J.P_W0:J.P_W0 + 4] = _weights(p)
+    st = _State(est, v, J.N_STATE)
+    J.reset_kernel(st.s, est.q)
+    return st
 
 
 def _joint_step(st: _State, est, p: dict, data: dict, cmd: ModeCommand):
-    if _idle(st, est):
-        A.joint_reset_kernel(st.s, est.q)
-        cmd.hold_at(est.q, est.qd if est.enable and not est.brakes else _ZERO)
+    if _idle(est):
+        J.reset_kernel(st.s, est.q)
+        _hold(est, cmd)
     else:
-        A.joint_step_kernel(st.p, est.dt_s, est.wrench_world, est.frames.jac, est.sensor_index, est.q, est.qd,
-                            st.lo, st.hi, st.s, st.q_des, st.qd_des)
+        J.step_kernel(st.p, est.dt_s, est.wrench_world, est.frames.jac, est.sensor_index, est.q, est.qd, st.lo, st.hi,
+                      st.s, st.q_des, st.qd_des)
         cmd.hold_at(st.q_des, st.qd_des)
-    cmd.gravity_support, cmd.friction_comp = p["gravity_support"], p["friction_comp"]
+    support(cmd, p)
     return st
 
 
@@ -177,72 +208,64 @@ _HANDLE = (
 
 
 def _handle_init(est, p: dict, data: dict):
-    v = np.zeros(A.N_HANDLE_PARAMS)
-    v[A.H_M], v[A.H_D], v[A.H_K] = p["mass"], p["damping"], p["stiffness"]
-    v[A.H_I], v[A.H_DR], v[A.H_KR], v[A.H_MAXE], v[A.H_DLS] = (p["inertia"], p["damping_rotation"],
-                                                               p["stiffness_rotation"], p["max_lead"], 0.05)
-    st = _State(est, v, A.N_HANDLE_STATE)
+    v = np.zeros(H.N_PARAMS)
+    v[[H.P_M, H.P_D, H.P_K, H.P_I, H.P_DR, H.P_KR, H.P_MAXE]] = (
+        p["mass"], p["damping"], p["stiffness"], p["inertia"], p["damping_rotation"], p["stiffness_rotation"],
+        p["max_lead"])
+    st = _State(est, v, H.N_STATE, H.N_WORK)
     st.handle = est.frames.c.index["handle_sensor"]
+    H.reset_kernel(st.s, est.frames.frames[st.handle])
     return st
 
 
 def _handle_step(st: _State, est, p: dict, data: dict, cmd: ModeCommand):
     fs = est.frames
-    if _idle(st, est):
-        A.handle_reset_kernel(st.s, fs.frames, st.handle, est.q)
-        cmd.hold_at(est.q, est.qd if est.enable and not est.brakes else _ZERO)
+    if _idle(est):
+        H.reset_kernel(st.s, fs.frames[st.handle])
+        _hold(est, cmd)
     else:
-        A.handle_step_kernel(st.p, est.dt_s, est.wrench_world, fs.frames, fs.jac, st.handle, est.q, est.qd, st.lo, st.hi,
-                             st.s, st.q_des, st.qd_des)
+        H.step_kernel(st.p, est.dt_s, est.wrench_world, fs.frames, fs.jac, st.handle, est.q, st.lo, st.hi, st.s,
+                      st.work, st.q_des, st.qd_des)
         cmd.hold_at(st.q_des, st.qd_des)
-    cmd.gravity_support, cmd.friction_comp = p["gravity_support"], p["friction_comp"]
+    support(cmd, p)
     return st
 
 
-_ZERO = np.zeros(7)
-_ZERO.flags.writeable = False
 _TARGET = DataParam("target_m", (3,), -2.0, 2.0, "m", "the active target's position (world frame), for the gain "
                     "schedule", required=False)
 
 register(Mode("joint-admittance", "Joint-space admittance (4 sensors)",
               "The device moves the way the patient pushes: each sensor's wrench becomes joint torques through its "
-              "Jacobian (eq. 4.25-4.31).", _JOINT + _SUPPORT, _joint_init, _joint_step))
+              "Jacobian (eq. 4.25-4.31).", _JOINT + SUPPORT, _joint_init, _joint_step))
 register(Mode("task-admittance", "Task-space admittance (4 sensors)",
               "The device moves the way the patient pushes: the hand's position and orientation and the elbow's "
               "swivel follow the four sensors (eq. 4.1-4.24), through the inverse kinematics.",
-              _TASK + _SUPPORT, _task_init(False), _task_step))
+              _TASK + SUPPORT, _task_init(False), _task_step))
 register(Mode("task-admittance-vg", "Task-space admittance, variable gain",
               "Task-space admittance whose assistance is high in free space and low near the target, for fast "
               "reaches and precise insertion (beyond the dissertation: its section 4.4).",
-              _TASK + _VG + _SUPPORT, _task_init(True), _task_step, data=(_TARGET,)))
+              _TASK + _VG + SUPPORT, _task_init(True), _task_step, data=(_TARGET,)))
 register(Mode("handle-admittance", "Handle admittance (1 sensor, baseline)",
               "A mass-damper at the handle only, as a single-sensor admittance controller does; the elbow is left "
-              "free. For comparison with the four-sensor modes.", _HANDLE + _SUPPORT, _handle_init, _handle_step))
+              "free. For comparison with the four-sensor modes.", _HANDLE + SUPPORT, _handle_init, _handle_step))
 
 
-@__import__("controller.jit", fromlist=["warms"]).warms
+@jit.warms
 def _warm() -> None:
-    """Compile (or load) the admittance kernels before any loop ticks: each mode's step, active."""
+    """Compile (or load) the admittance kernels before any loop ticks: each mode's first tick and
+    one of its law."""
     from controller.decoupling import Decoupler
     from controller.estimate import Estimate
     from controller.gravity import table_parameters
     from controller.model import arm
-    from types import SimpleNamespace
 
     a = arm("right")
     est = Estimate(a, table_parameters(a), Decoupler(a).position_inv)
-    z = np.zeros(7)
-    sample = SimpleNamespace(t_s=0.0, angle_motor_rad=np.radians([10.0, 20.0, 0.0, 40.0, 0.0, 0.0, 0.0]),
-                             velocity_motor_radps=z, enable=True, brakes_engaged=False,
-                             wrenches_in_sensor=np.ones((4, 6)), emg_v=np.zeros((2, 7)))
-    est.update(sample, 0.001)
-    est.pressed, est.brakes, est.enable = False, False, True
+    est.update(SimpleNamespace(t_s=0.0, angle_motor_rad=np.radians([10.0, 20.0, 0.0, 40.0, 0.0, 0.0, 0.0]),
+                               velocity_motor_radps=np.zeros(7), enable=True, brakes_engaged=False,
+                               wrenches_in_sensor=np.ones((4, 6)), emg_v=np.zeros((2, 7))), 0.001)
+    est.pressed = False
     for name in ("joint-admittance", "task-admittance", "task-admittance-vg", "handle-admittance"):
-        from controller.modes import get
-
         mode = get(name)
         p = mode.check_params({})
-        st = mode.init(est, p, {})
-        cmd = ModeCommand()
-        for _ in range(2):  # the first tick resets, the second runs the law
-            st = mode.step(st, est, p, {}, cmd)
+        mode.step(mode.init(est, p, {}), est, p, {}, ModeCommand())

@@ -11,21 +11,23 @@ import asyncio
 import json
 import os
 import shutil
-import socket
 import subprocess
 import sys
 import tempfile
 
-from clinic_ui.app import ClinicUI
-from server.app.clinic import ClinicServer, ServerConfig
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+from clinic_ui.app import ClinicUI  # noqa: E402
+from server.app.clinic import ClinicServer, ServerConfig  # noqa: E402
+from tests.ui.pages import free_port  # noqa: E402
 
 PASSWORD = "bench-password-1"
 BROWSER = r"""
 import sys, time
 from playwright.sync_api import sync_playwright
+from tests.ui.pages import field
 url, exe, seconds = sys.argv[1], sys.argv[2], float(sys.argv[3])
-def field(page, label):
-    return page.locator(f'xpath=//label[normalize-space()="{label}"]/../../..//input').first
 with sync_playwright() as p:
     b = p.chromium.launch(executable_path=exe, headless=True, args=["--no-sandbox"])
     page = b.new_page(viewport={"width": 1024, "height": 700})
@@ -41,11 +43,6 @@ with sync_playwright() as p:
     b.close()
 """ % PASSWORD
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 BURNER = "while True: pass"  # a control: one busy core that is not a browser
@@ -72,7 +69,7 @@ async def session(seconds: float, with_browser: bool, with_burner: bool = False)
             exe = shutil.which("chromium") or shutil.which("chromium-browser")
             browser = subprocess.Popen([sys.executable, "-c", BROWSER, f"http://127.0.0.1:{port}", exe,
                                         str(seconds + 30)], stdout=subprocess.PIPE, stderr=open(os.path.join(data, "browser.log"), "w"), text=True,
-                                       preexec_fn=pin_off_loop)
+                                       preexec_fn=pin_off_loop, env=dict(os.environ, PYTHONPATH=ROOT))
             line = await asyncio.to_thread(browser.stdout.readline)
             if "ready" not in line:
                 raise RuntimeError("the benchmark's browser did not sign in: " + open(os.path.join(data, "browser.log")).read()[-2000:])
