@@ -29,6 +29,7 @@ from scipy import signal
 from controller import frames as F
 from controller import model
 from controller.model import SENSOR_NAMES
+from protocols.insertion import insertion
 
 SENSOR_LABELS = {"upper_sensor": "Upper arm", "forearm_sensor": "Forearm", "handle_sensor": "Handle",
                  "tip_sensor": "Tip"}
@@ -83,6 +84,7 @@ class TrialMetrics:
     path_ratio: float = float("nan")
     rom_deg: list = field(default_factory=list)
     profiles: dict = field(default_factory=dict)  # name -> list of PROFILE_POINTS values
+    insertion: dict | None = None  # a peg trial's (protocols.insertion.Insertion.as_dict)
 
     def scalars(self) -> dict:
         """The per-trial numbers, flat, for tables and statistics."""
@@ -90,7 +92,10 @@ class TrialMetrics:
                "energy_pos_j": self.energy_pos_j.get("total"), "energy_neg_j": self.energy_neg_j.get("total"),
                "energy_total_j": (self.energy_pos_j.get("total", 0.0) + self.energy_neg_j.get("total", 0.0)),
                "sparc": self.sparc, "peak_speed_mps": self.peak_speed_mps, "speed_peaks": float(self.speed_peaks),
-               "path_ratio": self.path_ratio}
+               "path_ratio": self.path_ratio,
+               "inserted": None if self.insertion is None else float(self.insertion["inserted"]),
+               "t_insert_s": None if self.insertion is None else self.insertion["t_from_press_s"],
+               "tip_force_insert_n": None if self.insertion is None else self.insertion["tip_force_n"]}
         for k in list(SENSOR_LABELS) + ["all"]:
             out[f"force_mean_n.{k}"] = self.force_mean_n.get(k)
             out[f"force_max_n.{k}"] = self.force_max_n.get(k)
@@ -227,6 +232,7 @@ def analyse(rec) -> SessionAnalysis:
     enable = rec.column("enable") > 0.5
     q = rec.column("q_rad")
     wrench = rec.column("wrench").reshape(-1, 4, 6)
+    tool = rec.column("tool_m") if "tool_m" in rec.tick_layout.arm(0) else None
     fault_bits = rec.column("faults")
     events = sorted(rec.events, key=lambda e: e.get("t_s", 0.0))
     starts = [e for e in events if e.get("kind") == "trial_start"]
@@ -259,6 +265,10 @@ def analyse(rec) -> SessionAnalysis:
                 issues.append(f"trial at {tp:.2f} s (target {labels['target']}, {mode}): a safety fault stopped the "
                               "device during it; it is left out of the statistics")
         trials.append(trial_metrics(arm, t[p:end], q[p:end], wrench[p:end], labels))
+        if start and start.get("hole_center_m") is not None and tool is not None and end > p:
+            ins = insertion(t[p:end], tool[p:end], start["hole_center_m"], start["hole_axis"],
+                            np.linalg.norm(wrench[p:end, 3, :3], axis=1))
+            trials[-1].insertion = ins.as_dict()
         if start:
             starts.remove(start)
     for e in events:

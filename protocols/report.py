@@ -36,6 +36,9 @@ TABLES = {
     "Completion time (table 4.4)": [("duration_s", "Completion time (s)")],
     "Interaction energy (table 4.5)": [("energy_total_j", "Overall (J)"), ("energy_neg_j", "Negative (J)"),
                                        ("energy_pos_j", "Positive (J)")],
+    "Insertion (section 4.2)": [("inserted", "Peg inserted (fraction of trials)"),
+                                ("t_insert_s", "Time to insertion (s)"),
+                                ("tip_force_insert_n", "Tip force at insertion (N)")],
     "Movement quality": [("sparc", "SPARC (tip speed)"), ("peak_speed_mps", "Peak tip speed (m/s)"),
                          ("speed_peaks", "Speed peaks"), ("path_ratio", "Path-length ratio")],
 }
@@ -65,7 +68,9 @@ def summarise(a: SessionAnalysis) -> dict:
                                                       for m in modes})}
     return {"session": a.session, "protocol": (a.protocol or {}).get("protocol"),
             "seed": (a.protocol or {}).get("seed"), "modes": per_mode, "unavailable_modes": a.unavailable_modes,
-            "comparisons": comparisons, "issues": a.issues, "trials": len(a.trials)}
+            "comparisons": comparisons, "issues": a.issues, "trials": len(a.trials),
+            "insertions": [f"{t.mode}, target {t.target}, repetition {t.repetition + 1}: {t.insertion['note']}"
+                           for t in a.trials if t.insertion is not None]}
 
 
 # ---------------------------------------------------------------- figures
@@ -202,6 +207,8 @@ def session_html(a: SessionAnalysis, summary: dict, figs: list | None = None) ->
         plt.close("all")
     issues = "".join(f"<li>{html.escape(i)}</li>" for i in summary["issues"]) or "<li>none</li>"
     unavailable = ", ".join(summary["unavailable_modes"]) or "none"
+    insertions = "".join(f"<li>{html.escape(i)}</li>" for i in summary.get("insertions", [])) or \
+        "<li>no peg trials</li>"
     counts = ", ".join(f"{m}: {v['complete']} of {v['trials']} complete" for m, v in summary["modes"].items())
     return f"""<!doctype html><html><head><meta charset="utf-8"><title>Session {html.escape(str(s.get('session_id')))}
 report</title><style>{CSS}</style></head><body>
@@ -212,6 +219,7 @@ report</title><style>{CSS}</style></head><body>
 Modes not available: {html.escape(unavailable)}.</p>
 <div class="issues"><b>Data quality</b><ul id="issues">{issues}</ul></div>
 <h2>Tables</h2>{_html_tables(summary)}
+<h2>Insertions (section 4.2)</h2><ul id="insertions">{insertions}</ul>
 <h2>Comparisons between modes</h2>{_html_comparisons(summary)}
 <h2>Profiles and distributions</h2>{figs}
 </body></html>"""

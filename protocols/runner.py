@@ -95,12 +95,27 @@ class ProtocolRunner:
                     Move(None)]
         return [Move(t.pose(self.height, self.side), dwell_s=0.3), Move(None)]
 
+    def hole(self, target_name: str) -> tuple[list, list]:
+        """A peg target's hole: the point on the plate's face and the unit insertion direction (the
+        peg's, the tool's -z), in the arm's world frame."""
+        face = self.protocol.target(target_name).pose(self.height, self.side)
+        return face[:3, 3].tolist(), (-face[:3, 2]).tolist()
+
+    def target_point(self, target_name: str) -> list:
+        """The trial's goal point (m, the arm's world frame): the hole's bottom for a peg, else the target."""
+        t = self.protocol.target(target_name)
+        depth = -self.protocol.insert_depth_m if self.protocol.kind == "peg" else None
+        pose = t.pose(self.height, self.side) if depth is None else t.pose(self.height, self.side, depth)
+        return pose[:3, 3].tolist()
+
     async def run(self) -> dict:
         p, srv = self.protocol, self.server
         self.state = "running"
         srv.event("protocol_start", protocol=p.name, seed=self.seed, modes=list(p.modes), repetitions=p.repetitions,
                   targets=[t.name for t in p.targets], protocol_kind=p.kind, instructions=list(p.instructions))
         mock = srv.config.device == "mock"
+        if mock and p.kind == "peg" and p.plates:  # the target plates of section 4.2, which the mock's tip meets
+            srv.device_call("place_plates", [self.hole(t.name) for t in p.targets])
         status = "complete"
         for mode in p.modes:
             if mode not in M.REGISTRY:
@@ -131,6 +146,10 @@ class ProtocolRunner:
             "put the peg into the hole," if self.protocol.kind == "peg" else "touch the target,") + \
             " return your arm to the start, then release the button."
         self.trial = {"mode": mode, "repetition": rep, "index": index, "target": name, "instruction": instruction}
+        if self.protocol.kind == "peg":  # what the metrics need to tell whether the peg went in
+            self.trial["hole_center_m"], self.trial["hole_axis"] = self.hole(name)
+        if any(d.name == "target_m" for d in M.get(mode).data):  # a mode that schedules on the target
+            srv.set_mode(mode, data={"target_m": self.target_point(name)})
         srv.event("trial_start", **self.trial)
         if mock:
             srv.device_call("perform", self.moves(name))

@@ -54,6 +54,7 @@ class Protocol:
     sequence: tuple = ()
     insert_depth_m: float = 0.02
     standoff_m: float = 0.04
+    plates: bool = False  # the mock places the target plates (contact) where the holes are
     source: str = ""
 
     def target(self, name: str) -> Target:
@@ -75,7 +76,7 @@ class Protocol:
 
 def parse(doc: dict, source: str = "") -> Protocol:
     known = {"name", "title", "kind", "repetitions", "modes", "rest_between_s", "instructions", "targets",
-             "randomise", "sequence", "insert_depth_m", "standoff_m"}
+             "randomise", "sequence", "insert_depth_m", "standoff_m", "plates"}
     for k in doc:
         if k not in known:
             raise InputError(k, "is not a protocol key", ", ".join(sorted(known)))
@@ -114,7 +115,14 @@ def parse(doc: dict, source: str = "") -> Protocol:
         rest_between_s=validate.scalar(doc.get("rest_between_s", 1.0), "rest_between_s", 0.0, 60.0, " s"),
         instructions=tuple(instructions), targets=tuple(tlist), randomise=bool(doc.get("randomise", True)),
         sequence=seq, insert_depth_m=validate.scalar(doc.get("insert_depth_m", 0.02), "insert_depth_m", 0, 0.05, " m"),
-        standoff_m=validate.scalar(doc.get("standoff_m", 0.04), "standoff_m", 0.0, 0.2, " m"), source=source)
+        standoff_m=validate.scalar(doc.get("standoff_m", 0.04), "standoff_m", 0.0, 0.2, " m"),
+        plates=_boolean(doc.get("plates", False), "plates"), source=source)
+
+
+def _boolean(value, name: str) -> bool:
+    if not isinstance(value, bool):
+        raise InputError(name, f"is {value!r}", "true or false")
+    return value
 
 
 def load(name_or_path: str | Path) -> Protocol:

@@ -29,8 +29,6 @@ _WEIGHTS = tuple(Param(f"weight_{n}", 1.0, 0.0, 2.0, "", f"weight of the {t} sen
                        label=f"{t.capitalize()} sensor weight", display_scale=100.0, display_unit="%")
                  for n, t in (("upper", "upper-arm cuff"), ("forearm", "forearm cuff"), ("handle", "handle"),
                               ("tip", "tip")))
-
-
 _WEIGHT_NAMES = tuple(w.name for w in _WEIGHTS)
 
 
@@ -123,16 +121,17 @@ def _task_init(variable: bool):
 def _task_reset(st: _State, est) -> None:
     T.reset_kernel(st.s, est.frames.links, est.frames.frames[est.tool_index], est.swivel_rad, est.q)
     J.reset_kernel(st.joint.s, est.q)
-    st.share = 1.0 if est.q[3] >= T.JOINT_BELOW_RAD else 0.0  # the task-space law's share of the target
+    st.share = st.goal = 1.0 if est.q[3] >= T.JOINT_BELOW_RAD else 0.0  # the task-space law's share of the target
 
 
 def _handover(st: _State, est) -> None:
     """The task law's share moves toward 1 above TASK_ABOVE_RAD of elbow flexion and toward 0
     below JOINT_BELOW_RAD, over HANDOVER_S; the law with no share is kept at the current pose."""
     elbow = est.q[3]
-    goal = 1.0 if elbow > T.TASK_ABOVE_RAD else 0.0 if elbow < T.JOINT_BELOW_RAD else round(st.share)
+    if elbow > T.TASK_ABOVE_RAD or elbow < T.JOINT_BELOW_RAD:  # between them: the last goal (hysteresis)
+        st.goal = 1.0 if elbow > T.TASK_ABOVE_RAD else 0.0
     step = est.dt_s / T.HANDOVER_S
-    st.share = min(st.share + step, 1.0) if goal > st.share else max(st.share - step, 0.0)
+    st.share = min(st.share + step, 1.0) if st.goal > st.share else max(st.share - step, 0.0)
     if st.share == 0.0:
         T.reset_kernel(st.s, est.frames.links, est.frames.frames[est.tool_index], est.swivel_rad, est.q)
     elif st.share == 1.0:

@@ -7,7 +7,7 @@ angles through the cable coupling and encoder quantisation, wrenches in the sens
 noise and bias, raw EMG volts, the patient's enable switch, CiA 402 statuswords.
 
 Mock-only extras, for tests and demos: ``perform`` (give the patient a trial to do),
-``plates`` (target plates the tip can touch), ``inject`` (faults), ``truth`` (ground truth).
+``plates`` / ``place_plates`` (target plates the tip can touch), ``inject`` (faults), ``truth`` (ground truth).
 """
 
 from __future__ import annotations
@@ -238,6 +238,19 @@ class MockDevice:
     @property
     def plates(self) -> list[Plate]:
         return self.world.plates
+
+    def place_plates(self, holes) -> None:
+        """Target plates, one per hole: (point on the face, unit insertion direction), world frame
+        (what a protocol's runner sends before its first trial; replaces the plates there were)."""
+        plates = []
+        for i, hole in enumerate(holes):
+            center, axis = hole
+            axis = validate.vector(axis, f"holes[{i}].axis", 3)
+            n = float(np.linalg.norm(axis))
+            if not 0.99 < n < 1.01:
+                raise InputError(f"holes[{i}].axis", f"has length {n:.3f}", "a unit vector")
+            plates.append(Plate(center=validate.vector(center, f"holes[{i}].center", 3).copy(), axis=axis / n))
+        self.world.plates = plates
 
     def inject(self, kind: str, index: int | None = None) -> None:
         """Fault injection: ``drive_fault`` (joint index), ``stale`` (feedback freezes),

@@ -211,3 +211,39 @@ def test_pushing_out_of_the_shell_keeps_the_elbow_flexed_and_never_jumps():
     assert arm_.q[3] < T.MIN_ELBOW_RAD + 0.02  # ... having been pulled to it
     lim = np.array(arm_.a.joint_limits_rad)
     assert np.all(arm_.q >= lim[:, 0]) and np.all(arm_.q <= lim[:, 1])
+
+
+def test_task_space_hands_over_to_joint_space_near_a_straight_elbow_with_hysteresis():
+    from types import SimpleNamespace
+
+    from controller import modes as M
+    from controller.decoupling import Decoupler
+    from controller.estimate import Estimate
+    from controller.gravity import table_parameters
+
+    a = arm("right")
+    dec = Decoupler(a)
+    est = Estimate(a, table_parameters(a), dec.position_inv)
+    mode = M.get("task-admittance")
+    p = mode.check_params({})
+
+    def at(elbow_deg, ticks):
+        q = np.radians([10.0, 20.0, 0.0, elbow_deg, 0.0, 0.0, 0.0])
+        sample = SimpleNamespace(t_s=0.0, angle_motor_rad=dec.position @ q, velocity_motor_radps=np.zeros(7),
+                                 enable=True, brakes_engaged=False, wrenches_in_sensor=np.zeros((4, 6)),
+                                 emg_v=np.zeros((0, 7)))
+        for _ in range(ticks):
+            est.update(sample, 0.001)
+            est.pressed = False
+            mode.step(st, est, p, {}, M.ModeCommand())
+        return st.share
+
+    est.update(SimpleNamespace(t_s=0.0, angle_motor_rad=dec.position @ np.radians([10, 20, 0, 40, 0, 0, 0]),
+                               velocity_motor_radps=np.zeros(7), enable=True, brakes_engaged=False,
+                               wrenches_in_sensor=np.zeros((4, 6)), emg_v=np.zeros((0, 7))), 0.001)
+    st = mode.init(est, p, {})
+    assert at(40.0, 10) == 1.0
+    assert at(8.0, 100) == pytest.approx(0.5, abs=0.01)  # fading out over 0.2 s
+    assert at(8.0, 110) == 0.0
+    assert at(15.0, 300) == 0.0  # inside the band: stays with the joint-space law
+    assert at(20.0, 100) == pytest.approx(0.5, abs=0.01) and at(15.0, 100) == 1.0  # back, and stays

@@ -153,3 +153,14 @@ def test_task_space_through_the_six_targets_in_a_row_never_faults():
         runner.run(end - clock.now() + 1.0)
         _, _, events = runner.drain()
         assert not [e for e in events if e["kind"] == "fault"], (target, events)
+
+
+def test_the_runner_gives_a_scheduled_mode_its_trial_target():
+    """The variable-gain mode schedules on the distance to the active target: the runner sends the
+    trial's goal (the hole's bottom) with the mode at each trial start."""
+    from protocols.runner import ProtocolRunner
+
+    p = spec.load("peg-in-hole")
+    runner = ProtocolRunner(server=None, protocol=p, seed=0, device_height_m=0.86, side="right")
+    point = np.array(runner.target_point("3"))
+    assert np.allclose(point, spec.peg_target(3, 0.86, "right", -p.insert_depth_m)[:3, 3])

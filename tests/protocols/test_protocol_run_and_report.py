@@ -63,6 +63,7 @@ def test_the_run_reports_per_mode_means_and_unavailable_modes(run):
         t = m["metrics"]["duration_s"]
         assert t["n"] == 2 and 2.0 < t["mean"] < 20.0 and t["ci95"] > 0
         assert m["metrics"]["path_tip_m"]["mean"] > 0.3  # out to the plate and back
+        assert m["metrics"]["inserted"]["n"] == 2  # every peg trial says whether the peg went in
     assert "emg-admittance" in run["stdout"] and "unavailable" in run["stdout"]
     assert s["comparisons"]["duration_s"]["anova"]["mode"]["df"] == 1
 
@@ -133,6 +134,8 @@ def test_the_report_renders_in_chromium_with_every_plot_and_table(run, written, 
     assert headings == list(R.TABLES)
     assert page.locator("table.metrics").count() == len(R.TABLES) + 1  # + the comparisons
     assert "emg-admittance" in page.inner_text("body")
+    items = page.locator("#insertions li").all_inner_texts()  # each peg trial: in, or why not
+    assert len(items) == run["summary"]["trials"] and all(("in after" in i) or ("not in:" in i) for i in items)
     page.screenshot(path=os.path.join(artifacts_dir, "report-session.png"), full_page=True)
     # every number in the tables is the run's JSON, formatted
     s = run["summary"]
