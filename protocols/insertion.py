@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 INSERTED_DEPTH_M = 0.01  # past the plate's face
-HOLE_RADIUS_M = 0.008  # the mock's plates (server.sim.physics.Plate)
+HOLE_RADIUS_M = 0.008  # the mock's plates (server.sim.contact.Plate)
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,8 @@ from server.devices.base import DriveState, Sample
 from server.sim import config as patient_config
 from server.sim.emg import EmgSynth, emg_kernel
 from server.sim.patient import GIVE_UP_AFTER_S, REST_Q_RAD, Move, VirtualPatient, step_kernel
-from server.sim.physics import STRAPS, DeviceParams, Plate, World, world_step
+from server.sim.contact import Plate
+from server.sim.physics import STRAPS, DeviceParams, World, world_step
 
 MOTOR_TORQUE_LIMIT_NM = np.array([2.5, 2.5, 1.5, 1.0, 0.15, 0.1, 0.1])
 ENCODER_COUNTS_PER_REV = 4096  # 1024-line encoder, quadrature

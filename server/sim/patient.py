@@ -48,7 +48,8 @@ from server.sim.config import PatientConfig
 from controller.trial import Move  # noqa: F401  (re-exported: what a trial asks of the patient)
 from controller.frames import ArmConsts, links_kernel
 from server.sim.muscles import MuscleSet, static_optimisation_kernel, torques_kernel
-from server.sim.physics import SCRATCH, PatientBody, _dynamics, rnea_chain
+from server.sim.dynamics import SCRATCH, dynamics_table, rnea_chain
+from server.sim.physics import PatientBody
 
 HEALTHY_MAX_TORQUE_NM = np.array([60.0, 60.0, 40.0, 60.0, 8.0, 10.0, 10.0])
 REST_Q_RAD = np.radians([0.0, 0.0, 0.0, 10.0, 0.0, 0.0, 0.0])
@@ -150,7 +151,7 @@ class VirtualPatient:
         self.model.gravity.linear = np.array([0.0, 0.0, -model.GRAVITY_MPS2])
         self.data = self.model.createData()
         self._consts = ArmConsts(self.arm)  # the arm's geometry and dynamics for the compiled control
-        self._dyn = np.ascontiguousarray(_dynamics(self.model, np.zeros(7)))
+        self._dyn = np.ascontiguousarray(dynamics_table(self.model, np.zeros(7)))
         self._gravity = np.array([0.0, 0.0, -model.GRAVITY_MPS2])
         self._gains = np.ascontiguousarray([KP, KD, KI, np.full(7, INTEGRAL_LEAK_PER_S)], dtype=np.float64)
         self._links, self._axes, self._scratch = np.zeros((7, 4, 4)), np.zeros((7, 3)), np.zeros((7, SCRATCH))
