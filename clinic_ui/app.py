@@ -15,7 +15,6 @@ from __future__ import annotations
 import asyncio
 import html
 import importlib
-import math
 import socket
 import threading
 import time
