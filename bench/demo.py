@@ -31,9 +31,9 @@ def recording_facts(path: str) -> dict:
     """Faults and trial ends from the session's recording, and how far the hand moved."""
     import numpy as np
 
-    from server.storage import recording
+    from server.storage import reading
 
-    rec = recording.read(path)
+    rec = reading.read(path)
     faults = [e for e in rec.events if e.get("kind") == "fault"]
     ends = [e.get("status") for e in rec.events if e.get("kind") == "trial_end"]
     q = rec.column("q_rad")

@@ -35,7 +35,7 @@ from isolation import OwnThreadsOffLoopCpu  # noqa: E402
 
 from controller import modes as M  # noqa: E402
 from server.app.clinic import ClinicServer, ServerConfig  # noqa: E402
-from server.storage import recording  # noqa: E402
+from server.storage import reading  # noqa: E402
 
 
 async def busy(stop: asyncio.Event) -> None:
@@ -95,7 +95,7 @@ async def reaches(server, stop: asyncio.Event, period_s: float = 10.0) -> None:
 
 def tick_figures(path, rate: float) -> dict:
     """The loop's figures from a session's recording."""
-    d = recording.read(path)
+    d = reading.read(path)
     period = d.column("period_s")[1:]
     err = np.abs(period - 1.0 / rate)
     compute, io = d.column("compute_s"), d.column("io_s")

@@ -210,7 +210,7 @@ class SessionAnalysis:
 
 
 def analyse(rec) -> SessionAnalysis:
-    """Segment a recording (``server.storage.recording.RecordingData``) into trials and measure each."""
+    """Segment a recording (``server.storage.reading.RecordingData``) into trials and measure each."""
     session = _session_meta(rec)
     arm = model.arm(session.get("side", "right"))
     issues = []

@@ -98,9 +98,9 @@ def _cmd_patient_show(args) -> int:
 
 # ---------------------------------------------------------------- recordings
 def _cmd_recording_info(args) -> int:
-    from server.storage import recording
+    from server.storage import reading
 
-    info = recording.info(args.file)
+    info = reading.info(args.file)
     index = ", ".join(f"{i} = {name}" for i, name in info["mode_index"].items())
     text = (f"{info['path']}: {'complete' if info['complete'] else 'CUT SHORT (run: exo-clinic recording recover)'}, "
             f"{info['ticks']} ticks over {info['duration_s']:.3f} s, {info['events']} events, "
@@ -114,9 +114,9 @@ def _cmd_recording_info(args) -> int:
 
 
 def _cmd_recording_recover(args) -> int:
-    from server.storage import recording
+    from server.storage import reading
 
-    out = recording.recover(args.input, args.output)
+    out = reading.recover(args.input, args.output)
     _print(out, args.json, f"recovered {out['messages']} messages into {out['out']}")
     return EXIT_OK
 

@@ -19,7 +19,7 @@ from controller.errors import ExoError, InputError
 from protocols import metrics, report
 from protocols.runner import ProtocolRunner
 from protocols.spec import load as load_protocol
-from server.storage import recording
+from server.storage import reading
 from server.app.clinic import ClinicServer, ServerConfig
 from server.sim import config as patient_config
 
@@ -45,7 +45,7 @@ async def run_protocol(name: str, patient: str, seed: int, data_dir: str | Path,
         server.end_session()
     finally:
         await server.stop()
-    analysis = metrics.analyse(recording.read(path))
+    analysis = metrics.analyse(reading.read(path))
     summary = report.summarise(analysis)
     summary["run"] = dict(result, wall_s=time.perf_counter() - t0, session_id=session_id, recording=str(path))
     return summary
@@ -58,7 +58,7 @@ def write_report(session_id: int, out: str | Path, data_dir: str | Path) -> dict
     store = Store(Path(data_dir) / "clinic.db")
     try:
         s = store.session(int(session_id))
-        analysis = metrics.analyse(recording.read(s["recording_path"]))
+        analysis = metrics.analyse(reading.read(s["recording_path"]))
         result = report.write_session_report(analysis, out)
         store.add_report(s["patient_id"], s["id"], "session", result["html"], {"pdf": result["pdf"], "csv": result["csv"]})
     finally:
@@ -74,7 +74,7 @@ def write_progress(patient_id: str, out: str | Path, data_dir: str | Path) -> di
         summaries = []
         for s in store.sessions(patient_id):
             if Path(s["recording_path"]).is_file():
-                summaries.append(report.summarise(metrics.analyse(recording.read(s["recording_path"]))))
+                summaries.append(report.summarise(metrics.analyse(reading.read(s["recording_path"]))))
         result = report.write_progress_report(patient_id, summaries, out)
         store.add_report(patient_id, None, "progress", result["html"], {"pdf": result["pdf"], "sessions": len(summaries)})
     finally:

@@ -8,7 +8,7 @@ import pytest
 from controller import model
 from controller.records import TICK_LAYOUT
 from protocols import metrics, report
-from server.storage import recording
+from server.storage import reading, recording
 
 SL = TICK_LAYOUT.slices
 ARM = model.arm("right")
@@ -55,7 +55,7 @@ def _events():
 
 def test_complete_and_unreleased_trials_are_told_apart(tmp_path):
     rows = _rows(0.0, 8.0, [(1.0, 3.5), (5.0, 9.0)])  # the second press is never released
-    a = metrics.analyse(recording.read(_write(tmp_path / "s.mcap", rows, _events())))
+    a = metrics.analyse(reading.read(_write(tmp_path / "s.mcap", rows, _events())))
     assert [(t.target, t.status) for t in a.trials] == [("1", "complete"), ("2", "no_release")]
     assert a.trials[0].duration_s == pytest.approx(2.5, abs=1e-9)
     assert a.trials[1].duration_s is None
@@ -72,7 +72,7 @@ def test_a_recording_cut_short_is_reported(tmp_path):
     size = full.stat().st_size
     with open(full, "rb") as f, open(cut, "wb") as g:
         g.write(f.read(int(size * 0.6)))  # as a crash would leave it
-    rec = recording.read(cut)
+    rec = reading.read(cut)
     assert not rec.complete and 0 < len(rec.ticks) < len(rows)
     a = metrics.analyse(rec)
     assert any("cut short" in i for i in a.issues)
@@ -83,15 +83,15 @@ def test_a_recording_cut_short_is_reported(tmp_path):
 
 def test_missing_streams_are_reported(tmp_path):
     rows = _rows(0.0, 4.0, [(1.0, 3.0)])
-    a = metrics.analyse(recording.read(_write(tmp_path / "noemg.mcap", rows, [], emg=False)))
+    a = metrics.analyse(reading.read(_write(tmp_path / "noemg.mcap", rows, [], emg=False)))
     assert any("EMG stream is missing" in i for i in a.issues)
     assert any("event stream is missing" in i for i in a.issues)
     assert [t.status for t in a.trials] == ["complete"] and a.trials[0].target == "?"  # kept, unlabelled
-    empty = metrics.analyse(recording.read(_write(tmp_path / "noticks.mcap", rows[:0], _events())))
+    empty = metrics.analyse(reading.read(_write(tmp_path / "noticks.mcap", rows[:0], _events())))
     assert empty.trials == [] and any("tick stream is missing" in i for i in empty.issues)
 
 
 def test_a_trial_never_pressed_is_reported(tmp_path):
     ev = _events() + [{"t_s": 7.0, "kind": "trial_end", "mode": "manual", "target": "3", "status": "no_press"}]
-    a = metrics.analyse(recording.read(_write(tmp_path / "np.mcap", _rows(0.0, 8.0, [(1.0, 3.5)]), ev)))
+    a = metrics.analyse(reading.read(_write(tmp_path / "np.mcap", _rows(0.0, 8.0, [(1.0, 3.5)]), ev)))
     assert any("never pressed" in i and "target 3" in i for i in a.issues)

@@ -14,7 +14,7 @@ import pytest
 
 from controller import modes as M
 from server.app.clinic import ClinicServer, ServerConfig
-from server.storage import recording
+from server.storage import reading
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 OLD = os.path.join(ROOT, "tests", "data", "recording_before_per_arm_layout.mcap")
@@ -51,7 +51,7 @@ def _runs(names):
 def test_a_new_recording_decodes_its_mode_column_in_a_process_that_never_ran_those_modes(tmp_path):
     path = _session(tmp_path, [("hold", 0.2), ("gravity", 0.2), ("manual", 0.1)])
     # a fresh interpreter that imports only the reader (no loop, no modes registered beforehand)
-    code = ("import json, sys; from server.storage import recording; d = recording.read(sys.argv[1]); "
+    code = ("import json, sys; from server.storage import reading; d = reading.read(sys.argv[1]); "
             "print(json.dumps({'names': d.modes(), 'inferred': d.mode_names_inferred, 'arms': d.arms, "
             "'registry_loaded': 'controller.modes' in sys.modules and bool(sys.modules['controller.modes'].REGISTRY)}))")
     r = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, cwd=ROOT,
@@ -66,13 +66,13 @@ def test_a_new_recording_decodes_its_mode_column_in_a_process_that_never_ran_tho
 
 
 def test_a_recording_from_before_the_per_arm_layout_still_opens():
-    d = recording.read(OLD)
+    d = reading.read(OLD)
     assert d.complete and len(d.ticks) == 500 and d.arms == ("right",)
     # its own layout (seq second, mode after brakes), read by name
     assert np.all(np.diff(d.column("seq")) == 1) and d.column("q_rad").shape == (500, 7)
     assert d.mode_names_inferred
     assert _runs(d.modes()) == [("gravity", 200), ("hold", 200), ("manual", 100)]
-    info = recording.info(OLD)
+    info = reading.info(OLD)
     assert info["mode_index"] == {"0": "gravity", "1": "hold", "2": "manual"} and info["mode_index_inferred"]
     from protocols import metrics
 
@@ -119,7 +119,7 @@ def test_a_modes_array_parameters_come_from_the_patients_accepted_fit(tmp_path, 
             return path
     path = asyncio.run(main())
     assert seen and np.allclose(seen[-1], [-0.17, 0.09, 0.16])
-    ev = next(e for e in recording.read(path).events if e.get("kind") == "mode" and e["mode"] == "test-data")
+    ev = next(e for e in reading.read(path).events if e.get("kind") == "mode" and e["mode"] == "test-data")
     assert ev["data"] == {"mouth_point_m": [-0.17, 0.09, 0.16]} and ev["params"] == {"gravity_support": 0.8}
     # a mode registered after the session began: its index comes with its event
-    assert recording.read(path).mode_names[ev["index"]] == "test-data"
+    assert reading.read(path).mode_names[ev["index"]] == "test-data"

@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 
-from server.storage import recording
+from server.storage import reading, recording
 from server.app.clinic import ClinicServer, ServerConfig
 from server.realtime.loop import TICK_LAYOUT
 from server.storage.store import SCHEMA_VERSION, Store, StoreError
@@ -46,13 +46,13 @@ def test_a_60_s_session_reads_back_complete(tmp_path):
         return path
 
     path = asyncio.run(session())
-    data = recording.read(path)
+    data = reading.read(path)
     assert data.complete
     seq, t = data.column("seq"), data.column("t_s")
     assert len(data.ticks) == 60_000
     assert np.all(np.diff(seq) == 1)  # every tick present
     assert np.all(np.diff(t) > 0) and np.all(np.diff(data.tick_times_ns) > 0)  # monotonic
-    info = recording.info(path)
+    info = reading.info(path)
     assert info["ticks"] == 60_000 and info["messages"]["/exo/tick"] == 60_000 // recording.TICKS_PER_MESSAGE
     assert info["messages"]["/tf"] >= 2900 and info["messages"]["/joint_states"] >= 2900
     assert {"session", "patient"} <= set(info["metadata"])
@@ -77,7 +77,7 @@ def test_recording_has_foxglove_schemas_and_the_urdf(server):
         attachments = [a.name for a in reader.iter_attachments()]
     assert {"foxglove.JointStates", "foxglove.FrameTransforms", "foxglove.SceneUpdate"} <= schemas
     assert attachments == ["exo_ul7_right.urdf"]
-    meta = recording.read(path).metadata
+    meta = reading.read(path).metadata
     assert "patient_truth" in meta  # the mock's ground truth, to score fits against
 
 
@@ -115,18 +115,18 @@ def test_sigkill_mid_session_loses_at_most_the_last_second(tmp_path):
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     assert path and last_t is not None
-    cut = recording.read(path)
+    cut = reading.read(path)
     assert not cut.complete
     out = tmp_path / "recovered.mcap"
-    result = recording.recover(path, out)
+    result = reading.recover(path, out)
     assert result["messages"] > 0
-    back = recording.read(out)
+    back = reading.read(out)
     assert back.complete
     t = back.column("t_s")
     assert np.all(np.diff(back.column("seq")) == 1)
     print(f"killed after t = {last_t:.2f} s of device time; recovered up to {t[-1]:.2f} s")
     assert t[-1] >= last_t - 1.0  # all but at most the last second
-    assert recording.info(out)["complete"]
+    assert reading.info(out)["complete"]
 
 
 KILLER = textwrap.dedent("""
@@ -215,4 +215,4 @@ def test_tick_layout_is_recorded_in_the_channel(server):
     asyncio.run(server.run_for(0.05))
     path = server.recorder.path
     server.end_session()
-    assert recording.read(path).layout == TICK_LAYOUT.describe()
+    assert reading.read(path).layout == TICK_LAYOUT.describe()
