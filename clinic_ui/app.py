@@ -55,9 +55,9 @@ def _range_label(label: str, lo, hi, unit: str) -> str:
 
 
 DEVICE_PAGE_HZ = 5.0  # the force readout: readable, and a browser is not kept busy re-rendering it
-PATIENTS_REFRESH_S = 2.0
+PATIENTS_REFRESH_S = 2.0  # a patient added from the CLI or another browser reaches every list this soon
 PATIENT_PATH = "/patient"  # the websocket path of the patient's screen
-SUCCESS_CUE_S = 3.0  # the success cue stays this long after a completed trial  # a patient added from the CLI or another browser reaches every list this soon
+SUCCESS_CUE_S = 3.0  # the success cue stays this long after a completed trial, unless the next target is called
 
 
 class ClinicUI:

@@ -102,13 +102,13 @@ def patient_screen_html(state: str | None, trial: dict | None, enable: bool, las
     numbers a patient need not read."""
     if stopped:
         head, cue, color = "Please relax", "The device has stopped. Your therapist will help you.", "#b71c1c"
-    elif last_end is not None and last_end.get("status") == "complete":
-        head, cue, color = "Well done!", "Target reached. Rest a moment.", "#1b5e20"
-    elif trial:
+    elif trial:  # a called target comes before the last trial's success cue
         head = f"Target {html.escape(str(trial.get('target', '')))}"
         cue = ("Move to the target, then back to the start. Release the button at the end." if enable else
                "Press and hold the enable button to start.")
         color = "#0d47a1"
+    elif last_end is not None and last_end.get("status") == "complete":
+        head, cue, color = "Well done!", "Target reached. Rest a moment.", "#1b5e20"
     elif state == "paused":
         head, cue, color = "Short pause", "Your therapist will continue soon.", "#424242"
     else:

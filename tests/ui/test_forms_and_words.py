@@ -50,3 +50,17 @@ def test_a_reset_says_what_it_cleared_and_what_is_still_latched():
     said = words.reset_report(before, [{"code": "stale_feedback"}])
     assert said == "reset: cleared estop; still latched: stale_feedback (the device still sends no fresh data)"
     assert words.reset_report([], []) == "reset: cleared nothing (no fault was latched)"
+
+
+def test_the_patient_screen_calls_the_next_target_over_the_last_success():
+    """A called target replaces the last trial's success cue (the rest between trials is shorter
+    than the cue), and a stop replaces everything."""
+    done = {"kind": "trial_end", "status": "complete", "t_s": 10.0}
+    between = words.patient_screen_html("running", None, False, done, False)
+    assert "Well done!" in between
+    called = words.patient_screen_html("running", {"target": "3"}, False, done, False)
+    assert "Target 3" in called and "Press and hold the enable button" in called and "Well done" not in called
+    moving = words.patient_screen_html("running", {"target": "3"}, True, done, False)
+    assert "Release the button at the end" in moving
+    stopped = words.patient_screen_html("running", {"target": "3"}, True, done, True)
+    assert "Please relax" in stopped and "Target" not in stopped
