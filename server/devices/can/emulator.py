@@ -114,6 +114,7 @@ class EmulatedExo:
             bus = can.Bus(interface=ch.get("interface", "virtual"), channel=ch["channel"],
                           fd=bool(ch.get("fd", False)), receive_own_messages=False, **kwargs)
             net = canopen.Network(bus)
+            net.NOTIFIER_CYCLE = 0.02  # closing waits one notifier cycle per channel (1 s by default)
             for node_id in ch.get("drives", []):
                 node = canopen.LocalNode(node_id, drive_od(node_id, int(self.rated[node_id - 1] * 1000)))
                 net.add_node(node)
