@@ -56,25 +56,32 @@ def _measured_many(shoulder, elbow, wrist, up, out):
                                wrist[i, 0], wrist[i, 1], wrist[i, 2], up[i, 0], up[i, 1], up[i, 2])
 
 
-def _points(value, name: str, n: int | None) -> np.ndarray:
+def _points(value, name: str) -> np.ndarray:
     arr = np.asarray(value, dtype=np.float64)
     if arr.ndim == 1:
         arr = arr[None, :]
-    if arr.ndim != 2 or arr.shape[1] != 3 or (n is not None and arr.shape[0] not in (1, n)):
+    if arr.ndim != 2 or arr.shape[1] != 3:
         raise InputError(name, f"has shape {np.shape(value)}", "(N, 3) or (3,) positions in metres")
     if not np.all(np.isfinite(arr)):
         raise InputError(name, "contains NaN or infinity", "finite positions")
     return arr
 
 
+def broadcast_points(**named) -> list[np.ndarray]:
+    """The named position arguments, each (N, 3) or (3,), checked and broadcast to one (N, 3)."""
+    arrays = {name: _points(v, name) for name, v in named.items()}
+    n = max(len(a) for a in arrays.values())
+    for name, a in arrays.items():
+        if len(a) not in (1, n):
+            raise InputError(name, f"has {len(a)} rows where another argument has {n}", f"{n} rows or one")
+    return [np.ascontiguousarray(np.broadcast_to(a, (n, 3))) for a in arrays.values()]
+
+
 def measured(shoulder, elbow, wrist, up) -> np.ndarray:
     """Eq. 1.10: the swivel angle (N,) rad of N arm poses; each argument (N, 3) or (3,) (the same
     for every pose). NaN where the angle is undefined (straight elbow, wrist along ``up``)."""
-    e = _points(elbow, "elbow", None)
-    n = e.shape[0]
-    s, w, u = (_points(v, name, n) for v, name in ((shoulder, "shoulder"), (wrist, "wrist"), (up, "up")))
-    n = max(len(s), len(e), len(w), len(u))
-    s, e, w, u = (np.ascontiguousarray(np.broadcast_to(v, (n, 3))) for v in (s, e, w, u))
+    s, e, w, u = broadcast_points(shoulder=shoulder, elbow=elbow, wrist=wrist, up=up)
+    n = len(s)
     out = np.empty(n)
     _measured_many(s, e, w, u, out)
     return out

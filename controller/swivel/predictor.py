@@ -1,0 +1,137 @@
+"""A per-patient swivel predictor, beyond the dissertation: fitted on the patient's own recorded
+reaches, it picks by blocked cross-validation the model that best predicts the reaches it has not
+seen, among
+
+- ``constant``: the calibration's circular mean (a patient who keeps the elbow where it is);
+- ``mouth``: the mouth rule (eq. 5.22-5.24) with the patient's fitted mouth point (eq. 5.30);
+- ``mouth+offset``: the rule and a constant offset (the elbow habitually higher or lower);
+- ``linear``: a ridge regression on the hand's position relative to the shoulder;
+- ``mouth+linear``: the rule corrected by that regression;
+
+the ridge weight chosen the same way. The folds are contiguous blocks of the calibration in time,
+so that the score says how the model does on a part of the movement it was not fitted on, not on
+the neighbours of its training samples. The score (mean absolute error, rad) is stored with the
+fit. docs/swivel.md gives the figures on real motion.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from controller.errors import InputError
+from controller.swivel.angle import broadcast_points, measured
+from controller.swivel.mouth import fit_mouth_point, mouth_rule, wrap
+
+KINDS = ("constant", "mouth", "mouth+offset", "linear", "mouth+linear")
+RIDGE = (1e-3, 1e-2, 1e-1)  # ridge weights tried (per sample, on positions in arm lengths)
+FOLDS = 5
+MIN_POSES = 20  # fewer calibration poses than this cannot be cross-validated in 5 blocks
+
+
+def circular_mean(angle_rad: np.ndarray) -> float:
+    return float(np.angle(np.mean(np.exp(1j * np.asarray(angle_rad)))))
+
+
+@dataclass(frozen=True)
+class Predictor:
+    """A fitted swivel model (module docstring). ``coef`` (4,) weighs [1, hand - shoulder] with
+    the hand's position in units of ``scale_m`` (the arm's length); ``score_rad`` is its blocked
+    cross-validated mean absolute error on the calibration, ``kind`` which model won."""
+
+    kind: str
+    mouth_m: tuple | None
+    offset_rad: float
+    coef: tuple
+    scale_m: float
+    score_rad: float
+    poses: int
+    scores_rad: dict  # every candidate's cross-validated error, for the record
+
+    def predict(self, shoulder, wrist, up) -> np.ndarray:
+        """The predicted swivel (N,) rad; arguments (N, 3) or (3,) in the calibration's frame."""
+        s, w, u = broadcast_points(shoulder=shoulder, wrist=wrist, up=up)
+        n = len(s)
+        base = mouth_rule(s, w, self.mouth_m, u) if self.mouth_m is not None else np.zeros(n)
+        x = np.column_stack([np.ones(n), (w - s) / self.scale_m])
+        return wrap(base + self.offset_rad + x @ np.asarray(self.coef))
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["mouth_m"] = None if self.mouth_m is None else list(self.mouth_m)
+        d["coef"] = list(self.coef)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Predictor:
+        try:
+            kind = str(d["kind"])
+            if kind not in KINDS:
+                raise InputError("kind", f"is {kind!r}", ", ".join(KINDS))
+            mouth = None if d.get("mouth_m") is None else tuple(float(x) for x in d["mouth_m"])
+            coef = tuple(float(x) for x in d["coef"])
+            if len(coef) != 4 or (mouth is not None and len(mouth) != 3):
+                raise InputError("coef", f"has {len(coef)} terms", "4 terms and a 3-vector mouth point")
+            return cls(kind, mouth, float(d["offset_rad"]), coef, float(d["scale_m"]), float(d["score_rad"]),
+                       int(d["poses"]), {str(k): float(v) for k, v in dict(d.get("scores_rad", {})).items()})
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError("swivel fit", f"is not a stored predictor ({exc})", "a dict from Predictor.to_dict") from None
+
+
+def _fit_one(kind: str, ridge: float, s, w, u, phi, scale: float, mouth) -> Predictor:
+    n = len(phi)
+    base = mouth_rule(s, w, mouth, u) if mouth is not None and kind.startswith("mouth") else np.zeros(n)
+    resid = wrap(phi - base)
+    offset, coef = 0.0, np.zeros(4)
+    if kind in ("constant", "mouth+offset"):
+        offset = circular_mean(resid)
+    elif kind in ("linear", "mouth+linear"):
+        offset = circular_mean(resid)
+        x = np.column_stack([np.ones(n), (w - s) / scale])
+        reg = ridge * n * np.diag([0.0, 1.0, 1.0, 1.0])
+        coef = np.linalg.solve(x.T @ x + reg, x.T @ wrap(resid - offset))
+    return Predictor(kind, None if not kind.startswith("mouth") else tuple(float(v) for v in mouth), offset,
+                     tuple(float(c) for c in coef), scale, math.nan, n, {})
+
+
+def _candidates():
+    for kind in KINDS:
+        for ridge in (RIDGE if kind.endswith("linear") else (0.0,)):
+            yield kind, ridge
+
+
+def fit_predictor(shoulder, elbow, wrist, up, mouth=None) -> Predictor:
+    """Fit the per-patient predictor on calibration poses (each (N, 3) or (3,), one trunk-fixed
+    frame, in time order): every candidate of the module docstring is scored by leaving out each
+    of 5 contiguous blocks in turn; the best is refitted on all poses. ``mouth`` (3,) m fixes the
+    mouth point instead of fitting it (eq. 5.30) in each fold. Poses with an undefined swivel
+    (straight elbow) are left out."""
+    s, e, w, u = broadcast_points(shoulder=shoulder, elbow=elbow, wrist=wrist, up=up)
+    phi = measured(s, e, w, u)
+    keep = np.isfinite(phi)
+    if keep.sum() < MIN_POSES:
+        raise InputError("elbow", f"gives {int(keep.sum())} calibration poses with a defined swivel",
+                         f"at least {MIN_POSES} poses with a bent elbow")
+    s, e, w, u, phi = s[keep], e[keep], w[keep], u[keep], phi[keep]
+    scale = float(np.mean(np.linalg.norm(e - s, axis=1) + np.linalg.norm(w - e, axis=1)))
+    fixed = None if mouth is None else broadcast_points(mouth=mouth)[0][0]
+
+    def mouth_for(idx):
+        return fixed if fixed is not None else fit_mouth_point(s[idx], e[idx], w[idx], u[idx], grid=7).point_m
+
+    blocks = np.array_split(np.arange(len(phi)), FOLDS)
+    errors = {c: [] for c in _candidates()}
+    for b in blocks:
+        train = np.setdiff1d(np.arange(len(phi)), b)
+        m = mouth_for(train)
+        for (kind, ridge), errs in errors.items():
+            p = _fit_one(kind, ridge, s[train], w[train], u[train], phi[train], scale, m)
+            errs.extend(np.abs(wrap(phi[b] - p.predict(s[b], w[b], u[b]))))
+    scores = {c: float(np.mean(v)) for c, v in errors.items()}
+    kind, ridge = min(scores, key=scores.get)
+    best = _fit_one(kind, ridge, s, w, u, phi, scale, mouth_for(np.arange(len(phi))))
+    named = {(k if r == 0.0 else f"{k} (ridge {r:g})"): round(v, 6) for (k, r), v in scores.items()}
+    return Predictor(best.kind, best.mouth_m, best.offset_rad, best.coef, scale, scores[(kind, ridge)],
+                     len(phi), named)
