@@ -5,8 +5,12 @@ seen, among
 - ``constant``: the calibration's circular mean (a patient who keeps the elbow where it is);
 - ``mouth``: the mouth rule (eq. 5.22-5.24) with the patient's fitted mouth point (eq. 5.30);
 - ``mouth+offset``: the rule and a constant offset (the elbow habitually higher or lower);
-- ``linear``: a ridge regression on the hand's position relative to the shoulder;
+- ``linear``: a ridge regression on the hand's position relative to the shoulder (clipped to the
+  box of the calibration's positions: outside it the model does not extrapolate);
 - ``mouth+linear``: the rule corrected by that regression;
+- ``elbow-low+offset``, ``elbow-low+linear``: the swivel that puts the elbow lowest (the elbow
+  toward ``vertical``'s opposite: the least effort against gravity), with an offset or the
+  regression (only when the fit is given the ``vertical``);
 
 the ridge weight chosen the same way. The folds are contiguous blocks of the calibration in time,
 so that the score says how the model does on a part of the movement it was not fitted on, not on
@@ -25,7 +29,7 @@ from controller.errors import InputError
 from controller.swivel.angle import broadcast_points, measured
 from controller.swivel.mouth import fit_mouth_point, mouth_rule, wrap
 
-KINDS = ("constant", "mouth", "mouth+offset", "linear", "mouth+linear")
+KINDS = ("constant", "mouth", "mouth+offset", "linear", "mouth+linear", "elbow-low+offset", "elbow-low+linear")
 RIDGE = (1e-3, 1e-2, 1e-1)  # ridge weights tried (per sample, on positions in arm lengths)
 FOLDS = 5
 MIN_POSES = 20  # fewer calibration poses than this cannot be cross-validated in 5 blocks
@@ -46,6 +50,8 @@ class Predictor:
     offset_rad: float
     coef: tuple
     scale_m: float
+    box: tuple  # (lo, hi): the calibration's hand positions (arm lengths); the regression never extrapolates past them
+    vertical: tuple | None  # up against gravity, in the calibration's frame (the elbow-low rule's)
     score_rad: float
     poses: int
     scores_rad: dict  # every candidate's cross-validated error, for the record
@@ -54,14 +60,16 @@ class Predictor:
         """The predicted swivel (N,) rad; arguments (N, 3) or (3,) in the calibration's frame."""
         s, w, u = broadcast_points(shoulder=shoulder, wrist=wrist, up=up)
         n = len(s)
-        base = mouth_rule(s, w, self.mouth_m, u) if self.mouth_m is not None else np.zeros(n)
-        x = np.column_stack([np.ones(n), (w - s) / self.scale_m])
+        base = _base(self.kind, s, w, u, self.mouth_m, self.vertical)
+        x = np.column_stack([np.ones(n), np.clip((w - s) / self.scale_m, self.box[0], self.box[1])])
         return wrap(base + self.offset_rad + x @ np.asarray(self.coef))
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["mouth_m"] = None if self.mouth_m is None else list(self.mouth_m)
         d["coef"] = list(self.coef)
+        d["box"] = [list(self.box[0]), list(self.box[1])]
+        d["vertical"] = None if self.vertical is None else list(self.vertical)
         return d
 
     @classmethod
@@ -74,39 +82,59 @@ class Predictor:
             coef = tuple(float(x) for x in d["coef"])
             if len(coef) != 4 or (mouth is not None and len(mouth) != 3):
                 raise InputError("coef", f"has {len(coef)} terms", "4 terms and a 3-vector mouth point")
-            return cls(kind, mouth, float(d["offset_rad"]), coef, float(d["scale_m"]), float(d["score_rad"]),
+            box = tuple(tuple(float(x) for x in d["box"][i]) for i in (0, 1))
+            if any(len(b) != 3 for b in box):
+                raise InputError("box", f"is {d['box']!r}", "two 3-vectors")
+            vertical = None if d.get("vertical") is None else tuple(float(x) for x in d["vertical"])
+            return cls(kind, mouth, float(d["offset_rad"]), coef, float(d["scale_m"]), box, vertical,
+                       float(d["score_rad"]),
                        int(d["poses"]), {str(k): float(v) for k, v in dict(d.get("scores_rad", {})).items()})
         except (KeyError, TypeError, ValueError) as exc:
             raise InputError("swivel fit", f"is not a stored predictor ({exc})", "a dict from Predictor.to_dict") from None
 
 
-def _fit_one(kind: str, ridge: float, s, w, u, phi, scale: float, mouth) -> Predictor:
+def _base(kind: str, s, w, u, mouth, vertical) -> np.ndarray:
+    """The rule a kind corrects: the mouth rule, the elbow-low swivel, or none (zeros)."""
+    if kind.startswith("mouth"):
+        return mouth_rule(s, w, mouth, u)
+    if kind.startswith("elbow-low"):
+        low = measured(s, s - np.asarray(vertical), w, u)  # the swivel of the direction straight down
+        return np.nan_to_num(low, nan=0.0)  # (the arm hanging exactly plumb: no preference; the offset stays)
+    return np.zeros(len(s))
+
+
+def _fit_one(kind: str, ridge: float, s, w, u, phi, scale: float, mouth, vertical) -> Predictor:
     n = len(phi)
-    base = mouth_rule(s, w, mouth, u) if mouth is not None and kind.startswith("mouth") else np.zeros(n)
-    resid = wrap(phi - base)
+    resid = wrap(phi - _base(kind, s, w, u, mouth, vertical))
     offset, coef = 0.0, np.zeros(4)
-    if kind in ("constant", "mouth+offset"):
+    hand = (w - s) / scale
+    box = (tuple(float(v) for v in hand.min(axis=0)), tuple(float(v) for v in hand.max(axis=0)))
+    if kind == "constant" or kind.endswith("+offset"):
         offset = circular_mean(resid)
-    elif kind in ("linear", "mouth+linear"):
+    elif kind.endswith("linear"):
         offset = circular_mean(resid)
-        x = np.column_stack([np.ones(n), (w - s) / scale])
+        x = np.column_stack([np.ones(n), hand])
         reg = ridge * n * np.diag([0.0, 1.0, 1.0, 1.0])
         coef = np.linalg.solve(x.T @ x + reg, x.T @ wrap(resid - offset))
     return Predictor(kind, None if not kind.startswith("mouth") else tuple(float(v) for v in mouth), offset,
-                     tuple(float(c) for c in coef), scale, math.nan, n, {})
+                     tuple(float(c) for c in coef), scale, box,
+                     None if not kind.startswith("elbow-low") else tuple(float(v) for v in vertical), math.nan, n, {})
 
 
-def _candidates():
+def _candidates(vertical):
     for kind in KINDS:
+        if kind.startswith("elbow-low") and vertical is None:
+            continue
         for ridge in (RIDGE if kind.endswith("linear") else (0.0,)):
             yield kind, ridge
 
 
-def fit_predictor(shoulder, elbow, wrist, up, mouth=None) -> Predictor:
+def fit_predictor(shoulder, elbow, wrist, up, mouth=None, vertical=None) -> Predictor:
     """Fit the per-patient predictor on calibration poses (each (N, 3) or (3,), one trunk-fixed
     frame, in time order): every candidate of the module docstring is scored by leaving out each
     of 5 contiguous blocks in turn; the best is refitted on all poses. ``mouth`` (3,) m fixes the
-    mouth point instead of fitting it (eq. 5.30) in each fold. Poses with an undefined swivel
+    mouth point instead of fitting it (eq. 5.30) in each fold; ``vertical`` (3,), up against
+    gravity in the same frame, adds the elbow-low candidates. Poses with an undefined swivel
     (straight elbow) are left out."""
     s, e, w, u = broadcast_points(shoulder=shoulder, elbow=elbow, wrist=wrist, up=up)
     phi = measured(s, e, w, u)
@@ -117,21 +145,24 @@ def fit_predictor(shoulder, elbow, wrist, up, mouth=None) -> Predictor:
     s, e, w, u, phi = s[keep], e[keep], w[keep], u[keep], phi[keep]
     scale = float(np.mean(np.linalg.norm(e - s, axis=1) + np.linalg.norm(w - e, axis=1)))
     fixed = None if mouth is None else broadcast_points(mouth=mouth)[0][0]
+    if vertical is not None:
+        vertical = broadcast_points(vertical=vertical)[0][0]
+        vertical = vertical / np.linalg.norm(vertical)
 
     def mouth_for(idx):
         return fixed if fixed is not None else fit_mouth_point(s[idx], e[idx], w[idx], u[idx], grid=7).point_m
 
     blocks = np.array_split(np.arange(len(phi)), FOLDS)
-    errors = {c: [] for c in _candidates()}
+    errors = {c: [] for c in _candidates(vertical)}
     for b in blocks:
         train = np.setdiff1d(np.arange(len(phi)), b)
         m = mouth_for(train)
         for (kind, ridge), errs in errors.items():
-            p = _fit_one(kind, ridge, s[train], w[train], u[train], phi[train], scale, m)
+            p = _fit_one(kind, ridge, s[train], w[train], u[train], phi[train], scale, m, vertical)
             errs.extend(np.abs(wrap(phi[b] - p.predict(s[b], w[b], u[b]))))
     scores = {c: float(np.mean(v)) for c, v in errors.items()}
     kind, ridge = min(scores, key=scores.get)
-    best = _fit_one(kind, ridge, s, w, u, phi, scale, mouth_for(np.arange(len(phi))))
+    best = _fit_one(kind, ridge, s, w, u, phi, scale, mouth_for(np.arange(len(phi))), vertical)
     named = {(k if r == 0.0 else f"{k} (ridge {r:g})"): round(v, 6) for (k, r), v in scores.items()}
-    return Predictor(best.kind, best.mouth_m, best.offset_rad, best.coef, scale, scores[(kind, ridge)],
-                     len(phi), named)
+    return Predictor(best.kind, best.mouth_m, best.offset_rad, best.coef, scale, best.box, best.vertical,
+                     scores[(kind, ridge)], len(phi), named)

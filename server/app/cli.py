@@ -13,12 +13,12 @@ JSON object on the last line.
 from __future__ import annotations
 
 import argparse
-import getpass
-import secrets
-import signal
 import asyncio
+import getpass
 import json
 import os
+import secrets
+import signal
 import sys
 from pathlib import Path
 
@@ -36,6 +36,14 @@ def _print(data, as_json: bool, text: str) -> None:
 
 
 # ---------------------------------------------------------------- model / urdf
+def _cmd_experiment(args) -> int:
+    from protocols import swivel_mocap
+
+    result = swivel_mocap.run()
+    print(json.dumps(result) if args.json else swivel_mocap.table(result))
+    return EXIT_OK
+
+
 def _cmd_model(args) -> int:
     a = model.arm(args.side)
     info = {"side": a.side, "upper_length_m": a.upper_length_m, "lower_length_m": a.lower_length_m,
@@ -246,7 +254,7 @@ def _cmd_serve(args) -> int:
             while not stop.is_set():
                 try:
                     await asyncio.wait_for(stop.wait(), 1.0)
-                except asyncio.TimeoutError:
+                except TimeoutError:
                     pass
                 snap = server.snapshot()
                 if args.verbose and snap:
@@ -376,6 +384,12 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--out", required=True, help="the HTML file to write (PDF and CSV beside it)")
     rp.add_argument("--json", action="store_true")
     rp.set_defaults(func=_cmd_report)
+
+    ex = sub.add_parser("experiment", help="reproduce one of the dissertation's experiments (headless)")
+    ex.add_argument("name", choices=["swivel-mocap"],
+                    help="swivel-mocap: chapter 5's swivel estimation on the real recordings (table 5.1)")
+    ex.add_argument("--json", action="store_true")
+    ex.set_defaults(func=_cmd_experiment)
 
     m = sub.add_parser("model", help="print the device model of one arm")
     m.add_argument("--side", choices=model.SIDES, default="right")
