@@ -13,8 +13,10 @@ import numpy as np
 @dataclass(frozen=True)
 class Move:
     """One part of a trial: a tool pose to reach (4x4, world) or ``None`` for the rest posture.
-    duration_s: None = the patient's own pace; dwell_s: the stay afterwards."""
+    duration_s: None = the patient's own pace; dwell_s: the stay afterwards; swivel_rad: None =
+    the patient's own swivel habit, else the elbow's swivel scripted (eq. 1.10)."""
 
     tool_pose: np.ndarray | None
     duration_s: float | None = None
     dwell_s: float = 0.0
+    swivel_rad: float | None = None

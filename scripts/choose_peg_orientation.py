@@ -2,8 +2,8 @@
 
 For each of chapter 4's targets, search horizontal hole axes (yaw -60..60 deg, 10 deg steps)
 and peg rolls (15 deg steps) for the one that keeps the wrist joints (5-7) nearest the middle of
-their ranges, with a penalty when any joint uses more than 85 % of its half-range, for the
-shipped right-arm patients' mouth-point swivel angles. Run: python scripts/choose_peg_orientation.py
+their ranges, with a penalty when any joint uses more than 85 % of its half-range, for every
+shipped patient (both sides) in the posture its own swivel habit takes (``VirtualPatient._ik``). Run: python scripts/choose_peg_orientation.py
 """
 
 import math
@@ -15,35 +15,37 @@ from controller import model
 from protocols import targets as T
 from protocols.spec import load
 from server.sim import config
-from server.sim.patient import mouth_swivel
+from server.sim.patient import REST_Q_RAD, VirtualPatient
 
 
 def main():
-    a = model.arm("right")
-    lo, hi = a.joint_limits_rad[:, 0], a.joint_limits_rad[:, 1]
-    mid, half = (lo + hi) / 2, (hi - lo) / 2
-    mouths = [np.array(config.load(n).mouth_m) for n in config.shipped() if config.load(n).side == "right"]
+    patients = []
+    for name in config.shipped():  # each with its own arm, swivel habit and side
+        cfg = config.load(name)
+        dev = model.arm(cfg.side)
+        lo, hi = dev.joint_limits_rad[:, 0], dev.joint_limits_rad[:, 1]
+        patients.append((cfg, VirtualPatient(cfg, dev, np.random.default_rng(0)), (lo + hi) / 2, (hi - lo) / 2))
     for target in load("peg-in-hole").targets:
-        n = target.name
-        p = T.relative_to_shoulder(target.position_floor_m, 0.86)
         best = None
         for yaw in range(-60, 61, 10):
-            axis = T.hole_axis(yaw)
             for roll in range(-180, 180, 15):
                 worst, score = 0.0, 0.0
-                try:
-                    for mouth in mouths:
-                        pose = T.peg_pose(p - 0.03 * axis, axis, math.radians(roll))
-                        g = pose @ np.linalg.inv(a.tool0)
-                        q = K.inverse(a, pose, mouth_swivel(a, g[:3, :3] @ a.wrist0_m + g[:3, 3], mouth))
-                        use = np.abs(q - mid) / half
-                        worst, score = max(worst, float(use.max())), score + float(np.sum(use[4:] ** 2))
-                except Exception:
+                for cfg, vp, mid, half in patients:
+                    p = T.relative_to_shoulder(target.position_floor_m, cfg.device_height_m, cfg.side)
+                    axis = T.hole_axis(yaw, cfg.side)
+                    pose = T.peg_pose(p - 0.03 * axis, axis, math.radians(roll), cfg.side)
+                    q = vp._ik(pose, REST_Q_RAD)
+                    if np.linalg.norm(K.forward(vp.arm, q).tool[:3, 3] - pose[:3, 3]) > 1e-6:
+                        worst = math.inf  # out of this patient's reach
+                        break
+                    use = np.abs(q - mid) / half
+                    worst, score = max(worst, float(use.max())), score + float(np.sum(use[4:] ** 2))
+                if not math.isfinite(worst):
                     continue
                 score += 20 * max(0.0, worst - 0.85)
                 if best is None or score < best[0]:
                     best = (score, yaw, roll, worst)
-        print(f"target {n}: yaw {best[1]} deg, roll {best[2]} deg, worst joint use {best[3]:.2f} of half-range")
+        print(f"target {target.name}: yaw {best[1]} deg, roll {best[2]} deg, worst joint use {best[3]:.2f} of half-range")
 
 
 if __name__ == "__main__":

@@ -17,6 +17,8 @@ the tests can hold the compiled mock and the staged tick to what that code did, 
 from __future__ import annotations
 
 import argparse
+import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +36,29 @@ def _sample_row(dev: MockDevice, s) -> np.ndarray:
     w = dev.world
     return np.concatenate([[s.t_s], w.q, w.v, s.angle_motor_rad, s.velocity_motor_radps, s.wrenches_in_sensor.ravel(),
                            [float(s.enable), float(s.brakes_engaged)]])
+
+
+def recorded_habit(dev: MockDevice, moves: list[Move]) -> list[Move]:
+    """The moves with the elbow's swivel the patient chose when the references were recorded:
+    eq. 5.24 as printed, atan2(n . (f' x u), f' . u) plus its +-4 degree offset (the mirrored
+    angle, corrected since: docs/swivel.md), scripted so that a replay tests the physics and the
+    loop, not today's swivel habit."""
+    vp = dev.patient
+    out = []
+    for mv in moves:
+        if mv.tool_pose is None:
+            out.append(mv)
+            continue
+        g = mv.tool_pose @ np.linalg.inv(vp.arm.tool0)
+        wrist = g[:3, :3] @ vp.arm.wrist0_m + g[:3, 3]
+        n = (wrist - vp.arm.shoulder_m) / np.linalg.norm(wrist - vp.arm.shoulder_m)
+        u = vp.arm.axes[0] - (vp.arm.axes[0] @ n) * n
+        u /= np.linalg.norm(u)
+        f = wrist - vp.mouth_m
+        f = f - (f @ n) * n
+        phi = math.atan2(float(n @ np.cross(f, u)), float(f @ u)) + vp.swivel_rad
+        out.append(replace(mv, swivel_rad=phi))
+    return out
 
 
 def mock_reference(patient: str, seconds: float, controller: str, plate_target: int | None) -> dict:
@@ -54,7 +79,7 @@ def mock_reference(patient: str, seconds: float, controller: str, plate_target: 
     n = int(round(seconds * 1000))
     for k in range(n):
         if k == 200:
-            dev.perform(moves)
+            dev.perform(recorded_habit(dev, moves))
         clock.advance(0.001)
         s = dev.read()
         b = not s.enable
@@ -84,7 +109,8 @@ def loop_reference(seconds: float) -> dict:
     runner = SimRunner(core, dev, clock)
     cfg = dev.cfg
     runner.run(0.2)
-    dev.perform([Move(spec.peg_target(2, cfg.device_height_m, cfg.side, 0.03), dwell_s=0.5), Move(None)])
+    dev.perform(recorded_habit(dev, [Move(spec.peg_target(2, cfg.device_height_m, cfg.side, 0.03), dwell_s=0.5),
+                                     Move(None)]))
     rows = []
     schedule = {800: SetMode("hold", {"stiffness": 0.6}), 1600: SetMode("manual", {"gravity_support": 0.8,
                                                                                      "friction_comp": 0.3})}

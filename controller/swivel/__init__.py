@@ -7,9 +7,20 @@ device and motion capture alike:
 - ``predictor``: a per-patient swivel model fitted on the patient's own reaches.
 """
 
+from controller.swivel import limits
 from controller.swivel.angle import broadcast_points, measured, swivel_kernel
 from controller.swivel.mouth import MouthFit, fit_mouth_point, mouth_rule, wrap
 from controller.swivel.predictor import Predictor, fit_predictor
 
-__all__ = ["MouthFit", "Predictor", "broadcast_points", "fit_mouth_point", "fit_predictor", "measured", "mouth_rule",
-           "swivel_kernel", "wrap"]
+__all__ = [
+           "MouthFit",
+           "Predictor",
+           "broadcast_points",
+           "fit_mouth_point",
+           "fit_predictor",
+           "limits",
+           "measured",
+           "mouth_rule",
+           "swivel_kernel",
+           "wrap",
+]

@@ -90,3 +90,4 @@ def measured(shoulder, elbow, wrist, up) -> np.ndarray:
 @jit.warms
 def _warm() -> None:
     measured((0.0, 0.0, 0.0), (0.0, 0.01, -0.3), (0.0, 0.2, -0.5), (0.7, -0.5, -0.5))
+    swivel_kernel(0.0, 0.0, 0.0, 0.0, 0.01, -0.3, 0.0, 0.2, -0.5, 0.7, -0.5, -0.5)  # called from Python too

@@ -22,7 +22,6 @@ from scipy.optimize import minimize
 from controller.errors import InputError
 from controller.swivel.angle import broadcast_points, measured
 
-MIN_OFFSET_M = 1e-9  # the mouth this close to the shoulder-wrist line: the rule is undefined (NaN)
 # The default search box for the mouth (m, relative to the mean shoulder): up to 0.45 m above it
 # and 0.35 m to either side in the other two axes of the frame (a head around the shoulder's
 # height and the body's midline, whatever the frame's horizontal axes are).
@@ -35,25 +34,16 @@ def wrap(angle_rad):
     return (np.asarray(angle_rad, dtype=float) + np.pi) % (2.0 * np.pi) - np.pi
 
 
-def _unit_rows(v: np.ndarray) -> np.ndarray:
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return v / np.linalg.norm(v, axis=1, keepdims=True)
-
-
 def mouth_rule(shoulder, wrist, mouth, up) -> np.ndarray:
     """Eq. 5.22-5.24 (the sign of 5.24 corrected, module docstring): the swivel (N,) rad that puts
     ``mouth`` in the shoulder-elbow-wrist plane, the elbow on the far side of the shoulder-wrist
-    line from the mouth. Each argument (N, 3) or (3,). NaN where undefined (the mouth on the
-    shoulder-wrist line, or that line along ``up``)."""
+    line from the mouth. Each argument (N, 3) or (3,). NaN where undefined (the mouth within
+    0.1 um of the shoulder-wrist line, or that line along ``up``).
+
+    It is eq. 1.10's angle of the point P_s + f (f = P_w - P_m, eq. 5.22): eq. 1.10 takes that
+    point's part normal to n, which is f' (eq. 5.23), so ``measured`` computes it, compiled."""
     s, w, m, u = broadcast_points(shoulder=shoulder, wrist=wrist, mouth=mouth, up=up)
-    n = _unit_rows(w - s)
-    f = w - m  # eq. 5.22
-    f = f - np.sum(f * n, axis=1, keepdims=True) * n  # eq. 5.23
-    u = _unit_rows(u)
-    u = _unit_rows(u - np.sum(u * n, axis=1, keepdims=True) * n)  # eq. 1.2
-    phi = np.arctan2(np.sum(n * np.cross(u, f), axis=1), np.sum(u * f, axis=1))
-    phi[np.linalg.norm(f, axis=1) < MIN_OFFSET_M] = np.nan
-    return phi
+    return measured(s, s + (w - m), w, u)
 
 
 class MouthFit(NamedTuple):

@@ -38,6 +38,9 @@ class Muscle:
     electrode_impedance_kohm: float
 
 
+SWIVEL_HABITS = ("mouth", "constant", "elbow-low")
+
+
 @dataclass(frozen=True)
 class PatientConfig:
     id: str
@@ -51,6 +54,8 @@ class PatientConfig:
     device_height_m: float
     strength: tuple  # per joint scale of healthy maximum torque, 0..1
     mouth_m: tuple  # mouth point relative to the shoulder (world frame of the arm)
+    swivel_habit: str  # "mouth", "constant" or "elbow-low" (server.sim.patient.habit_swivel)
+    swivel_deg: float  # the constant habit's swivel, or an offset added to the other habits' rule
     reach_speed: float  # 1 = a healthy self-paced reach
     reaction_s: float
     emd_s: float
@@ -135,6 +140,8 @@ def parse(doc: dict, source: str = "") -> PatientConfig:
         device_height_m=_get(an, "device_height_m", "anthropometry", 0.6, 1.1, " m"),
         strength=_vec(st, "joint_scale", "strength", 7, 0.05, 1.5),
         mouth_m=_vec(hb, "mouth_m", "habit", 3, -0.5, 0.5),
+        swivel_habit=validate.choice(hb.get("swivel", "mouth"), "habit.swivel", SWIVEL_HABITS),
+        swivel_deg=validate.scalar(hb.get("swivel_deg", 0.0), "habit.swivel_deg", -180.0, 180.0, " deg"),
         reach_speed=_get(hb, "reach_speed", "habit", 0.3, 2.0),
         reaction_s=_get(hb, "reaction_s", "habit", 0.05, 2.0, " s"),
         emd_s=_get(emg, "emd_s", "emg", 0.05, 0.1, " s"),

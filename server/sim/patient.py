@@ -10,7 +10,9 @@ system with delays and limited strength, and muscles that produce its shoulder a
 - Intent: a script of moves. Each move goes to a posture by a minimum-jerk profile in joint
   space (Flash and Hogan's profile; planning in joint space keeps the path away from the
   IK's branch changes). A move to a tool pose takes the posture from the patient's own IK with
-  its swivel habit: the mouth-point rule of eq. 5.22-5.24 plus a personal offset.
+  its swivel habit (``habit_swivel``: the mouth rule of eq. 5.22-5.24, a constant swivel, or the
+  elbow as low as it goes, by patient), kept in the swivel interval its range of motion allows
+  (section 5.4.1, ``controller.swivel.limits``).
   The patient presses the enable switch (after its reaction time) before it moves and releases
   it after it is back at rest.
 - Control (every 10 ms, for the moment one electromechanical delay ahead): inverse dynamics of
@@ -40,9 +42,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 import pinocchio as pin
 
-from controller import jit, kinematics as K
+from controller import jit, kinematics as K, swivel
 from controller import model
 from controller.errors import ExoError
+from controller.swivel import limits as swivel_limits
 from controller.urdf import urdf_text
 from server.sim.config import PatientConfig
 from controller.trial import Move  # noqa: F401  (re-exported: what a trial asks of the patient)
@@ -74,6 +77,7 @@ KI = np.array([40.0, 40.0, 27.0, 27.0, 3.0, 3.0, 3.0])
 INTEGRAL_LEAK_PER_S = 0.05
 SWIVEL_OFFSET_RAD = math.radians(4.0)
 PLAN_MARGIN_RAD = math.radians(10.0)
+PLAN_MARGINS_RAD = (PLAN_MARGIN_RAD, math.radians(6.0), math.radians(3.0))  # closer to a stop only when a reach needs it
 # A self-paced reach keeps every joint's peak speed below this (minimum jerk peaks at 1.875
 # times the mean speed): the device's velocity limit is 2.5 rad/s and a patient lagging a heavy
 # device catches up faster than it planned.
@@ -87,13 +91,25 @@ def minimum_jerk(s: float) -> tuple[float, float, float]:
     return (10 * s**3 - 15 * s**4 + 6 * s**5, 30 * s**2 - 60 * s**3 + 30 * s**4, 60 * s - 180 * s**2 + 120 * s**3)
 
 
-def mouth_swivel(arm: model.Arm, wrist_m: np.ndarray, mouth_m: np.ndarray) -> float:
-    """Eq. 5.22-5.24: the swivel angle that puts the mouth direction in the arm's plane."""
-    c = K.elbow_circle(arm, wrist_m)
-    n, u = np.array(c.n), np.array(c.u)
-    f = wrist_m - mouth_m
-    f = f - (f @ n) * n
-    return math.atan2(float(n @ np.cross(f, u)), float(f @ u))
+def _swivel_of(s, e, w, u) -> float:
+    """Eq. 1.10 of one pose (``swivel.swivel_kernel``, on Python floats: the types it was warmed on)."""
+    return swivel.swivel_kernel(*(float(x) for x in (*s, *e, *w, *u)))
+
+
+def habit_swivel(habit: str, arm: model.Arm, wrist_m: np.ndarray, mouth_m: np.ndarray, swivel_rad: float) -> float:
+    """The swivel (rad) a patient of this habit chooses for a wrist position, before its range of
+    motion: ``mouth`` the mouth rule (eq. 5.22-5.24, ``controller.swivel``) plus the personal offset
+    ``swivel_rad``; ``constant`` ``swivel_rad`` itself; ``elbow-low`` the elbow as low as the circle
+    allows (the least effort against gravity) plus ``swivel_rad``."""
+    s, w, u = arm.shoulder_m, wrist_m, arm.axes[0]
+    if habit == "mouth":  # eq. 1.10's angle of P_s + (P_w - P_m) (``swivel.mouth_rule``)
+        e = s + (w - mouth_m)
+    elif habit == "elbow-low":  # eq. 1.10's angle of the point below the shoulder
+        e = s - np.array([0.0, 0.0, 1.0])
+    else:
+        e = None
+    phi = 0.0 if e is None else _swivel_of(s, e, w, u)
+    return swivel.wrap(phi + swivel_rad) if math.isfinite(phi) else swivel_rad
 
 
 def human_arm(cfg: PatientConfig) -> model.Arm:
@@ -182,7 +198,14 @@ class VirtualPatient:
         self.next_control_s = 0.0
         self.seen_tool_m: np.ndarray | None = None  # where the patient sees the device's peg
         self.unmet_torque_nm = np.zeros(7)
-        self.swivel_offset = SWIVEL_OFFSET_RAD * (1 if rng.random() > 0.5 else -1)
+        sign = 1 if rng.random() > 0.5 else -1  # (drawn for every habit: the seeds' other draws stay as they were)
+        self.swivel_rad = math.radians(cfg.swivel_deg) if cfg.swivel_habit == "constant" else \
+            SWIVEL_OFFSET_RAD * sign + math.radians(cfg.swivel_deg)
+        self.plan_arms = [(m, replace(self.arm, joint_limits_rad=self.device_limits + np.array([m, -m])))
+                          for m in PLAN_MARGINS_RAD]  # the ranges it plans in, widest margin first
+        rest = np.ascontiguousarray(K.forward(self.arm, REST_Q_RAD).tool)
+        for _, arm in self.plan_arms:  # their solvers built now, not in the first trial's tick
+            swivel_limits.intervals_of(arm, rest)
 
     # ------------------------------------------------------------------ setup
     @staticmethod
@@ -214,9 +237,15 @@ class VirtualPatient:
         t += 0.25  # from pressing the switch to starting to move
         self.segments = []
         q_from = np.array(q_now, dtype=float)
-        lo, hi = self.device_limits[:, 0] + PLAN_MARGIN_RAD, self.device_limits[:, 1] - PLAN_MARGIN_RAD
+        poses = [np.asarray(mv.tool_pose, float) for mv in moves if mv.tool_pose is not None and mv.swivel_rad is None]
+        common, margin = self._trial_intervals(poses) if poses else (None, PLAN_MARGIN_RAD)
+        lo, hi = self.device_limits[:, 0] + margin, self.device_limits[:, 1] - margin
+        # one elbow posture for the whole trial where one serves all its poses (an insertion is not
+        # made while the elbow swings), chosen at the first: the habit's, inside the trial's swivels
+        phi = self._habit_at(poses[0], q_from, common) if poses and common else None
         for mv in moves:
-            q_to = REST_Q_RAD.copy() if mv.tool_pose is None else self._ik(np.asarray(mv.tool_pose, float), q_from)
+            q_to = REST_Q_RAD.copy() if mv.tool_pose is None else self._ik(
+                np.asarray(mv.tool_pose, float), q_from, phi if mv.swivel_rad is None else mv.swivel_rad)
             q_to = np.clip(q_to, lo, np.maximum(hi, lo))
             # a scripted duration is kept unless it would make a joint faster than the patient's peak
             dur = max(mv.duration_s, self._peak_limited(q_from, q_to)) if mv.duration_s else self._duration(q_from, q_to)
@@ -246,13 +275,46 @@ class VirtualPatient:
         self.script_end_s = self.release_at_s
         self.error_integral[:] = 0.0
 
-    def _ik(self, tool_pose: np.ndarray, fallback: np.ndarray) -> np.ndarray:
-        """The patient's own joint angles for a tool pose, elbow by its swivel habit."""
+    def _trial_intervals(self, poses: list) -> tuple[list | None, float]:
+        """The swivels the patient may keep through all of a trial's tool poses (an insertion is
+        made at one elbow posture), with the largest margin from the device's stops that leaves
+        some (section 5.4.1's intervals, intersected), and that margin (rad); (None, the
+        largest margin) when no swivel serves them all."""
+        for margin, arm in self.plan_arms:
+            common = None
+            for pose in poses:
+                try:
+                    iv = swivel_limits.intervals_of(arm, np.ascontiguousarray(pose, dtype=np.float64))
+                except ExoError:
+                    iv = []
+                common = iv if common is None else swivel_limits.intersect(common, iv)
+                if not common:
+                    break
+            if common:
+                return common, margin
+        return None, PLAN_MARGIN_RAD
+
+    def _habit_at(self, tool_pose: np.ndarray, fallback: np.ndarray, intervals: list | None) -> float:
+        """The swivel the patient takes for a tool pose: its habit's (``habit_swivel``), kept in
+        ``intervals`` (the interval among them that holds its current swivel, section 5.4.1)."""
+        g = tool_pose @ np.linalg.inv(self.arm.tool0)
+        wrist = g[:3, :3] @ self.arm.wrist0_m + g[:3, 3]
+        phi = habit_swivel(self.cfg.swivel_habit, self.arm, wrist, self.mouth_m, self.swivel_rad)
+        fk, s = K.forward(self.arm, fallback), self.arm.shoulder_m
+        e, w, u = fk.elbow, fk.wrist, self.arm.axes[0]
+        now = _swivel_of(s, e, w, u)
+        if not math.isfinite(now):  # a straight elbow: the interval nearest the habit's own choice
+            now = phi
+        return swivel_limits.clamp(phi, intervals, now) if intervals else phi
+
+    def _ik(self, tool_pose: np.ndarray, fallback: np.ndarray, swivel_rad: float | None = None) -> np.ndarray:
+        """The patient's own joint angles for a tool pose at ``swivel_rad`` (default: its habit's,
+        inside this pose's allowed swivels, as far from the device's stops as the pose allows);
+        ``fallback`` where the pose is out of its reach."""
         try:
-            g = tool_pose @ np.linalg.inv(self.arm.tool0)
-            wrist = g[:3, :3] @ self.arm.wrist0_m + g[:3, 3]
-            phi = mouth_swivel(self.arm, wrist, self.mouth_m) + self.swivel_offset
-            return K.inverse(self.arm, tool_pose, phi)
+            if swivel_rad is None:
+                swivel_rad = self._habit_at(tool_pose, fallback, self._trial_intervals([tool_pose])[0])
+            return K.inverse(self.arm, tool_pose, swivel_rad)
         except ExoError:
             return np.array(fallback, dtype=float)
 
@@ -372,7 +434,7 @@ class VirtualPatient:
         """The patient's parameters, for scoring fits against the truth."""
         return {
             "id": self.cfg.id, "side": self.cfg.side, "source": self.cfg.source,
-            "mouth_m": self.mouth_m.tolist(), "swivel_offset_rad": self.swivel_offset,
+            "mouth_m": self.mouth_m.tolist(), "swivel_habit": self.cfg.swivel_habit, "swivel_rad": self.swivel_rad,
             "emd_s": self.cfg.emd_s, "activation_tau_s": self.cfg.activation_tau_s,
             "upper_arm_m": self.cfg.upper_arm_m, "forearm_m": self.cfg.forearm_m,
             "misalignment_m": list(self.cfg.misalignment_m), "strength": list(self.cfg.strength),

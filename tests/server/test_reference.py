@@ -77,7 +77,7 @@ def test_the_mock_replays_its_reference_trajectory(name):
     states, emg = [], []
     for k, (tau, brakes) in enumerate(zip(ref["torque_motor_nm"][:TICKS], ref["brakes"][:TICKS])):
         if k == 200:
-            dev.perform(moves)
+            dev.perform(_record_reference().recorded_habit(dev, moves))
         clock.advance(0.001)
         s = dev.read()
         dev.set_brakes(bool(brakes))
