@@ -1,6 +1,7 @@
 """The admittance treatment modes (chapter 4) on ``controller.admittance``'s step kernels:
-``joint-admittance``, ``task-admittance``, ``task-admittance-vg`` (variable gain) and
-``handle-admittance`` (the single-sensor baseline).
+``joint-admittance``, ``task-admittance``, ``task-admittance-vg`` (variable gain),
+``swivel-admittance`` (chapter 5's swivel support, eq. 5.45) and ``handle-admittance`` (the
+single-sensor baseline).
 
 Each mode holds the arm where it is while the device is braked or the enable switch is up, and
 starts its target at the current pose at its first tick and at every press, so the cross-fade of
@@ -14,6 +15,7 @@ tests/protocols/test_admittance_modes.py; docs/admittance.md).
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from types import SimpleNamespace
 
 import numpy as np
@@ -21,8 +23,10 @@ import numpy as np
 from controller import jit
 from controller.admittance import handle as H
 from controller.admittance import joint as J
+from controller.admittance import swivel as SW
 from controller.admittance import task as T
 from controller.ik import IkConsts
+from controller.swivel import limits as swivel_limits
 from controller.modes import SUPPORT, ZERO_7, DataParam, Mode, ModeCommand, Param, get, register, support
 
 _WEIGHTS = tuple(Param(f"weight_{n}", 1.0, 0.0, 2.0, "", f"weight of the {t} sensor in the sum (eq. 4.6, 4.30)",
@@ -93,12 +97,31 @@ _VG = (
 )
 
 
+GUIDE_MARGIN_RAD = math.radians(10.0)  # the predicted swivel's interval: this far inside every joint's limits
+_SWIVEL = (
+    Param("swivel_return", 1.0, 0.2, 5.0, "1/s", "the rate at which the swivel returns to the predicted one "
+          "when the elbow stops pushing (eq. 5.45's k_p = elbow assistance / this)", label="Elbow return"),
+    Param("max_give_swivel", 1.0, 0.1, 1.5, "rad", "how far the elbow's push may take the swivel from the predicted "
+          "one (a patient whose habit differs must be able to keep it)", label="Largest elbow give"),
+    Param("swivel_rate", 0.8, 0.1, 2.0, "rad/s", "the fastest the predicted swivel turns the target",
+          label="Elbow guidance speed"),
+    Param("mouth_medial", 0.17, 0.0, 0.4, "m", "the mouth point of eq. 5.22, toward the body's midline from the "
+          "shoulder", label="Mouth, to the midline", display_scale=100.0, display_unit="cm"),
+    Param("mouth_forward", 0.09, -0.2, 0.4, "m", "the mouth point, forward of the shoulder", label="Mouth, forward",
+          display_scale=100.0, display_unit="cm"),
+    Param("mouth_up", 0.16, -0.1, 0.5, "m", "the mouth point, above the shoulder", label="Mouth, up",
+          display_scale=100.0, display_unit="cm"),
+)
+
+
 def _task_params(p: dict, variable: bool) -> np.ndarray:
     v = np.zeros(T.N_PARAMS)
     v[[T.P_KI, T.P_KP, T.P_KD, T.P_MAXE, T.P_DECAY, T.P_KO, T.P_MAXO, T.P_KS, T.P_MAXS, T.P_TABLE_Z, T.P_TABLE_K]] = (
         p["gain"], p["compliance"], p["force_rate"], p["max_lead"], p["decay"], p["gain_orientation"],
         p["max_lead_orientation"], p["gain_swivel"], p["max_lead_swivel"], p["table_z"], p["table_stiffness"])
     v[T.P_W0:T.P_W0 + 4] = _weights(p)
+    if "swivel_return" in p:  # eq. 5.45: the lead is over the prediction, bounded by the give
+        v[T.P_KPS], v[T.P_MAXS] = p["swivel_return"], p["max_give_swivel"]
     if variable:
         v[[T.P_VG, T.P_KNEAR, T.P_VFAST, T.P_DNEAR, T.P_DFAR]] = (
             1.0, min(p["gain_near"], p["gain"]), p["fast"], p["near"], max(p["far"], p["near"] + 0.01))
@@ -113,6 +136,13 @@ def _task_init(variable: bool):
         # near a straight elbow: the joint-space law at its defaults, with these sensor weights
         st.joint = _joint_init(est, dict(get("joint-admittance").defaults(), **{n: p[n] for n in _WEIGHT_NAMES}), {})
         st.q_out, st.qd_out = np.zeros(7), np.zeros(7)
+        st.guided = "swivel_return" in p  # eq. 5.45's predicted swivel
+        if st.guided:  # the mouth in the arm's world frame (x to the patient's right on either side)
+            medial = -1.0 if est.arm.side == "right" else 1.0
+            st.mouth = np.ascontiguousarray(np.asarray(est.arm.shoulder_m, float)
+                                            + (medial * p["mouth_medial"], p["mouth_forward"], p["mouth_up"]))
+            lim = np.array(est.arm.joint_limits_rad) + np.array([GUIDE_MARGIN_RAD, -GUIDE_MARGIN_RAD])
+            st.guide_arm = replace(est.arm, joint_limits_rad=lim)  # never guided closer than this to a stop
         _task_reset(st, est)
         return st
     return init
@@ -122,6 +152,8 @@ def _task_reset(st: _State, est) -> None:
     T.reset_kernel(st.s, est.frames.links, est.frames.frames[est.tool_index], est.swivel_rad, est.q)
     J.reset_kernel(st.joint.s, est.q)
     st.share = st.goal = 1.0 if est.q[3] >= T.JOINT_BELOW_RAD else 0.0  # the task-space law's share of the target
+    st.phi_eq = est.swivel_rad if math.isfinite(est.swivel_rad) else 0.0  # eq. 5.45's, from the arm's own
+    st.interval, st.ticks = (math.nan, math.nan), 0
 
 
 def _handover(st: _State, est) -> None:
@@ -138,6 +170,24 @@ def _handover(st: _State, est) -> None:
         J.reset_kernel(st.joint.s, est.q)
 
 
+def _guide(st: _State, est, p: dict) -> float:
+    """Eq. 5.45's phi_eq this tick: the mouth rule's swivel, in the valid interval (section 5.4.1)
+    that holds the arm's swivel, approached at ``swivel_rate`` (``controller.admittance.swivel``)."""
+    if st.ticks % SW.INTERVAL_EVERY == 0 and math.isfinite(est.swivel_rad):
+        tool = np.ascontiguousarray(est.frames.frames[est.tool_index])
+        intervals = swivel_limits.intervals_of(st.guide_arm, tool)
+        if intervals:  # the one that holds the arm's swivel, else the nearest
+            now = est.swivel_rad
+            st.interval = min(intervals, key=lambda iv: abs(math.remainder(swivel_limits.clamp(now, [iv], now) - now,
+                                                                            2.0 * math.pi)))
+    st.ticks += 1
+    if st.share == 0.0 and math.isfinite(est.swivel_rad):  # the joint-space law drives: start from the arm's
+        st.phi_eq = est.swivel_rad
+    st.phi_eq = SW.guide_kernel(est.frames.links, est.frames.axes, st.mouth, st.interval[0], st.interval[1],
+                                p["swivel_rate"] * est.dt_s, st.phi_eq)
+    return st.phi_eq
+
+
 def _task_step(st: _State, est, p: dict, data: dict, cmd: ModeCommand):
     if _idle(est):
         _task_reset(st, est)
@@ -145,9 +195,10 @@ def _task_step(st: _State, est, p: dict, data: dict, cmd: ModeCommand):
     else:
         fs, ik, jt = est.frames, st.ik, st.joint
         _handover(st, est)
+        phi_eq = _guide(st, est, p) if st.guided else math.nan
         T.step_kernel(st.p, est.dt_s, est.wrench_world, fs.frames, est.sensor_index, est.tool_index, fs.links, fs.axes,
-                      est.q, est.qd, est.swivel_rad, st.target, ik.w, ik.pts, ik.tool0_inv, ik.branch, ik.lengths,
-                      ik.wrist_in_tool, st.lo, st.hi, st.s, st.work, st.q_des, st.qd_des)
+                      est.q, est.qd, est.swivel_rad, st.target, phi_eq, ik.w, ik.pts, ik.tool0_inv, ik.branch,
+                      ik.lengths, ik.wrist_in_tool, st.lo, st.hi, st.s, st.work, st.q_des, st.qd_des)
         J.step_kernel(jt.p, est.dt_s, est.wrench_world, fs.jac, est.sensor_index, est.q, est.qd, st.lo, st.hi, jt.s,
                       jt.q_des, jt.qd_des)
         T.blend_kernel(st.share, st.q_des, st.qd_des, jt.q_des, jt.qd_des, st.q_out, st.qd_out)
@@ -244,6 +295,10 @@ register(Mode("task-admittance-vg", "Task-space admittance, variable gain",
               "Task-space admittance whose assistance is high in free space and low near the target, for fast "
               "reaches and precise insertion (beyond the dissertation: its section 4.4).",
               _TASK + _VG + SUPPORT, _task_init(True), _task_step, data=(_TARGET,)))
+register(Mode("swivel-admittance", "Task-space admittance with swivel support",
+              "Task-space admittance whose elbow follows the predicted swivel (the arm ready to bring the hand to "
+              "the mouth, eq. 5.22-5.24) within the joint limits, the patient's elbow still able to move it "
+              "(eq. 5.45, chapter 5).", _TASK + _SWIVEL + SUPPORT, _task_init(False), _task_step))
 register(Mode("handle-admittance", "Handle admittance (1 sensor, baseline)",
               "A mass-damper at the handle only, as a single-sensor admittance controller does; the elbow is left "
               "free. For comparison with the four-sensor modes.", _HANDLE + SUPPORT, _handle_init, _handle_step))
@@ -264,7 +319,7 @@ def _warm() -> None:
                                velocity_motor_radps=np.zeros(7), enable=True, brakes_engaged=False,
                                wrenches_in_sensor=np.ones((4, 6)), emg_v=np.zeros((2, 7))), 0.001)
     est.pressed = False
-    for name in ("joint-admittance", "task-admittance", "task-admittance-vg", "handle-admittance"):
+    for name in ("joint-admittance", "task-admittance", "task-admittance-vg", "swivel-admittance", "handle-admittance"):
         mode = get(name)
         p = mode.check_params({})
         mode.step(mode.init(est, p, {}), est, p, {}, ModeCommand())

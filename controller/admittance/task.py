@@ -12,7 +12,8 @@ docs/admittance.md; in short:
   saturates at ``max_lead`` (anti-windup), plus the spring term k_p f_e and -k_d x';
 - eq. 4.13-4.16 with the gain and the time step written out (a torque is not an angle):
   R_d <- exp(k_o tau_w dt) R_d, its lead over the hand's orientation decayed and saturated;
-- eq. 4.24 the same integrator about the shoulder-wrist axis;
+- eq. 4.24 the same integrator about the shoulder-wrist axis; with swivel support (eq. 5.45) its
+  lead is over the predicted swivel and returns to it (``controller.admittance.swivel``);
 - near a straight elbow the joint-space law takes over (``JOINT_BELOW_RAD``, a cross-fade);
 - the lead's radial part limited to what turns the elbow by ``MAX_ELBOW_LEAD_RAD`` (near a straight
   elbow a centimetre of radial lead is radians of elbow); the wrist target kept in the shell with
@@ -49,8 +50,8 @@ TARGET_SPEED_RADPS = (1.8, 1.8, 2.2, 1.8, 3.0, 3.5, 3.5)
 
 # the parameter vector (``controller.admittance.modes`` packs it)
 (P_KI, P_KP, P_KD, P_MAXE, P_DECAY, P_KO, P_MAXO, P_KS, P_MAXS, P_W0, P_W1, P_W2, P_W3, P_TABLE_Z, P_TABLE_K,
- P_VG, P_KNEAR, P_DNEAR, P_DFAR, P_VFAST) = range(20)
-N_PARAMS = 20
+ P_VG, P_KNEAR, P_DNEAR, P_DFAR, P_VFAST, P_KPS) = range(21)
+N_PARAMS = 21
 # the state vector: z (3), R_d (9), phi_z, filtered f_e (3), tau_w (3), tau_n, the joint target q_d (7: the
 # IK's last valid answer approached at TARGET_SPEED_RADPS), the previous q_d (7), qd_d (7), the valid z (3),
 # R_d (9), phi_z, ticks refused, the IK's last valid answer (7), ticks refused in a row
@@ -158,10 +159,11 @@ def _in_shell(x, shoulder, upper, lower):
 
 
 @jit.kernel
-def step_kernel(p, dt, wrench, frames, sensor_index, tool_index, links, axes_world, q, qd, phi_meas, target, ik_w,
-                ik_pts, ik_tool0_inv, ik_branch, ik_lengths, wrist_in_tool, lo, hi, s, work, q_des, qd_des) -> bool:
+def step_kernel(p, dt, wrench, frames, sensor_index, tool_index, links, axes_world, q, qd, phi_meas, target, phi_eq,
+                ik_w, ik_pts, ik_tool0_inv, ik_branch, ik_lengths, wrist_in_tool, lo, hi, s, work, q_des, qd_des) -> bool:
     """One tick on the state ``s`` (N_STATE,); writes q_des, qd_des (7,). Returns False when the IK
     refused (the last valid target held). ``target`` (3,): the active target (NaN: none);
+    ``phi_eq``: the predicted swivel of eq. 5.45 (NaN: the swivel integrator of eq. 4.24 instead);
     ``wrist_in_tool`` (3,): the wrist point in the tool's frame; ``work`` (N_WORK,): scratch."""
     shoulder, wrist, tool = origin(links[0]), origin(links[4]), frames[tool_index]
     f_e, tau_w, tau_n = inputs(wrench, frames, sensor_index, shoulder, wrist, tool[2, 3], p)
@@ -191,10 +193,15 @@ def step_kernel(p, dt, wrench, frames, sensor_index, tool_index, links, axes_wor
     th = v3.norm(err)
     rd = v3.matmul(v3.exp_rotation(v3.scale(keep if th * keep <= p[P_MAXO] else p[P_MAXO] / th, err)), rt)
     put_mat(s, S_R, rd)
-    # swivel (eq. 4.21-4.24): the same integrator about the shoulder-wrist axis
+    # swivel (eq. 4.21-4.24): the same integrator about the shoulder-wrist axis; or (eq. 5.45) its
+    # lead over the predicted swivel phi_eq instead of the arm's, returning to phi_eq at p[P_KPS] /s
     phi_ref = phi_meas if math.isfinite(phi_meas) else s[S_PHI]
-    lead_phi = clamp(_wrap(s[S_PHI] + dt * p[P_KS] * s[S_TN] - phi_ref) * keep, -p[P_MAXS], p[P_MAXS])
-    s[S_PHI] = _wrap(phi_ref + lead_phi)
+    if math.isfinite(phi_eq):
+        lead_phi = _wrap(s[S_PHI] + dt * p[P_KS] * s[S_TN] - phi_eq) * (1.0 - p[P_KPS] * dt)
+        s[S_PHI] = _wrap(phi_eq + clamp(lead_phi, -p[P_MAXS], p[P_MAXS]))
+    else:
+        lead_phi = clamp(_wrap(s[S_PHI] + dt * p[P_KS] * s[S_TN] - phi_ref) * keep, -p[P_MAXS], p[P_MAXS])
+        s[S_PHI] = _wrap(phi_ref + lead_phi)
     # the target's tool pose: rotation R_d, placed so that its wrist lands on xd; then the IK
     pose, q_new, res = work[:16].reshape(4, 4), work[16:23], work[23:25]
     t = v3.sub(xd, v3.matvec(rd, (wrist_in_tool[0], wrist_in_tool[1], wrist_in_tool[2])))

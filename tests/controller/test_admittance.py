@@ -128,11 +128,11 @@ class _Arm:
         self.s, self.work = np.zeros(T.N_STATE), np.zeros(T.N_WORK)
         T.reset_kernel(self.s, self.fs.links, self.fs.frames[self.tool], K.swivel_angle(self.a, self.q), self.q)
 
-    def step(self, wrench, p=None, follow=False):
+    def step(self, wrench, p=None, follow=False, phi_eq=math.nan):
         q_des, qd_des, ik = np.empty(7), np.empty(7), self.ik
         ok = T.step_kernel(_task_params() if p is None else p, 0.001, wrench, self.fs.frames, self.index, self.tool,
                            self.fs.links, self.fs.axes, self.q, np.zeros(7), K.swivel_angle(self.a, self.q),
-                           np.full(3, math.nan), ik.w, ik.pts, ik.tool0_inv, ik.branch, ik.lengths, ik.wrist_in_tool,
+                           np.full(3, math.nan), phi_eq, ik.w, ik.pts, ik.tool0_inv, ik.branch, ik.lengths, ik.wrist_in_tool,
                            self.lo, self.hi, self.s, self.work, q_des, qd_des)
         if follow:
             self.q = q_des.copy()
@@ -247,3 +247,50 @@ def test_task_space_hands_over_to_joint_space_near_a_straight_elbow_with_hystere
     assert at(8.0, 110) == 0.0
     assert at(15.0, 300) == 0.0  # inside the band: stays with the joint-space law
     assert at(20.0, 100) == pytest.approx(0.5, abs=0.01) and at(15.0, 100) == 1.0  # back, and stays
+
+
+def test_eq_5_45_the_swivel_target_is_the_prediction_plus_the_elbows_give():
+    """With swivel support the swivel target is phi_eq, the elbow's torque about the shoulder-wrist
+    axis adds a lead that integrates it (k_s) up to the give, and the lead returns to phi_eq at
+    the return rate once the torque stops: at steady state phi - phi_eq = (k_s / r) tau (eq. 5.45)."""
+    arm_ = _Arm(Q)
+    phi0 = K.swivel_angle(arm_.a, Q)
+    p = _task_params(P_KPS=2.0, P_MAXS=1.0)  # r = 2 /s, give 1 rad, k_s = 0.5 rad/(N m s)
+    for _ in range(5000):  # the target starts at the arm's swivel: its 0.01 rad lead returns at r
+        arm_.step(np.zeros((4, 6)), p, phi_eq=phi0 + 0.01)
+    assert arm_.s[T.S_PHI] == pytest.approx(phi0 + 0.01, abs=0.01 * math.exp(-2.0 * 5.0) * 1.01)  # the prediction
+    n = (arm_.fs.links[4, :3, 3] - arm_.fs.links[0, :3, 3])
+    wrench = np.zeros((4, 6))
+    wrench[0, 3:] = 0.4 * n / np.linalg.norm(n)  # 0.4 N m about the swivel axis at the upper cuff
+    for _ in range(8000):  # 8 s: four time constants of the return and the filter long settled
+        arm_.step(wrench, p, phi_eq=phi0 + 0.01)
+    assert arm_.s[T.S_PHI] - (phi0 + 0.01) == pytest.approx(0.5 / 2.0 * 0.4, rel=0.03)  # (k_s / r) tau
+    strong = wrench * 40.0  # (k_s / r) 16 N m = 4 rad: beyond the give
+    for _ in range(8000):
+        arm_.step(strong, p, phi_eq=phi0 + 0.01)
+    assert arm_.s[T.S_PHI] - (phi0 + 0.01) == pytest.approx(1.0, abs=1e-9)  # saturated at the give
+    for _ in range(3000):  # let go: back toward the prediction at r
+        arm_.step(np.zeros((4, 6)), p, phi_eq=phi0 + 0.01)
+    assert abs(arm_.s[T.S_PHI] - (phi0 + 0.01)) < 1.0 * math.exp(-2.0 * 3.0) * 1.2
+
+
+def test_the_guide_follows_the_mouth_rule_inside_its_interval_at_its_rate():
+    from controller.admittance import swivel as SW
+    from controller.swivel import mouth_rule
+
+    arm_ = _Arm(Q)
+    links, axes = arm_.fs.links, arm_.fs.axes
+    mouth = np.ascontiguousarray(arm_.a.shoulder_m + np.array([-0.17, 0.09, 0.16]))
+    rule = float(mouth_rule(links[0, :3, 3], links[4, :3, 3], mouth, axes[0])[0])
+    phi = rule - 0.5
+    steps = 0
+    while abs(phi - rule) > 1e-12:
+        nxt = SW.guide_kernel(links, axes, mouth, math.nan, math.nan, 0.001, phi)
+        assert abs(nxt - phi) <= 0.001 + 1e-15  # never faster than the rate
+        phi, steps = nxt, steps + 1
+        assert steps < 600
+    assert steps == 500  # 0.5 rad at 1 mrad a tick
+    lo, hi = rule - 0.3, rule - 0.1  # the rule outside the interval: the nearer end
+    for _ in range(1000):
+        phi = SW.guide_kernel(links, axes, mouth, lo, hi, 0.001, phi)
+    assert phi == pytest.approx(hi, abs=1e-12)

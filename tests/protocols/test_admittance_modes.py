@@ -70,6 +70,16 @@ def test_variable_gain_with_its_target_completes():
     assert r["closest_m"] < 0.1
 
 
+@pytest.mark.parametrize("patient", ["p01_mild", "p04_constant_swivel"])
+def test_swivel_support_completes_a_peg_trial_for_a_patient_of_either_habit(patient):
+    """Swivel-supported admittance (eq. 5.45) on the mouth-rule patient and on the constant-swivel
+    one, whose elbow must be able to hold its own swivel against the prediction: no fault, to the
+    plate and back, the elbow's swivel never guided into a stop."""
+    r = _trial("swivel-admittance", patient=patient)
+    assert not r["faults"], r["faults"]
+    assert r["closest_m"] < 0.1 and r["enabled_s"] > 5.0
+
+
 def _stiff_patient():
     cfg = patient_config.load("p01_mild")
     return replace(cfg, strap_stiffness_n_per_m=1.5 * cfg.strap_stiffness_n_per_m,
@@ -85,6 +95,10 @@ def _bounds():
                 cases.append((name, {p.name: p.upper}))
             elif p.name in ("decay", "mass", "damping", "inertia", "damping_rotation"):
                 cases.append((name, {p.name: p.lower}))
+    # swivel support: only its own parameters (the task-space ones are above)
+    cases += [("swivel-admittance", {"gain_swivel": 1.0}), ("swivel-admittance", {"max_give_swivel": 1.5}),
+              ("swivel-admittance", {"swivel_return": 0.2}), ("swivel-admittance", {"swivel_return": 5.0}),
+              ("swivel-admittance", {"swivel_rate": 2.0})]
     return cases
 
 
