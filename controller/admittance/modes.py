@@ -26,8 +26,19 @@ from controller.admittance import joint as J
 from controller.admittance import swivel as SW
 from controller.admittance import task as T
 from controller.ik import IkConsts
+from controller.modes import (
+    SUPPORT,
+    ZERO_7,
+    DataParam,
+    Mode,
+    ModeCommand,
+    Param,
+    get,
+    register,
+    support,
+)
 from controller.swivel import limits as swivel_limits
-from controller.modes import SUPPORT, ZERO_7, DataParam, Mode, ModeCommand, Param, get, register, support
+from controller.swivel.predictor import N_PACKED, Predictor
 
 _WEIGHTS = tuple(Param(f"weight_{n}", 1.0, 0.0, 2.0, "", f"weight of the {t} sensor in the sum (eq. 4.6, 4.30)",
                        label=f"{t.capitalize()} sensor weight", display_scale=100.0, display_unit="%")
@@ -114,6 +125,12 @@ _SWIVEL = (
 )
 
 
+def _mouth_model(mouth_m) -> np.ndarray:
+    """The mouth rule with this mouth point as a packed predictor (``controller.swivel.predictor``)."""
+    return Predictor("mouth", tuple(float(x) for x in mouth_m), 0.0, (0.0,) * 4, 1.0, ((-1e9,) * 3, (1e9,) * 3),
+                     None, 0.0, 0, {}).packed()
+
+
 def _task_params(p: dict, variable: bool) -> np.ndarray:
     v = np.zeros(T.N_PARAMS)
     v[[T.P_KI, T.P_KP, T.P_KD, T.P_MAXE, T.P_DECAY, T.P_KO, T.P_MAXO, T.P_KS, T.P_MAXS, T.P_TABLE_Z, T.P_TABLE_K]] = (
@@ -139,8 +156,10 @@ def _task_init(variable: bool):
         st.guided = "swivel_return" in p  # eq. 5.45's predicted swivel
         if st.guided:  # the mouth in the arm's world frame (x to the patient's right on either side)
             medial = -1.0 if est.arm.side == "right" else 1.0
-            st.mouth = np.ascontiguousarray(np.asarray(est.arm.shoulder_m, float)
-                                            + (medial * p["mouth_medial"], p["mouth_forward"], p["mouth_up"]))
+            mouth = np.asarray(est.arm.shoulder_m, float) + (medial * p["mouth_medial"], p["mouth_forward"],
+                                                             p["mouth_up"])
+            fitted = data.get("swivel_model")
+            st.model = np.array(fitted, dtype=float) if fitted is not None else _mouth_model(mouth)
             lim = np.array(est.arm.joint_limits_rad) + np.array([GUIDE_MARGIN_RAD, -GUIDE_MARGIN_RAD])
             st.guide_arm = replace(est.arm, joint_limits_rad=lim)  # never guided closer than this to a stop
         _task_reset(st, est)
@@ -183,7 +202,7 @@ def _guide(st: _State, est, p: dict) -> float:
     st.ticks += 1
     if st.share == 0.0 and math.isfinite(est.swivel_rad):  # the joint-space law drives: start from the arm's
         st.phi_eq = est.swivel_rad
-    st.phi_eq = SW.guide_kernel(est.frames.links, est.frames.axes, st.mouth, st.interval[0], st.interval[1],
+    st.phi_eq = SW.guide_kernel(est.frames.links, est.frames.axes, st.model, st.interval[0], st.interval[1],
                                 p["swivel_rate"] * est.dt_s, st.phi_eq)
     return st.phi_eq
 
@@ -281,6 +300,9 @@ def _handle_step(st: _State, est, p: dict, data: dict, cmd: ModeCommand):
     return st
 
 
+_SWIVEL_MODEL = DataParam("swivel_model", (N_PACKED,), -1e9, 1e9, "", "the patient's fitted swivel predictor "
+                          "(Predictor.packed()); without it the mouth rule at the mouth point of the parameters",
+                          source="mouth.packed", required=False)
 _TARGET = DataParam("target_m", (3,), -2.0, 2.0, "m", "the active target's position (world frame), for the gain "
                     "schedule", required=False)
 
@@ -298,7 +320,7 @@ register(Mode("task-admittance-vg", "Task-space admittance, variable gain",
 register(Mode("swivel-admittance", "Task-space admittance with swivel support",
               "Task-space admittance whose elbow follows the predicted swivel (the arm ready to bring the hand to "
               "the mouth, eq. 5.22-5.24) within the joint limits, the patient's elbow still able to move it "
-              "(eq. 5.45, chapter 5).", _TASK + _SWIVEL + SUPPORT, _task_init(False), _task_step))
+              "(eq. 5.45, chapter 5).", _TASK + _SWIVEL + SUPPORT, _task_init(False), _task_step, data=(_SWIVEL_MODEL,)))
 register(Mode("handle-admittance", "Handle admittance (1 sensor, baseline)",
               "A mass-damper at the handle only, as a single-sensor admittance controller does; the elbow is left "
               "free. For comparison with the four-sensor modes.", _HANDLE + SUPPORT, _handle_init, _handle_step))

@@ -9,7 +9,8 @@ every few ticks until joint 6 faulted. Here the deviation from phi_eq is the tas
 integrator (eq. 4.24, gain k_s), leaking back to phi_eq at ``swivel_return`` r (1/s): the same
 steady state phi - phi_eq = (k_s / r) tau_e (eq. 5.45's k_p = k_s / r), stable as eq. 4.24 is.
 
-phi_eq is the mouth rule (eq. 5.22-5.24, ``controller.swivel.mouth``) at the wrist where it is,
+phi_eq is the mouth rule (eq. 5.22-5.24, ``controller.swivel.mouth``) at the wrist where it is, or
+the patient's fitted predictor (``controller.swivel.predictor``, a "mouth" fit in the store),
 kept in the valid interval of section 5.4.1 that holds the arm's current swivel
 (``controller.swivel.limits``, refreshed every ``INTERVAL_EVERY`` ticks), and rate-limited: it
 starts at the arm's own swivel at each press and never turns the target faster than the mode's
@@ -21,20 +22,19 @@ from __future__ import annotations
 import math
 
 from controller import jit
-from controller.swivel.angle import swivel_kernel
+from controller.swivel.predictor import predict_kernel
 
 INTERVAL_EVERY = 200  # ticks between refreshes of the valid interval (~35-80 us each: 0.5 % of ticks, off the p99)
 
 
 @jit.kernel
-def guide_kernel(links, axes_world, mouth, lo, hi, rate_dt, phi_eq) -> float:
-    """The next phi_eq (rad): toward the mouth rule's swivel for the wrist of ``links`` (eq. 1.10
-    of the point P_s + P_w - P_m, joint 1's axis the reference), clamped into [lo, hi] (rad, a
-    valid interval; NaN: none known), by at most ``rate_dt`` rad from ``phi_eq``."""
-    sx, sy, sz = links[0, 0, 3], links[0, 1, 3], links[0, 2, 3]
-    wx, wy, wz = links[4, 0, 3], links[4, 1, 3], links[4, 2, 3]
-    pred = swivel_kernel(sx, sy, sz, sx + wx - mouth[0], sy + wy - mouth[1], sz + wz - mouth[2], wx, wy, wz,
-                         axes_world[0, 0], axes_world[0, 1], axes_world[0, 2])
+def guide_kernel(links, axes_world, model, lo, hi, rate_dt, phi_eq) -> float:
+    """The next phi_eq (rad): toward the swivel the packed predictor ``model`` gives for the wrist
+    of ``links`` (``controller.swivel.predictor.predict_kernel``: the mouth rule, or the patient's
+    fitted predictor; joint 1's axis the reference), clamped into [lo, hi] (rad, a valid interval;
+    NaN: none known), by at most ``rate_dt`` rad from ``phi_eq``."""
+    pred = predict_kernel(model, links[0, 0, 3], links[0, 1, 3], links[0, 2, 3], links[4, 0, 3], links[4, 1, 3],
+                          links[4, 2, 3], axes_world[0, 0], axes_world[0, 1], axes_world[0, 2])
     if not math.isfinite(pred):
         return phi_eq
     if math.isfinite(lo):

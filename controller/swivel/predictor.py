@@ -25,14 +25,47 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from controller import jit
 from controller.errors import InputError
-from controller.swivel.angle import broadcast_points, measured
-from controller.swivel.mouth import fit_mouth_point, mouth_rule, wrap
+from controller.swivel.angle import broadcast_points, measured, swivel_kernel
+from controller.swivel.mouth import fit_mouth_point, wrap
 
 KINDS = ("constant", "mouth", "mouth+offset", "linear", "mouth+linear", "elbow-low+offset", "elbow-low+linear")
 RIDGE = (1e-3, 1e-2, 1e-1)  # ridge weights tried (per sample, on positions in arm lengths)
 FOLDS = 5
 MIN_POSES = 20  # fewer calibration poses than this cannot be cross-validated in 5 blocks
+
+
+# ``Predictor.packed``: base rule (0 none, 1 mouth, 2 elbow low), mouth (3), vertical (3), offset,
+# coef (4), scale, box lo (3), box hi (3)
+N_PACKED = 19
+_BASE_CODE = {"mouth": 1.0, "elbow-low": 2.0}
+
+
+@jit.kernel
+def predict_kernel(m, sx, sy, sz, wx, wy, wz, ux, uy, uz) -> float:
+    """One pose's predicted swivel (rad) from a packed predictor ``m`` (N_PACKED,): the base rule
+    (eq. 1.10's angle of P_s + P_w - P_m for the mouth rule, of the point below the shoulder for
+    the elbow-low one), plus the offset and the regression on the hand's clipped position."""
+    base = 0.0
+    if m[0] == 1.0:
+        base = swivel_kernel(sx, sy, sz, sx + wx - m[1], sy + wy - m[2], sz + wz - m[3], wx, wy, wz, ux, uy, uz)
+    elif m[0] == 2.0:
+        base = swivel_kernel(sx, sy, sz, sx - m[4], sy - m[5], sz - m[6], wx, wy, wz, ux, uy, uz)
+        if not math.isfinite(base):  # the arm hanging exactly plumb: no preference
+            base = 0.0
+    h = (wx - sx, wy - sy, wz - sz)
+    x = m[8]
+    for k in range(3):
+        x += m[9 + k] * min(m[16 + k], max(m[13 + k], h[k] / m[12]))
+    phi = base + m[7] + x
+    return math.atan2(math.sin(phi), math.cos(phi))
+
+
+@jit.kernel
+def _predict_many(m, s, w, u, out) -> None:
+    for i in range(out.shape[0]):
+        out[i] = predict_kernel(m, s[i, 0], s[i, 1], s[i, 2], w[i, 0], w[i, 1], w[i, 2], u[i, 0], u[i, 1], u[i, 2])
 
 
 def circular_mean(angle_rad: np.ndarray) -> float:
@@ -59,10 +92,22 @@ class Predictor:
     def predict(self, shoulder, wrist, up) -> np.ndarray:
         """The predicted swivel (N,) rad; arguments (N, 3) or (3,) in the calibration's frame."""
         s, w, u = broadcast_points(shoulder=shoulder, wrist=wrist, up=up)
-        n = len(s)
-        base = _base(self.kind, s, w, u, self.mouth_m, self.vertical)
-        x = np.column_stack([np.ones(n), np.clip((w - s) / self.scale_m, self.box[0], self.box[1])])
-        return wrap(base + self.offset_rad + x @ np.asarray(self.coef))
+        out = np.empty(len(s))
+        _predict_many(self.packed(), s, w, u, out)
+        return out
+
+    def packed(self) -> np.ndarray:
+        """The predictor as N_PACKED numbers, for ``predict_kernel`` (the swivel-admittance mode's
+        per-tick prediction, and ``predict``)."""
+        m = np.zeros(N_PACKED)
+        m[0] = next((c for k, c in _BASE_CODE.items() if self.kind.startswith(k)), 0.0)
+        if self.mouth_m is not None:
+            m[1:4] = self.mouth_m
+        if self.vertical is not None:
+            m[4:7] = self.vertical
+        m[7], m[8:12], m[12] = self.offset_rad, self.coef, self.scale_m
+        m[13:16], m[16:19] = self.box
+        return m
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -94,13 +139,18 @@ class Predictor:
 
 
 def _base(kind: str, s, w, u, mouth, vertical) -> np.ndarray:
-    """The rule a kind corrects: the mouth rule, the elbow-low swivel, or none (zeros)."""
-    if kind.startswith("mouth"):
-        return mouth_rule(s, w, mouth, u)
-    if kind.startswith("elbow-low"):
-        low = measured(s, s - np.asarray(vertical), w, u)  # the swivel of the direction straight down
-        return np.nan_to_num(low, nan=0.0)  # (the arm hanging exactly plumb: no preference; the offset stays)
-    return np.zeros(len(s))
+    """The rule a kind corrects (the mouth rule, the elbow-low swivel, or zeros), by the same
+    kernel as ``Predictor.predict``: a packed predictor with no offset and no regression."""
+    m = np.zeros(N_PACKED)
+    m[0] = next((c for k, c in _BASE_CODE.items() if kind.startswith(k)), 0.0)
+    if mouth is not None:
+        m[1:4] = mouth
+    if vertical is not None:
+        m[4:7] = vertical
+    m[12], m[13:16], m[16:19] = 1.0, -1e9, 1e9
+    out = np.empty(len(s))
+    _predict_many(m, np.ascontiguousarray(s), np.ascontiguousarray(w), np.ascontiguousarray(u), out)
+    return out
 
 
 def _fit_one(kind: str, ridge: float, s, w, u, phi, scale: float, mouth, vertical) -> Predictor:
@@ -166,3 +216,11 @@ def fit_predictor(shoulder, elbow, wrist, up, mouth=None, vertical=None) -> Pred
     named = {(k if r == 0.0 else f"{k} (ridge {r:g})"): round(v, 6) for (k, r), v in scores.items()}
     return Predictor(best.kind, best.mouth_m, best.offset_rad, best.coef, scale, best.box, best.vertical,
                      scores[(kind, ridge)], len(phi), named)
+
+
+@jit.warms
+def _warm() -> None:
+    p = Predictor("mouth+linear", (-0.17, 0.09, 0.16), 0.0, (0.0, 0.0, 0.0, 0.0), 0.57, ((-1.0,) * 3, (1.0,) * 3), None,
+                  0.0, 1, {})
+    p.predict((0.0, 0.0, 0.0), (0.2, 0.3, -0.3), (0.7, -0.5, -0.5))
+    predict_kernel(p.packed(), 0.0, 0.0, 0.0, 0.2, 0.3, -0.3, 0.7, -0.5, -0.5)

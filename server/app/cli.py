@@ -36,6 +36,16 @@ def _print(data, as_json: bool, text: str) -> None:
 
 
 # ---------------------------------------------------------------- model / urdf
+def _cmd_fit_swivel(args) -> int:
+    from server.app.headless import fit_swivel
+
+    out = fit_swivel(args.session, args.data, accept=args.accept)
+    _print(out, args.json, f"patient {out['patient_id']}: swivel fit version {out['version']} ({out['kind']}, "
+           f"{out['poses']} poses, cross-validated error {out['score_deg']} deg)"
+           + ("; accepted" if out["accepted"] else "; not accepted (exo-clinic fit swivel --accept)"))
+    return EXIT_OK
+
+
 def _cmd_experiment(args) -> int:
     from protocols import swivel_mocap
 
@@ -384,6 +394,14 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--out", required=True, help="the HTML file to write (PDF and CSV beside it)")
     rp.add_argument("--json", action="store_true")
     rp.set_defaults(func=_cmd_report)
+
+    ft = sub.add_parser("fit", help="fit a patient's parameters from a stored session").add_subparsers(
+        dest="what", required=True)
+    fs = ft.add_parser("swivel", help="calibrate the patient's swivel predictor from a session's reaches (chapter 5)")
+    fs.add_argument("session", type=int, help="the session id")
+    fs.add_argument("--accept", action="store_true", help="make it the fit the swivel-admittance mode uses")
+    fs.add_argument("--json", action="store_true")
+    fs.set_defaults(func=_cmd_fit_swivel)
 
     ex = sub.add_parser("experiment", help="reproduce one of the dissertation's experiments (headless)")
     ex.add_argument("name", choices=["swivel-mocap"],

@@ -15,13 +15,15 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from controller.errors import ExoError, InputError
 from protocols import metrics, report
 from protocols.runner import ProtocolRunner
 from protocols.spec import load as load_protocol
-from server.storage import reading
 from server.app.clinic import ClinicServer, ServerConfig
 from server.sim import config as patient_config
+from server.storage import reading
 
 
 async def run_protocol(name: str, patient: str, seed: int, data_dir: str | Path, device: str = "mock") -> dict:
@@ -64,6 +66,47 @@ def write_report(session_id: int, out: str | Path, data_dir: str | Path) -> dict
     finally:
         store.close()
     return result
+
+
+SWIVEL_EVERY_TICKS = 10  # calibration poses every 10 ms of the recording
+MIN_SWIVEL_FLEXION_RAD = 0.35  # 20 deg of elbow flexion: a straighter arm's swivel is no habit
+
+
+def fit_swivel(session_id: int, data_dir: str | Path, accept: bool = False) -> dict:
+    """Calibrate a patient's swivel from one stored session (chapter 5, issue 15's per-patient
+    predictor): the poses of its recording where the enable switch was held and the elbow bent,
+    fitted by ``controller.swivel.fit_predictor`` in the arm's world frame (joint 1's axis the
+    swivel's reference, up the vertical), stored as the patient's "mouth" fit with its score
+    (``packed`` feeds the swivel-admittance mode), accepted if ``accept``."""
+    from controller.model import arm
+    from controller.swivel import fit_predictor
+    from server.storage.store import Store
+
+    store = Store(Path(data_dir) / "clinic.db")
+    try:
+        s = store.session(int(session_id))
+        rec = reading.read(s["recording_path"])
+        side = rec.arms[0] if rec.arms else s.get("side", "right")
+        a = arm(side)
+        q = rec.column("q_rad")
+        use = (rec.column("enable") > 0.5) & (q[:, 3] >= MIN_SWIVEL_FLEXION_RAD)
+        use[np.arange(len(use)) % SWIVEL_EVERY_TICKS != 0] = False
+        if use.sum() < 20:
+            raise InputError("session", f"{session_id} has {int(use.sum())} usable poses (enable held, elbow bent "
+                             f">= {np.degrees(MIN_SWIVEL_FLEXION_RAD):.0f} deg)", "a session of recorded reaches")
+        t0 = time.perf_counter()
+        p = fit_predictor(a.shoulder_m, rec.column("elbow_m")[use], rec.column("wrist_m")[use], a.axes[0],
+                          vertical=(0.0, 0.0, 1.0))
+        took = time.perf_counter() - t0
+        version = store.add_fit(s["patient_id"], "mouth", {"packed": p.packed().tolist(), "predictor": p.to_dict()},
+                                float(p.score_rad), source_session=int(session_id))
+        if accept:
+            store.accept_fit(s["patient_id"], "mouth", version)
+    finally:
+        store.close()
+    return {"patient_id": s["patient_id"], "session": int(session_id), "version": version, "accepted": accept,
+            "kind": p.kind, "poses": p.poses, "score_deg": round(float(np.degrees(p.score_rad)), 2),
+            "fit_s": round(took, 2)}
 
 
 def write_progress(patient_id: str, out: str | Path, data_dir: str | Path) -> dict:

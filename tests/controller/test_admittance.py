@@ -275,13 +275,15 @@ def test_eq_5_45_the_swivel_target_is_the_prediction_plus_the_elbows_give():
 
 
 def test_the_guide_follows_the_mouth_rule_inside_its_interval_at_its_rate():
+    from controller.admittance import modes as AM
     from controller.admittance import swivel as SW
     from controller.swivel import mouth_rule
 
     arm_ = _Arm(Q)
     links, axes = arm_.fs.links, arm_.fs.axes
-    mouth = np.ascontiguousarray(arm_.a.shoulder_m + np.array([-0.17, 0.09, 0.16]))
-    rule = float(mouth_rule(links[0, :3, 3], links[4, :3, 3], mouth, axes[0])[0])
+    mouth_point = arm_.a.shoulder_m + np.array([-0.17, 0.09, 0.16])
+    mouth = AM._mouth_model(mouth_point)  # the mouth rule, packed as the mode packs it
+    rule = float(mouth_rule(links[0, :3, 3], links[4, :3, 3], mouth_point, axes[0])[0])
     phi = rule - 0.5
     steps = 0
     while abs(phi - rule) > 1e-12:
