@@ -3,7 +3,9 @@
 For each of chapter 4's targets, search horizontal hole axes (yaw -60..60 deg, 10 deg steps)
 and peg rolls (15 deg steps) for the one that keeps the wrist joints (5-7) nearest the middle of
 their ranges, with a penalty when any joint uses more than 85 % of its half-range, for every
-shipped patient (both sides) in the posture its own swivel habit takes (``VirtualPatient._ik``). Run: python scripts/choose_peg_orientation.py
+shipped patient (both sides) in the posture its own swivel habit takes (``VirtualPatient._ik``).
+Run: python scripts/choose_peg_orientation.py [PROTOCOL] (default peg-in-hole; swivel-reach for
+chapter 5's touch plates).
 """
 
 import math
@@ -18,14 +20,16 @@ from server.sim import config
 from server.sim.patient import REST_Q_RAD, VirtualPatient
 
 
-def main():
+def main(protocol: str = "peg-in-hole"):
+    prot = load(protocol)
+    standoff = 0.03 if prot.kind == "peg" else 0.0
     patients = []
     for name in config.shipped():  # each with its own arm, swivel habit and side
         cfg = config.load(name)
         dev = model.arm(cfg.side)
         lo, hi = dev.joint_limits_rad[:, 0], dev.joint_limits_rad[:, 1]
         patients.append((cfg, VirtualPatient(cfg, dev, np.random.default_rng(0)), (lo + hi) / 2, (hi - lo) / 2))
-    for target in load("peg-in-hole").targets:
+    for target in prot.targets:
         best = None
         for yaw in range(-60, 61, 10):
             for roll in range(-180, 180, 15):
@@ -33,7 +37,7 @@ def main():
                 for cfg, vp, mid, half in patients:
                     p = T.relative_to_shoulder(target.position_floor_m, cfg.device_height_m, cfg.side)
                     axis = T.hole_axis(yaw, cfg.side)
-                    pose = T.peg_pose(p - 0.03 * axis, axis, math.radians(roll), cfg.side)
+                    pose = T.peg_pose(p - standoff * axis, axis, math.radians(roll), cfg.side)
                     q = vp._ik(pose, REST_Q_RAD)
                     if np.linalg.norm(K.forward(vp.arm, q).tool[:3, 3] - pose[:3, 3]) > 1e-6:
                         worst = math.inf  # out of this patient's reach
@@ -49,4 +53,6 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+
+    main(*sys.argv[1:2])

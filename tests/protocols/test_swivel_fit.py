@@ -34,7 +34,9 @@ def test_a_session_of_reaches_calibrates_the_swivel_and_the_mode_takes_the_fit(t
     r = _cli("fit", "swivel", str(session), "--accept", "--json", data=data)
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout.strip().splitlines()[-1])
-    assert out["accepted"] and out["poses"] > 100 and np.isfinite(out["score_deg"]) and out["score_deg"] < 15.0
+    # the mock's three reaches give 9-17 deg cross-validated (docs/swivel.md); a fit in the wrong frame
+    # or with a sign slipped is off by far more (the other side of the line: ~170 deg)
+    assert out["accepted"] and out["poses"] > 100 and np.isfinite(out["score_deg"]) and out["score_deg"] < 25.0
     store = Store(data / "clinic.db")
     try:
         fit = store.accepted_fit("MOCK-P01", "mouth")
