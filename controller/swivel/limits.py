@@ -179,13 +179,6 @@ def shoulder_case(arm, wrist_pose, tol_rad: float = 1e-9) -> tuple[str, float, f
     return case, beta, alpha
 
 
-def _valid_at(ik_consts: ik.IkConsts, pose: np.ndarray, phi: float, limits: np.ndarray, q: np.ndarray,
-              res: np.ndarray) -> bool:
-    """Whether the IK at swivel ``phi`` puts every joint within ``limits`` (the brute-force oracle)."""
-    ik_consts.solve(pose, phi, q, res)
-    return res[0] == ik.OK and bool(np.all(q >= limits[:, 0]) and np.all(q <= limits[:, 1]))
-
-
 def valid_intervals(arm, wrist_pose) -> list[tuple[float, float]]:
     """Section 5.4.1: the swivel intervals (rad, module docstring) at which the closed-form IK
     puts every joint of ``arm`` within its limits for the hand pose ``wrist_pose`` (4x4, the
@@ -252,7 +245,7 @@ def intersect(a, b) -> list[tuple[float, float]]:
 
 def contains(intervals, phi: float) -> bool:
     """Whether swivel ``phi`` (any turn) lies in one of ``intervals``."""
-    return any(lo <= lo + (phi - lo) % TWO_PI <= hi for lo, hi in intervals)
+    return any((phi - lo) % TWO_PI <= hi - lo for lo, hi in intervals)
 
 
 def clamp(phi: float, intervals, current: float) -> float:

@@ -10,9 +10,9 @@ system with delays and limited strength, and muscles that produce its shoulder a
 - Intent: a script of moves. Each move goes to a posture by a minimum-jerk profile in joint
   space (Flash and Hogan's profile; planning in joint space keeps the path away from the
   IK's branch changes). A move to a tool pose takes the posture from the patient's own IK with
-  its swivel habit (``habit_swivel``: the mouth rule of eq. 5.22-5.24, a constant swivel, or the
-  elbow as low as it goes, by patient), kept in the swivel interval its range of motion allows
-  (section 5.4.1, ``controller.swivel.limits``).
+  its swivel habit (``server.sim.habit``: the mouth rule of eq. 5.22-5.24, a constant swivel,
+  or the elbow as low as it goes, by patient), kept in the swivel interval its range of motion
+  allows (section 5.4.1).
   The patient presses the enable switch (after its reaction time) before it moves and releases
   it after it is back at rest.
 - Control (every 10 ms, for the moment one electromechanical delay ahead): inverse dynamics of
@@ -42,12 +42,12 @@ from dataclasses import dataclass, replace
 import numpy as np
 import pinocchio as pin
 
-from controller import jit, kinematics as K, swivel
+from controller import jit, kinematics as K
 from controller import model
 from controller.errors import ExoError
-from controller.swivel import limits as swivel_limits
 from controller.urdf import urdf_text
 from server.sim.config import PatientConfig
+from server.sim.habit import PLAN_MARGIN_RAD, SwivelHabit
 from controller.trial import Move  # noqa: F401  (re-exported: what a trial asks of the patient)
 from controller.frames import ArmConsts, links_kernel
 from server.sim.muscles import MuscleSet, static_optimisation_kernel, torques_kernel
@@ -76,8 +76,6 @@ SETTLED_RADPS = 0.3
 KI = np.array([40.0, 40.0, 27.0, 27.0, 3.0, 3.0, 3.0])
 INTEGRAL_LEAK_PER_S = 0.05
 SWIVEL_OFFSET_RAD = math.radians(4.0)
-PLAN_MARGIN_RAD = math.radians(10.0)
-PLAN_MARGINS_RAD = (PLAN_MARGIN_RAD, math.radians(6.0), math.radians(3.0))  # closer to a stop only when a reach needs it
 # A self-paced reach keeps every joint's peak speed below this (minimum jerk peaks at 1.875
 # times the mean speed): the device's velocity limit is 2.5 rad/s and a patient lagging a heavy
 # device catches up faster than it planned.
@@ -89,27 +87,6 @@ def minimum_jerk(s: float) -> tuple[float, float, float]:
     """Position, velocity and acceleration of the unit minimum-jerk profile at s in [0, 1]."""
     s = min(1.0, max(0.0, s))
     return (10 * s**3 - 15 * s**4 + 6 * s**5, 30 * s**2 - 60 * s**3 + 30 * s**4, 60 * s - 180 * s**2 + 120 * s**3)
-
-
-def _swivel_of(s, e, w, u) -> float:
-    """Eq. 1.10 of one pose (``swivel.swivel_kernel``, on Python floats: the types it was warmed on)."""
-    return swivel.swivel_kernel(*(float(x) for x in (*s, *e, *w, *u)))
-
-
-def habit_swivel(habit: str, arm: model.Arm, wrist_m: np.ndarray, mouth_m: np.ndarray, swivel_rad: float) -> float:
-    """The swivel (rad) a patient of this habit chooses for a wrist position, before its range of
-    motion: ``mouth`` the mouth rule (eq. 5.22-5.24, ``controller.swivel``) plus the personal offset
-    ``swivel_rad``; ``constant`` ``swivel_rad`` itself; ``elbow-low`` the elbow as low as the circle
-    allows (the least effort against gravity) plus ``swivel_rad``."""
-    s, w, u = arm.shoulder_m, wrist_m, arm.axes[0]
-    if habit == "mouth":  # eq. 1.10's angle of P_s + (P_w - P_m) (``swivel.mouth_rule``)
-        e = s + (w - mouth_m)
-    elif habit == "elbow-low":  # eq. 1.10's angle of the point below the shoulder
-        e = s - np.array([0.0, 0.0, 1.0])
-    else:
-        e = None
-    phi = 0.0 if e is None else _swivel_of(s, e, w, u)
-    return swivel.wrap(phi + swivel_rad) if math.isfinite(phi) else swivel_rad
 
 
 def human_arm(cfg: PatientConfig) -> model.Arm:
@@ -201,11 +178,7 @@ class VirtualPatient:
         sign = 1 if rng.random() > 0.5 else -1  # (drawn for every habit: the seeds' other draws stay as they were)
         self.swivel_rad = math.radians(cfg.swivel_deg) if cfg.swivel_habit == "constant" else \
             SWIVEL_OFFSET_RAD * sign + math.radians(cfg.swivel_deg)
-        self.plan_arms = [(m, replace(self.arm, joint_limits_rad=self.device_limits + np.array([m, -m])))
-                          for m in PLAN_MARGINS_RAD]  # the ranges it plans in, widest margin first
-        rest = np.ascontiguousarray(K.forward(self.arm, REST_Q_RAD).tool)
-        for _, arm in self.plan_arms:  # their solvers built now, not in the first trial's tick
-            swivel_limits.intervals_of(arm, rest)
+        self.habit = SwivelHabit(cfg.swivel_habit, self.arm, self.device_limits, self.mouth_m, self.swivel_rad)
 
     # ------------------------------------------------------------------ setup
     @staticmethod
@@ -238,11 +211,11 @@ class VirtualPatient:
         self.segments = []
         q_from = np.array(q_now, dtype=float)
         poses = [np.asarray(mv.tool_pose, float) for mv in moves if mv.tool_pose is not None and mv.swivel_rad is None]
-        common, margin = self._trial_intervals(poses) if poses else (None, PLAN_MARGIN_RAD)
+        common, margin = self.habit.trial_intervals(poses) if poses else (None, PLAN_MARGIN_RAD)
         lo, hi = self.device_limits[:, 0] + margin, self.device_limits[:, 1] - margin
         # one elbow posture for the whole trial where one serves all its poses (an insertion is not
         # made while the elbow swings), chosen at the first: the habit's, inside the trial's swivels
-        phi = self._habit_at(poses[0], q_from, common) if poses and common else None
+        phi = self.habit.choose(poses[0], q_from, common) if poses and common else None
         for mv in moves:
             q_to = REST_Q_RAD.copy() if mv.tool_pose is None else self._ik(
                 np.asarray(mv.tool_pose, float), q_from, phi if mv.swivel_rad is None else mv.swivel_rad)
@@ -275,45 +248,13 @@ class VirtualPatient:
         self.script_end_s = self.release_at_s
         self.error_integral[:] = 0.0
 
-    def _trial_intervals(self, poses: list) -> tuple[list | None, float]:
-        """The swivels the patient may keep through all of a trial's tool poses (an insertion is
-        made at one elbow posture), with the largest margin from the device's stops that leaves
-        some (section 5.4.1's intervals, intersected), and that margin (rad); (None, the
-        largest margin) when no swivel serves them all."""
-        for margin, arm in self.plan_arms:
-            common = None
-            for pose in poses:
-                try:
-                    iv = swivel_limits.intervals_of(arm, np.ascontiguousarray(pose, dtype=np.float64))
-                except ExoError:
-                    iv = []
-                common = iv if common is None else swivel_limits.intersect(common, iv)
-                if not common:
-                    break
-            if common:
-                return common, margin
-        return None, PLAN_MARGIN_RAD
-
-    def _habit_at(self, tool_pose: np.ndarray, fallback: np.ndarray, intervals: list | None) -> float:
-        """The swivel the patient takes for a tool pose: its habit's (``habit_swivel``), kept in
-        ``intervals`` (the interval among them that holds its current swivel, section 5.4.1)."""
-        g = tool_pose @ np.linalg.inv(self.arm.tool0)
-        wrist = g[:3, :3] @ self.arm.wrist0_m + g[:3, 3]
-        phi = habit_swivel(self.cfg.swivel_habit, self.arm, wrist, self.mouth_m, self.swivel_rad)
-        fk, s = K.forward(self.arm, fallback), self.arm.shoulder_m
-        e, w, u = fk.elbow, fk.wrist, self.arm.axes[0]
-        now = _swivel_of(s, e, w, u)
-        if not math.isfinite(now):  # a straight elbow: the interval nearest the habit's own choice
-            now = phi
-        return swivel_limits.clamp(phi, intervals, now) if intervals else phi
-
     def _ik(self, tool_pose: np.ndarray, fallback: np.ndarray, swivel_rad: float | None = None) -> np.ndarray:
         """The patient's own joint angles for a tool pose at ``swivel_rad`` (default: its habit's,
         inside this pose's allowed swivels, as far from the device's stops as the pose allows);
         ``fallback`` where the pose is out of its reach."""
         try:
             if swivel_rad is None:
-                swivel_rad = self._habit_at(tool_pose, fallback, self._trial_intervals([tool_pose])[0])
+                swivel_rad = self.habit.choose(tool_pose, fallback, self.habit.trial_intervals([tool_pose])[0])
             return K.inverse(self.arm, tool_pose, swivel_rad)
         except ExoError:
             return np.array(fallback, dtype=float)

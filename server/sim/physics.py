@@ -23,10 +23,10 @@ device keeps its energy within 0.05 % over 10 s (tests/server/test_mock_device.p
 The whole step is one compiled kernel (``world_step``): the frames of both chains
 (``controller.frames``), the straps, the contact, the losses and the articulated-body forward
 dynamics (Featherstone's ABA in world coordinates, ``server.sim.dynamics.aba_chain``; the plates'
-contact is ``server.sim.contact``). Its oracles: Pinocchio's
-``aba`` and the numpy form of this module as it was (tests/oracles/numpy_physics.py), to 1e-10
-on random states (tests/server/test_physics_kernels.py), and the mock's reference trajectories
-(tests/server/test_reference.py).
+contact is ``server.sim.contact``). Its oracles: Pinocchio's ``aba`` and ``rnea`` for the
+chain dynamics, to 1e-9 on random states (tests/server/test_physics_kernels.py), and the mock's
+reference trajectories recorded with the numpy form of this module as it was (its code kept in
+tests/oracles/numpy_physics.py; tests/server/test_reference.py, 1e-9).
 """
 
 from __future__ import annotations

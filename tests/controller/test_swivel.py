@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
+from controller import ik, model
 from controller import kinematics as K
-from controller import model
 from controller.errors import InputError
 from controller.swivel import (
     Predictor,
@@ -81,8 +81,13 @@ def test_the_fit_finds_the_mouth_an_arm_followed_and_its_rule_generalises():
 
 
 def _brute(a, pose):
-    solver, q, res = K._ik(a), np.zeros(7), np.zeros(2)
-    return np.array([L._valid_at(solver, pose, g, a.joint_limits_rad, q, res) for g in GRID_RAD])
+    """The oracle: the closed-form IK at every swivel of the grid, every joint within its limits."""
+    solver, q, res, lim = K._ik(a), np.zeros(7), np.zeros(2), a.joint_limits_rad
+    out = []
+    for g in GRID_RAD:
+        solver.solve(pose, g, q, res)
+        out.append(res[0] == ik.OK and bool(np.all(q >= lim[:, 0]) and np.all(q <= lim[:, 1])))
+    return np.array(out)
 
 
 def _agrees(a, pose) -> tuple[bool, list]:

@@ -36,6 +36,7 @@ import pinocchio as pin
 
 from controller.gravity import pinocchio_model
 from controller.model import Arm
+from server.sim.contact import Plate
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 STRAPS = ("upper_sensor", "forearm_sensor", "handle")
@@ -57,7 +58,7 @@ class DeviceParams:
     # Reflected rotor inertia (kg m^2): Maxon rotor inertia x (D^P column norm)^2, rounded.
     armature_kgm2: tuple = (2.0e-3, 2.0e-3, 1.2e-3, 2.5e-3, 1.0e-3, 3.0e-4, 3.0e-4)
 
-    def without_losses(self) -> "DeviceParams":
+    def without_losses(self) -> DeviceParams:
         """No friction and no damping anywhere: for the energy check."""
         zero = (0.0,) * 7
         return DeviceParams(friction_viscous_nms=zero, friction_coulomb_nm=zero,
@@ -66,40 +67,27 @@ class DeviceParams:
                             stop_damping_nms_per_rad=zero, armature_kgm2=self.armature_kgm2)
 
 
-@dataclass(frozen=True)
-class Plate:
-    """A target plate with a peg hole. ``axis``: unit vector into the hole (the insertion
-    direction); the plate's face passes through ``center``."""
-
-    center: np.ndarray
-    axis: np.ndarray
-    hole_radius_m: float = 0.008
-    hole_depth_m: float = 0.03
-    half_size_m: float = 0.08
-    thickness_m: float = 0.04
-    stiffness_n_per_m: float = 20000.0
-    damping_ns_per_m: float = 40.0
-
-    def force(self, tip: np.ndarray, velocity: np.ndarray) -> np.ndarray:
-        """Contact force on the peg tip (world frame, N)."""
-        rel = tip - self.center
-        depth = float(rel @ self.axis)
-        if depth <= 0.0 or depth > self.thickness_m:
-            return np.zeros(3)
-        radial = rel - depth * self.axis
-        r = math.sqrt(float(radial @ radial))
-        if r > self.half_size_m:
-            return np.zeros(3)
-        vn = float(velocity @ self.axis)
-        if r > self.hole_radius_m:  # on the face: pushed back out
-            return -(self.stiffness_n_per_m * depth + self.damping_ns_per_m * max(vn, 0.0)) * self.axis
-        f = np.zeros(3)
-        if depth > self.hole_depth_m:  # the bottom of the hole
-            f -= (self.stiffness_n_per_m * (depth - self.hole_depth_m) + self.damping_ns_per_m * max(vn, 0.0)) * self.axis
-        wall = self.hole_radius_m * 0.6  # the peg's radius: the tip point meets the wall here
-        if r > wall:
-            f -= self.stiffness_n_per_m * (r - wall) * radial / r
-        return f
+def plate_force(plate: Plate, tip: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+    """Contact force on the peg tip (world frame, N) of one plate (the product's ``Plate`` holds
+    its geometry; this is the force law written out in numpy, the compiled kernel's oracle)."""
+    rel = tip - plate.center
+    depth = float(rel @ plate.axis)
+    if depth <= 0.0 or depth > plate.thickness_m:
+        return np.zeros(3)
+    radial = rel - depth * plate.axis
+    r = math.sqrt(float(radial @ radial))
+    if r > plate.half_size_m:
+        return np.zeros(3)
+    vn = float(velocity @ plate.axis)
+    if r > plate.hole_radius_m:  # on the face: pushed back out
+        return -(plate.stiffness_n_per_m * depth + plate.damping_ns_per_m * max(vn, 0.0)) * plate.axis
+    f = np.zeros(3)
+    if depth > plate.hole_depth_m:  # the bottom of the hole
+        f -= (plate.stiffness_n_per_m * (depth - plate.hole_depth_m) + plate.damping_ns_per_m * max(vn, 0.0)) * plate.axis
+    wall = plate.hole_radius_m * 0.6  # the peg's radius: the tip point meets the wall here
+    if r > wall:
+        f -= plate.stiffness_n_per_m * (r - wall) * radial / r
+    return f
 
 
 @dataclass
@@ -245,7 +233,7 @@ class World:
             tip, tip_v = kin["tool_p"] + jt @ dq, jt @ v
             fc = np.zeros(3)
             for plate in self.plates:
-                fc = fc + plate.force(tip, tip_v)
+                fc = fc + plate_force(plate, tip, tip_v)
             tau += jt.T @ fc
         acc = pin.aba(self.model, self.data, q, v, tau)
         if self.brakes:

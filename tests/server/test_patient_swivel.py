@@ -13,7 +13,8 @@ from controller.swivel import mouth_rule, wrap
 from controller.trial import Move
 from protocols import spec
 from server.sim import config
-from server.sim.patient import REST_Q_RAD, VirtualPatient, habit_swivel
+from server.sim.habit import habit_swivel
+from server.sim.patient import REST_Q_RAD, VirtualPatient
 
 
 def _patient(name):
@@ -48,7 +49,7 @@ def test_every_patient_plans_each_trial_at_one_swivel_inside_the_limits_and_the_
             vp.perform([Move(pre), Move(deep), Move(pre), Move(None)], 0.0, REST_Q_RAD)
             ends = [s.end for s in vp.segments[:3]]
             phis = [K.swivel_angle(vp.arm, q) for q in ends]
-            allowed, _ = vp._trial_intervals([pre, deep])
+            allowed, _ = vp.habit.trial_intervals([pre, deep])
             if not allowed:  # no one swivel serves the whole insertion: each pose at its own
                 continue
             assert max(abs(wrap(p - phis[0])) for p in phis) < 1e-6  # one elbow posture for the insertion
@@ -62,7 +63,7 @@ def test_every_patient_plans_each_trial_at_one_swivel_inside_the_limits_and_the_
             else:  # else the allowed swivel nearest to it
                 assert min(abs(wrap(phis[0] - e)) for iv in allowed for e in iv) < 1e-9
         seen[name] = np.degrees(swivels)
-    assert np.ptp(seen["p04_constant_swivel"]) < 25 < np.ptp(seen["p01_mild"]) + 25  # constant stays put
+    assert np.ptp(seen["p04_constant_swivel"]) < np.ptp(seen["p01_mild"])  # the constant habit varies less
     assert np.max(np.abs(seen["p04_constant_swivel"] - seen["p01_mild"])) > 10  # the habits differ
 
 
