@@ -19,6 +19,7 @@ import argparse
 import json
 import os
 import random
+import re
 import statistics
 import sys
 
@@ -27,6 +28,8 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import subprocess  # noqa: E402
 
 from browser_clinic import ENV, chromium, running_clinic, sign_in  # noqa: E402
+
+from tests.ui.pages import choose, click, field  # noqa: E402
 
 PASSWORD = "bench-password-1"
 LOAD = r"""
@@ -55,8 +58,11 @@ with sync_playwright() as p:
 
 
 WATCH = r"""() => {
-  window.__exo = {press: null, banner: null, stopped: null};
-  document.addEventListener("pointerdown", () => { window.__exo.press = performance.now(); }, true);
+  window.__exo = {press: null, click: null, banner: null, stopped: null, busy: []};
+  document.addEventListener("pointerdown", () => { window.__exo.press = performance.now(); window.__exo.busy = []; }, true);
+  document.addEventListener("click", () => { window.__exo.click = performance.now(); }, true);
+  new PerformanceObserver((l) => { for (const e of l.getEntries()) window.__exo.busy.push([e.startTime, e.duration]); })
+    .observe({type: "longtask"});
   new MutationObserver(() => {
     const b = document.querySelector(".exo-safety-banner");
     if (b && window.__exo.banner === null) window.__exo.banner = performance.now();
@@ -75,6 +81,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--presses", type=int, default=20)
     ap.add_argument("--viewers", type=int, default=5, help="viewer pages besides the pressing one (one also tries to sign in)")
+    ap.add_argument("--moving", action="store_true",
+                    help="press mid-reach: a peg-in-hole protocol runs and each press comes while the arm moves")
+    ap.add_argument("--query", default="", help="appended to the pages' address, e.g. ?fixedDpr=0.5 (viser's render scale)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     from playwright.sync_api import sync_playwright
@@ -87,17 +96,29 @@ def main() -> None:
             load = subprocess.Popen([sys.executable, "-c", LOAD, url, exe, str(max(1, args.viewers - 1))],
                                     stdout=subprocess.PIPE, text=True, env=ENV)
             assert load.stdout.readline().strip() == "ready"
-            press_ms, stopped_ms, viewer_ms = [], [], []
+            press_ms, stopped_ms, viewer_ms, click_ms, busy_ms = [], [], [], [], []
             with sync_playwright() as p:
                 b = p.chromium.launch(executable_path=exe, headless=True, args=["--no-sandbox"])
                 page = b.new_page(viewport={"width": 1280, "height": 800})
                 viewer = b.new_page(viewport={"width": 1024, "height": 700})
                 for pg in (page, viewer):
                     pg.set_default_timeout(60000)
-                    pg.goto(url)
+                    pg.goto(url + args.query)
                     pg.get_by_role("button", name="E-STOP").wait_for()
                 sign_in(page, "bench", PASSWORD)
-                page.get_by_role("tab", name="Device").click()
+                if args.moving:  # a patient, a session and a protocol whose trials move the arm
+                    field(page, "Patient id").fill("BENCH-1")
+                    page.wait_for_timeout(300)
+                    click(page, "Add patient")
+                    page.get_by_text("patient BENCH-1 added").wait_for()
+                    click(page, "Start session with this patient")
+                    page.get_by_text(re.compile(r"session \d+ started for BENCH-1")).wait_for()
+                    page.get_by_role("tab", name="Protocol").click()
+                    choose(page, "Protocol", "peg-in-hole")
+                    page.wait_for_timeout(300)
+                    click(page, "Start protocol")
+                else:
+                    page.get_by_role("tab", name="Device").click()
                 banner_p, banner_v = page.locator(".exo-safety-banner"), viewer.locator(".exo-safety-banner")
                 for pg in (page, viewer):  # in-page clocks: the press and the banner's arrival, no driver overhead
                     pg.evaluate(WATCH)
@@ -105,24 +126,38 @@ def main() -> None:
                 for k in range(args.presses):
                     print(f"press {k + 1} of {args.presses}", file=sys.stderr, flush=True)
                     button.wait_for()
+                    if args.moving:  # mid-reach: the patient holds the enable button, the arm on its way
+                        page.get_by_text("Enable pressed").wait_for(timeout=120000)
+                        page.wait_for_timeout(random.uniform(300, 1500))
                     button.click()
                     page.locator(".exo-safety-banner[data-state=stopped]").wait_for(state="visible")
                     viewer.locator(".exo-safety-banner[data-state=stopped]").wait_for(state="visible")
                     t_press = page.evaluate("window.__exo.press")
                     press_ms.append(page.evaluate("window.__exo.banner") - t_press)
                     stopped_ms.append(page.evaluate("window.__exo.stopped") - t_press)
+                    click_ms.append(page.evaluate("window.__exo.click") - t_press)
+                    # the pressing page's main thread busy (long tasks, > 50 ms) between the press and the banner
+                    busy_ms.append(page.evaluate("""() => window.__exo.busy.filter(([t, d]) => t + d > window.__exo.press
+                        && t < window.__exo.stopped).reduce((a, [t, d]) => a + d, 0)"""))
                     # the two pages' clocks share the browser's time origin (performance.timeOrigin)
                     viewer_ms.append(viewer.evaluate("performance.timeOrigin + window.__exo.stopped")
                                      - page.evaluate("performance.timeOrigin") - t_press)
+                    if args.moving:
+                        page.get_by_role("tab", name="Device").click()
                     page.get_by_role("button", name="Reset faults").click()
                     banner_p.wait_for(state="detached")
                     banner_v.wait_for(state="detached")
+                    if args.moving:  # the E-STOP paused the protocol: go on with it
+                        page.get_by_role("tab", name="Protocol").click()
+                        page.wait_for_timeout(500)
+                        click(page, "Resume")
                     page.wait_for_timeout(random.uniform(300, 800))
                 b.close()
-            out = {"presses": args.presses, "viewers": args.viewers, "sign_in_attempts": True,
+            out = {"presses": args.presses, "viewers": args.viewers, "sign_in_attempts": True, "moving": args.moving,
                    "loop": clinic["loop"]}
             for name, xs in (("pressed_shown_on_pressing_page", press_ms), ("stopped_shown_on_pressing_page", stopped_ms),
-                             ("stopped_shown_on_viewer_page", viewer_ms)):
+                             ("stopped_shown_on_viewer_page", viewer_ms), ("press_to_click_on_pressing_page", click_ms),
+                             ("long_tasks_before_banner_on_pressing_page", busy_ms)):
                 out[name] = {"p50_ms": round(statistics.median(xs), 1), "p95_ms": round(percentile(xs, 95), 1),
                              "max_ms": round(max(xs), 1)}
             print(json.dumps(out) if args.json else json.dumps(out, indent=2))

@@ -57,6 +57,8 @@ def _range_label(label: str, lo, hi, unit: str) -> str:
 DEVICE_PAGE_HZ = 5.0  # the force readout: readable, and a browser is not kept busy re-rendering it
 PATIENTS_REFRESH_S = 2.0  # a patient added from the CLI or another browser reaches every list this soon
 PATIENT_PATH = "/patient"  # the websocket path of the patient's screen
+REPORT_MIN_WIDTH_PX = 640  # a report narrower than this wraps its tables
+CONTROL_PANEL_PX = 460  # viser's "large" control panel and its margin, left clear beside an open report
 SUCCESS_CUE_S = 3.0  # the success cue stays this long after a completed trial, unless the next target is called
 
 
@@ -426,7 +428,9 @@ class ClinicUI:
             text = forms.check_text(notes.value, "notes", NOTES_MAX_CHARS)
             p = self._call(self.server.add_patient, patient_id=pid.value.strip(), side=side.value, notes=text, **values)
             self._refresh_patients(select={c.client_id: p.id})
-            self._say(c, f"patient {html.escape(p.id)} added")
+            # the values as stored, in words: what the therapist sees is what the server took
+            took = ", ".join(f"{labels[k].lower()} {values[k]:g}{nums[k][3]}" for k in nums)
+            self._say(c, f"patient {html.escape(p.id)} added: {html.escape(side.value)} arm, {html.escape(took)}")
 
         self._on(c, start, "start_session", do_start)
         self._on(c, end, "end_session", do_end)
@@ -647,7 +651,7 @@ class ClinicUI:
         progress = g.add_button("Progress report across this patient's sessions")
         listing = g.add_dropdown("Stored reports", ("(none)",))
         show = g.add_button("Open report")
-        c.handles["report_html"] = g.add_html("")
+        c.handles["report_where"] = g.add_markdown("")  # where the open report is (its own panel)
         paths: dict = {}
 
         def refresh():
@@ -705,13 +709,40 @@ class ClinicUI:
             style = text[text.index("<style>"):text.index("</style>") + 8] if "<style>" in text else ""
             # the report's page styles, scoped to the report so they do not restyle the UI
             style = style.replace("body{", ".exo-report{").replace("}h1{", "}.exo-report h1{")
-            c.handles["report_html"].content = f"<div class='exo-report'>{style}{body}</div>"
+            self._show_report(c, listing.value, f"<div class='exo-report'>{style}{body}</div>")
 
         self._on(c, make, "write_report", do_make)
         self._on(c, make_confirm, "write_report", do_make_confirmed)
         self._on(c, progress, "progress_report", do_progress, view_only=True)
         self._on(c, show, "open_report", open_report, view_only=True)
         refresh()
+
+    def _show_report(self, c: Client, name: str, content: str) -> None:
+        """A report in its own panel docked left, as wide as the window leaves beside the control
+        panel (which keeps the E-STOP in view), with a button that closes it."""
+        client = c.handles["client"]
+        old = c.handles.pop("report_panel", None)
+        if old is not None:
+            old.remove()
+        try:
+            width_px = int(client.camera.image_width)
+        except (AssertionError, AttributeError):  # no camera message from this page yet
+            width_px = 1280
+        panel = client.gui.add_panel()
+        with panel.add_tab("Report"):
+            close = client.gui.add_button("Close the report")
+            client.gui.add_html(content)
+        panel.dock_left()
+        panel.set_width(max(REPORT_MIN_WIDTH_PX, width_px - CONTROL_PANEL_PX))
+        c.handles["report_panel"] = panel
+        c.handles["report_where"].content = f"Report **{html.escape(name)}** is open on the left."
+
+        def do_close(event):
+            if c.handles.get("report_panel") is panel:
+                c.handles.pop("report_panel").remove()
+                c.handles["report_where"].content = ""
+
+        close.on_click(do_close)
 
     # ------------------------------------------------------------------ 30 Hz updater
     def _updater(self) -> None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import io
 import math
+import time
 
 import numpy as np
 
@@ -16,6 +17,9 @@ from controller.urdf import urdf_text
 
 NEWTONS_TO_M = 0.004  # arrow length per newton (25 N -> 10 cm)
 CIRCLE_SEGMENTS = 48
+SCENE_HZ = 10.0  # the 3D view's updates at most this often (each is a re-render of every page)
+SHOWN_Q_RAD = 1e-3  # joint motion below this (0.06 deg) is not sent to the pages
+SHOWN_ARROW_M = 5e-3  # nor a force arrow's tip moving less than this (1.25 N: above the sensors' noise)
 SENSOR_COLORS = np.array([[230, 80, 60], [240, 160, 40], [60, 140, 230], [120, 60, 200]], dtype=np.uint8)
 
 
@@ -39,15 +43,20 @@ class ArmScene:
                                           colors=(40, 170, 90), thickness=0.004)
         self.server = viser_server
         self.targets: list = []
+        self.shown_q = np.full(7, np.inf)
+        self.shown_t = -np.inf
+        self.shown_arrows = np.full((4, 2, 3), np.inf)
 
-    def update(self, q_rad, wrench_sensor) -> None:
+    def update(self, q_rad, wrench_sensor, now_s: float | None = None) -> None:
+        """Show the arm at ``q_rad`` with its sensors' wrenches, unless the last update was less than
+        0.9 / SCENE_HZ ago (``now_s``: monotonic seconds, the wall clock's by default)."""
         q = np.asarray(q_rad, dtype=float)
         if q.shape != (7,) or not np.all(np.isfinite(q)):
             return
-        cfg = np.zeros(len(self.names))
-        for k, i in enumerate(self.order):
-            cfg[i] = q[k]
-        self.urdf.update_cfg(cfg)
+        now_s = time.monotonic() if now_s is None else now_s
+        if now_s - self.shown_t < 0.9 / SCENE_HZ:  # (0.9: every third of the updater's 30 Hz frames, not every fourth)
+            return
+        self.shown_t = now_s
         fk = K.forward(self.arm, q)
         w = np.asarray(wrench_sensor, dtype=float).reshape(4, 6)
         pts = np.zeros((4, 2, 3))
@@ -56,7 +65,18 @@ class ArmScene:
             f_world = pose[:3, :3] @ w[k, :3]
             pts[k, 0] = pose[:3, 3]
             pts[k, 1] = pose[:3, 3] + NEWTONS_TO_M * f_world
-        self.forces.points = pts.astype(np.float32)
+        # only what a viewer would see change is sent: every message is a re-render of every page
+        # (software-rendered here: an arm at rest kept each page's main thread busy, the E-STOP late)
+        if np.max(np.abs(pts - self.shown_arrows)) > SHOWN_ARROW_M:
+            self.shown_arrows = pts
+            self.forces.points = pts.astype(np.float32)
+        if np.max(np.abs(q - self.shown_q)) <= SHOWN_Q_RAD:
+            return
+        self.shown_q = q.copy()
+        cfg = np.zeros(len(self.names))
+        for k, i in enumerate(self.order):
+            cfg[i] = q[k]
+        self.urdf.update_cfg(cfg)
         try:
             c = K.elbow_circle(self.arm, fk.wrist)
             center, u, v, r = (np.array(c.center_m), np.array(c.u), np.array(c.v), c.radius_m)

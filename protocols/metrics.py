@@ -93,7 +93,7 @@ class TrialMetrics:
                "energy_total_j": (self.energy_pos_j.get("total", 0.0) + self.energy_neg_j.get("total", 0.0)),
                "sparc": self.sparc, "peak_speed_mps": self.peak_speed_mps, "speed_peaks": float(self.speed_peaks),
                "path_ratio": self.path_ratio,
-               "inserted": None if self.insertion is None else float(self.insertion["inserted"]),
+               "inserted": None if self.insertion is None else 100.0 * float(self.insertion["inserted"]),
                "t_insert_s": None if self.insertion is None else self.insertion["t_from_press_s"],
                "tip_force_insert_n": None if self.insertion is None else self.insertion["tip_force_n"]}
         for k in list(SENSOR_LABELS) + ["all"]:
@@ -193,6 +193,13 @@ def trial_metrics(arm: model.Arm, t: np.ndarray, q: np.ndarray, wrench_sensor: n
 
 
 # ---------------------------------------------------------------- a session
+def session_clock(t_s: float) -> str:
+    """Time since the session's start as a therapist reads it on a clock: ``m:ss`` (``h:mm:ss`` past an hour)."""
+    t = max(0, int(round(t_s)))
+    h, m, sec = t // 3600, t // 60 % 60, t % 60
+    return f"{h}:{m:02d}:{sec:02d}" if h else f"{m}:{sec:02d}"
+
+
 @dataclass
 class SessionAnalysis:
     session: dict
@@ -229,6 +236,7 @@ def analyse(rec) -> SessionAnalysis:
     if not rec.events:
         issues.append("the event stream is missing: trials are labelled by the enable switch alone")
     t = rec.column("t_s")
+    session.setdefault("t0_s", float(t[0]))  # the session's clock: trials are labelled by time since its start
     enable = rec.column("enable") > 0.5
     q = rec.column("q_rad")
     wrench = rec.column("wrench").reshape(-1, 4, 6)
@@ -255,14 +263,14 @@ def analyse(rec) -> SessionAnalysis:
         end = rel if rel is not None else len(t)
         if rel is None:
             labels["status"] = "no_release"
-            issues.append(f"trial at {tp:.2f} s (target {labels['target']}, {mode}): the enable switch was never "
+            issues.append(f"trial at {session_clock(tp - t[0])} (target {labels['target']}, {mode}): the enable switch was never "
                           "released; its completion time is undefined and it is left out of the time statistics")
         else:
             labels.update(status="complete", t_release_s=float(t[rel]), duration_s=float(t[rel] - tp))
             faults = int(np.max(fault_bits[p:rel])) if rel > p else 0
             if faults:
                 labels["status"] = "fault"
-                issues.append(f"trial at {tp:.2f} s (target {labels['target']}, {mode}): a safety fault stopped the "
+                issues.append(f"trial at {session_clock(tp - t[0])} (target {labels['target']}, {mode}): a safety fault stopped the "
                               "device during it; it is left out of the statistics")
         trials.append(trial_metrics(arm, t[p:end], q[p:end], wrench[p:end], labels))
         if start and start.get("hole_center_m") is not None and tool is not None and end > p:

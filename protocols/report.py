@@ -19,12 +19,11 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.backends.backend_pdf import PdfPages  # noqa: E402
 
 import numpy as np  # noqa: E402
 
 from protocols import stats  # noqa: E402
-from protocols.metrics import PROFILE_POINTS, SENSOR_LABELS, SessionAnalysis  # noqa: E402
+from protocols.metrics import PROFILE_POINTS, SENSOR_LABELS, SessionAnalysis, session_clock  # noqa: E402
 
 COLORS = ["#222222", "#c0392b", "#27ae60", "#2471a3", "#8e44ad", "#d68910"]
 TABLES = {
@@ -36,12 +35,15 @@ TABLES = {
     "Completion time (table 4.4)": [("duration_s", "Completion time (s)")],
     "Interaction energy (table 4.5)": [("energy_total_j", "Overall (J)"), ("energy_neg_j", "Negative (J)"),
                                        ("energy_pos_j", "Positive (J)")],
-    "Insertion (section 4.2)": [("inserted", "Peg inserted (fraction of trials)"),
+    "Insertion (section 4.2)": [("inserted", "Peg inserted (% of trials)"),
                                 ("t_insert_s", "Time to insertion (s)"),
                                 ("tip_force_insert_n", "Tip force at insertion (N)")],
     "Movement quality": [("sparc", "SPARC (tip speed)"), ("peak_speed_mps", "Peak tip speed (m/s)"),
                          ("speed_peaks", "Speed peaks"), ("path_ratio", "Path-length ratio")],
 }
+LABELS = {key: label for measures in TABLES.values() for key, label in measures} | {
+    "energy_total_j": "Overall energy (J)", "energy_neg_j": "Negative energy (J)", "energy_pos_j": "Positive energy (J)",
+    "path_tip_m": "Tip path (m)", "path_elbow_m": "Elbow path (m)"}  # the names the comparisons print
 COMPARED = ["duration_s", "force_mean_n.all", "energy_pos_j", "energy_neg_j", "path_tip_m", "path_elbow_m", "sparc"]
 
 
@@ -69,8 +71,23 @@ def summarise(a: SessionAnalysis) -> dict:
     return {"session": a.session, "protocol": (a.protocol or {}).get("protocol"),
             "seed": (a.protocol or {}).get("seed"), "modes": per_mode, "unavailable_modes": a.unavailable_modes,
             "comparisons": comparisons, "issues": a.issues, "trials": len(a.trials),
-            "insertions": [f"{t.mode}, target {t.target}, repetition {t.repetition + 1}: {t.insertion['note']}"
-                           for t in a.trials if t.insertion is not None]}
+            "trial_rows": trial_rows(a),
+            "insertions": [f"at {r['at']}, {r['mode']}, target {r['target']}, repetition {r['repetition']}: "
+                           f"{t.insertion['note']}" for r, t in zip(trial_rows(a), a.trials) if t.insertion is not None]}
+
+
+def trial_rows(a: SessionAnalysis) -> list[dict]:
+    """One row per trial, labelled by its time in the session (``m:ss`` from the recording's start)."""
+    t0 = float(a.session.get("t0_s", a.trials[0].t_press_s if a.trials else 0.0))
+    rows = []
+    for t in a.trials:
+        v = t.scalars()
+        rows.append({"at": session_clock(t.t_press_s - t0), "t_session_s": t.t_press_s - t0, "mode": t.mode,
+                     "target": t.target, "repetition": t.repetition + 1, "status": t.status,
+                     "duration_s": v["duration_s"], "force_mean_n.all": v["force_mean_n.all"],
+                     "energy_pos_j": v["energy_pos_j"],
+                     "inserted": None if t.insertion is None else bool(t.insertion["inserted"])})
+    return rows
 
 
 # ---------------------------------------------------------------- figures
@@ -154,6 +171,31 @@ def _fmt(x, digits=3) -> str:
     return f"{x:.{digits}g}" if abs(x) < 1000 else f"{x:.0f}"
 
 
+def _pm(ci) -> str:
+    """A confidence half-width, or a bare dash where there is none (never "±-")."""
+    text = _fmt(ci)
+    return text if text == "-" else f"&plusmn;{text}"
+
+
+TRIAL_COLUMNS = [("at", "session time"), ("mode", "mode"), ("target", "target"), ("repetition", "repetition"),
+                 ("status", "status"), ("duration_s", "completion time (s)"), ("force_mean_n.all", "mean force (N)"),
+                 ("energy_pos_j", "positive energy (J)"), ("inserted", "peg in")]
+
+
+def trial_cell(row: dict, key: str) -> str:
+    v = row[key]
+    if key == "inserted":
+        return "-" if v is None else ("yes" if v else "no")
+    return _fmt(v) if isinstance(v, float) or v is None else str(v)
+
+
+def _html_trials(summary: dict) -> str:
+    head = "".join(f"<th>{html.escape(label)}</th>" for _, label in TRIAL_COLUMNS)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(trial_cell(r, k))}</td>" for k, _ in TRIAL_COLUMNS) + "</tr>"
+                   for r in summary["trial_rows"])
+    return f"<table class='metrics' id='trials'><tr>{head}</tr>{body}</table>" if body else "<p>No trials.</p>"
+
+
 def _html_tables(summary: dict) -> str:
     modes = list(summary["modes"])
     parts = []
@@ -166,26 +208,31 @@ def _html_tables(summary: dict) -> str:
             for mode in modes:
                 s = summary["modes"][mode]["metrics"].get(key, {})
                 cells.append(f"<td data-key='{key}' data-mode='{html.escape(mode)}'>{_fmt(s.get('mean'))}</td>"
-                             f"<td>&plusmn;{_fmt(s.get('ci95'))}</td><td>{_fmt(s.get('max'))}</td>")
+                             f"<td>{_pm(s.get('ci95'))}</td><td>{_fmt(s.get('max'))}</td>")
             body.append(f"<tr><th>{html.escape(label)}</th>{''.join(cells)}</tr>")
         parts.append(f"<h3>{html.escape(table)}</h3><table class='metrics'><tr><th></th>{head}</tr>"
                      f"<tr><th></th>{sub}</tr>{''.join(body)}</table>")
     return "\n".join(parts)
 
 
+def comparison_absent(summary: dict) -> str:
+    """Why there is no comparison between modes (never "only one mode" for zero)."""
+    done = [m for m, v in summary["modes"].items() if v.get("complete", 0) > 0]
+    if not done:
+        return "No mode has completed trials: nothing to compare."
+    if len(done) == 1:
+        return f"Only one mode ({done[0]}) has completed trials: no comparison between modes."
+    return "Too few completed trials per mode for a comparison between modes."
+
+
 def _html_comparisons(summary: dict) -> str:
     if not summary["comparisons"]:
-        done = [m for m, v in summary["modes"].items() if v.get("complete", 0) > 0]
-        if not done:
-            return "<p>No mode has completed trials: nothing to compare.</p>"
-        if len(done) == 1:
-            return f"<p>Only one mode ({html.escape(done[0])}) has completed trials: no comparison between modes.</p>"
-        return "<p>Too few completed trials per mode for a comparison between modes.</p>"
+        return f"<p>{html.escape(comparison_absent(summary))}</p>"
     rows = []
     for key, c in summary["comparisons"].items():
         a = c["anova"].get("mode", {})
         pairs = "; ".join(f"{k}: p = {_fmt(v['p'])}{' *' if v['significant'] else ''}" for k, v in c["tukey"].items())
-        rows.append(f"<tr><th>{html.escape(key)}</th><td>F = {_fmt(a.get('F'))}, p = {_fmt(a.get('p'))}</td>"
+        rows.append(f"<tr><th>{html.escape(LABELS.get(key, key))}</th><td>F = {_fmt(a.get('F'))}, p = {_fmt(a.get('p'))}</td>"
                     f"<td>{html.escape(pairs)}</td></tr>")
     return ("<table class='metrics'><tr><th>measure</th><th>ANOVA, mode</th><th>Tukey HSD (* p &lt; 0.05)</th></tr>"
             + "".join(rows) + "</table>")
@@ -197,6 +244,16 @@ text-align:right}.issues{background:#fff4e5;border:1px solid #e0a040;padding:8px
 height:auto}h1{font-size:22px}"""
 
 
+def heading(summary: dict) -> tuple[str, str]:
+    """The report's title and first paragraph, the same words in the HTML page and the PDF."""
+    s = summary["session"]
+    counts = ", ".join(f"{m}: {v['complete']} of {v['trials']} complete" for m, v in summary["modes"].items())
+    unavailable = ", ".join(summary["unavailable_modes"]) or "none"
+    return (f"Session {s.get('session_id')}: patient {s.get('patient_id')} ({s.get('side')} arm)",
+            (f"Protocol {summary['protocol']}, seed {summary['seed']}, started {s.get('started')} on the "
+             f"{s.get('device')} device. Trials: {counts or 'none'}. Modes not available: {unavailable}."))
+
+
 def session_html(a: SessionAnalysis, summary: dict, figs: list | None = None) -> str:
     """The report page; ``figs`` (from ``figures(a)``) are drawn into it as inline SVG."""
     s = summary["session"]
@@ -206,52 +263,20 @@ def session_html(a: SessionAnalysis, summary: dict, figs: list | None = None) ->
     if own:
         plt.close("all")
     issues = "".join(f"<li>{html.escape(i)}</li>" for i in summary["issues"]) or "<li>none</li>"
-    unavailable = ", ".join(summary["unavailable_modes"]) or "none"
     insertions = "".join(f"<li>{html.escape(i)}</li>" for i in summary.get("insertions", [])) or \
         "<li>no peg trials</li>"
-    counts = ", ".join(f"{m}: {v['complete']} of {v['trials']} complete" for m, v in summary["modes"].items())
+    title, intro = heading(summary)
     return f"""<!doctype html><html><head><meta charset="utf-8"><title>Session {html.escape(str(s.get('session_id')))}
 report</title><style>{CSS}</style></head><body>
-<h1>Session {html.escape(str(s.get('session_id')))}: patient {html.escape(str(s.get('patient_id')))}
-({html.escape(str(s.get('side')))} arm)</h1>
-<p>Protocol <b>{html.escape(str(summary['protocol']))}</b>, seed {html.escape(str(summary['seed']))}, started
-{html.escape(str(s.get('started')))} on the {html.escape(str(s.get('device')))} device. Trials: {html.escape(counts)}.
-Modes not available: {html.escape(unavailable)}.</p>
+<h1>{html.escape(title)}</h1>
+<p id="intro">{html.escape(intro)}</p>
 <div class="issues"><b>Data quality</b><ul id="issues">{issues}</ul></div>
+<h2>Trials, by session time</h2>{_html_trials(summary)}
 <h2>Tables</h2>{_html_tables(summary)}
 <h2>Insertions (section 4.2)</h2><ul id="insertions">{insertions}</ul>
 <h2>Comparisons between modes</h2>{_html_comparisons(summary)}
 <h2>Profiles and distributions</h2>{figs}
 </body></html>"""
-
-
-def _pdf(figs: list, summary: dict, path: Path) -> None:
-    with PdfPages(path) as pdf:
-        fig = plt.figure(figsize=(8.27, 11.69))
-        s = summary["session"]
-        lines = [f"Session {s.get('session_id')}: patient {s.get('patient_id')} ({s.get('side')} arm)",
-                 f"Protocol {summary['protocol']}, seed {summary['seed']}",
-                 "Modes not available: " + (", ".join(summary["unavailable_modes"]) or "none"), "",
-                 "Data quality:"] + [f"  - {i}" for i in summary["issues"] or ["none"]]
-        fig.text(0.06, 0.95, "\n".join(lines), va="top", fontsize=9, family="monospace", wrap=True)
-        pdf.savefig(fig)
-        plt.close(fig)
-        for table, measures in TABLES.items():
-            fig, ax = plt.subplots(figsize=(11.69, 0.5 + 0.32 * (len(measures) + 2)))
-            ax.axis("off")
-            modes = list(summary["modes"])
-            cells = [[label] + [f"{_fmt(summary['modes'][m]['metrics'].get(k, {}).get('mean'))} "
-                                f"± {_fmt(summary['modes'][m]['metrics'].get(k, {}).get('ci95'))} "
-                                f"(max {_fmt(summary['modes'][m]['metrics'].get(k, {}).get('max'))})" for m in modes]
-                     for k, label in measures]
-            tbl = ax.table(cellText=cells, colLabels=["measure"] + modes, loc="center")
-            tbl.auto_set_font_size(False)
-            tbl.set_fontsize(7)
-            ax.set_title(table, fontsize=10)
-            pdf.savefig(fig)
-            plt.close(fig)
-        for _, fig in figs:
-            pdf.savefig(fig)
 
 
 def write_session_report(a: SessionAnalysis, out: str | Path) -> dict:
@@ -263,7 +288,9 @@ def write_session_report(a: SessionAnalysis, out: str | Path) -> dict:
     try:
         out.write_text(session_html(a, summary, figs), encoding="utf-8")
         pdf_path, csv_path = out.with_suffix(".pdf"), out.with_suffix(".csv")
-        _pdf(figs, summary, pdf_path)
+        from protocols import report_pdf  # (it draws with this module's tables and words)
+
+        report_pdf.write(figs, summary, pdf_path)
     finally:
         for _, fig in figs:
             plt.close(fig)
@@ -277,6 +304,17 @@ def write_session_report(a: SessionAnalysis, out: str | Path) -> dict:
 # ---------------------------------------------------------------- progress over sessions
 PROGRESS = [("duration_s", "Completion time (s)"), ("force_mean_n.all", "Mean force, all (N)"),
             ("energy_pos_j", "Positive energy (J)"), ("path_tip_m", "Tip path (m)"), ("sparc", "SPARC")]
+
+
+def progress_points(rows: list[dict], sessions: list[dict], key: str) -> dict:
+    """Per mode, (x, mean, ci95) of one measure: x is the session's place, oldest first, so that two
+    modes of one session share an x and each session has one."""
+    order = {s["session"].get("session_id"): i for i, s in enumerate(sessions)}
+    out: dict = {}
+    for r in rows:
+        if r[key] is not None:
+            out.setdefault(r["mode"], []).append((order[r["session_id"]], r[key], r[key + ".ci95"]))
+    return out
 
 
 def write_progress_report(patient_id: str, sessions: list[dict], out: str | Path) -> dict:
@@ -295,7 +333,7 @@ def write_progress_report(patient_id: str, sessions: list[dict], out: str | Path
     for ax, (key, label) in zip(axes, PROGRESS):
         drawn = False
         for c, mode in enumerate(modes):
-            pts = [(i, r[key], r[key + ".ci95"]) for i, r in enumerate(rows) if r["mode"] == mode and r[key] is not None]
+            pts = progress_points(rows, sessions, key).get(mode, [])
             if pts:
                 ax.errorbar([p[0] for p in pts], [p[1] for p in pts], yerr=[p[2] or 0 for p in pts], marker="o",
                             color=COLORS[c % len(COLORS)], label=mode, capsize=3)
@@ -305,6 +343,7 @@ def write_progress_report(patient_id: str, sessions: list[dict], out: str | Path
                     color="#777")
         ax.set_title(label, fontsize=9)
         ax.set_xlabel("session", fontsize=8)
+        ax.set_xticks(range(len(sessions)), [str(s["session"].get("session_id")) for s in sessions], fontsize=7)
     if axes[-1].get_legend_handles_labels()[0]:
         axes[-1].legend(fontsize=7)
     fig.tight_layout()

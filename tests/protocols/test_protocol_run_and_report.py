@@ -5,6 +5,7 @@ and the numbers equal to the run's JSON. Same seed, same result."""
 import csv
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -132,10 +133,16 @@ def test_the_report_renders_in_chromium_with_every_plot_and_table(run, written, 
         assert page.locator(f"#fig-{name} svg path").count() > 20  # curves and axes, not an empty frame
     headings = page.locator("h3").all_inner_texts()
     assert headings == list(R.TABLES)
-    assert page.locator("table.metrics").count() == len(R.TABLES) + 1  # + the comparisons
+    assert page.locator("table.metrics").count() == len(R.TABLES) + 2  # + the trials and the comparisons
+    trials = page.locator("#trials tr").all_inner_texts()[1:]  # each trial labelled by its time in the session
+    assert len(trials) == run["summary"]["trials"]
+    clocks = [t.split("\t")[0] for t in trials]
+    assert all(re.fullmatch(r"\d+:\d\d", c) for c in clocks) and clocks == sorted(clocks, key=lambda c: int(c.replace(":", "")))
     assert "emg-admittance" in page.inner_text("body")
     items = page.locator("#insertions li").all_inner_texts()  # each peg trial: in, or why not
     assert len(items) == run["summary"]["trials"] and all(("in after" in i) or ("not in:" in i) for i in items)
+    assert all(i.startswith("at ") for i in items)
+    assert "±-" not in page.inner_text("body")  # no confidence interval is printed as a dash after ±
     page.screenshot(path=os.path.join(artifacts_dir, "report-session.png"), full_page=True)
     # every number in the tables is the run's JSON, formatted
     s = run["summary"]
@@ -153,7 +160,7 @@ def test_the_pdf_has_every_page_and_the_csv_the_tables(run, written, tmp_path):
     r = subprocess.run(["pdftoppm", "-png", "-r", "40", str(pdf), str(tmp_path / "page")], capture_output=True)
     assert r.returncode == 0, r.stderr
     pages = sorted(tmp_path.glob("page-*.png"))
-    assert len(pages) == 1 + len(R.TABLES) + 4  # cover, tables, four figures
+    assert len(pages) == 1 + len(R.TABLES) + 4  # first page, tables, four figures
     from matplotlib.image import imread
 
     for p in pages:
@@ -163,6 +170,19 @@ def test_the_pdf_has_every_page_and_the_csv_the_tables(run, written, tmp_path):
     s = run["summary"]
     t = s["modes"]["manual"]["metrics"]["duration_s"]
     assert R._fmt(t["mean"]) in text and "emg-admittance" in text
+    # the first page is the HTML page's top, typeset: its title and paragraph, every trial by its time,
+    # and no word beyond the page's margins (pdftotext's word boxes, in points)
+    first = subprocess.run(["pdftotext", "-f", "1", "-l", "1", "-bbox", str(pdf), "-"], capture_output=True,
+                           text=True).stdout
+    size = re.search(r'<page width="([\d.]+)" height="([\d.]+)"', first)
+    w_pt, h_pt = float(size.group(1)), float(size.group(2))
+    boxes = [tuple(float(v) for v in b) + (word,) for *b, word in re.findall(
+        r'<word xMin="([\d.]+)" yMin="([\d.]+)" xMax="([\d.]+)" yMax="([\d.]+)">([^<]*)</word>', first)]
+    assert boxes and all(18 <= x0 and x1 <= w_pt - 18 and 18 <= y0 and y1 <= h_pt - 18 for x0, y0, x1, y1, _ in boxes)
+    words = " ".join(b[4] for b in boxes)
+    title, intro = R.heading(s)
+    assert " ".join(title.split()) in words and " ".join(intro.split()) in words
+    assert sorted(r["at"] for r in s["trial_rows"]) == sorted(b[4] for b in boxes if re.fullmatch(r"\d+:\d\d", b[4]))
     rows = list(csv.DictReader(open(written["csv"])))
     assert len(rows) == sum(len(v) for v in R.TABLES.values()) * len(s["modes"])
     for row in rows:
@@ -201,6 +221,19 @@ def test_the_comparison_line_counts_the_modes_that_completed_trials():
     assert R._html_comparisons(summary(manual=0)) == "<p>No mode has completed trials: nothing to compare.</p>"
     assert "Only one mode (manual) has completed trials" in R._html_comparisons(summary(manual=2, hold=0))
     assert "Too few completed trials" in R._html_comparisons(summary(manual=1, hold=1))
+
+
+def test_the_progress_plot_puts_each_session_at_one_place_whatever_its_modes(tmp_path):
+    """Two sessions of two modes each: session 1 at x = 0, session 2 at x = 1 (each row was its
+    own x before, so the second session was drawn at 2 and 3)."""
+    def summary(sid, means):
+        return {"session": {"session_id": sid, "started": f"day {sid}"},
+                "modes": {m: {"metrics": {k: {"mean": v, "ci95": 1.0} for k, _ in R.PROGRESS}} for m, v in means.items()}}
+
+    sessions = [summary(4, {"manual": 10.0, "gravity": 8.0}), summary(7, {"manual": 9.0, "gravity": 6.0})]
+    out = R.write_progress_report("P", sessions, tmp_path / "p.html")
+    pts = R.progress_points(out["rows"], sessions, "duration_s")
+    assert pts == {"manual": [(0, 10.0, 1.0), (1, 9.0, 1.0)], "gravity": [(0, 8.0, 1.0), (1, 6.0, 1.0)]}
 
 
 def test_a_progress_report_without_completed_trials_says_so_and_warns_nothing(tmp_path):

@@ -198,12 +198,15 @@ def test_forms_refuse_blank_fields_exponents_nan_and_long_notes_instead_of_guess
                                       ("1.7", "1e3", r"mass_kg: is 1000 kg; allowed: 25 \.\. 250 kg"),
                                       ("NaN", "70", r"height_m: is 'NaN', not a finite number")):
         height.fill(typed_h)
+        page.wait_for_timeout(150)  # as a hand types: viser's page sends one field's edit per 50 ms (docs/decisions.md)
         mass.fill(typed_m)
         page.wait_for_timeout(300)
         click(page, "Add patient")
         refused(page, pattern)
     height.fill("1.7")
+    page.wait_for_timeout(150)
     mass.fill("1e2")  # an exponent is read as the number it is
+    page.wait_for_timeout(150)
     area(page, "Notes (at most 2,000 characters)").fill("x" * 2001)
     page.wait_for_timeout(400)
     click(page, "Add patient")
@@ -213,7 +216,7 @@ def test_forms_refuse_blank_fields_exponents_nan_and_long_notes_instead_of_guess
     area(page, "Notes (at most 2,000 characters)").fill("x" * 2000)
     page.wait_for_timeout(400)
     click(page, "Add patient")
-    page.get_by_text("patient P-FORM added").wait_for(timeout=10000)
+    page.get_by_text(re.compile(r"patient P-FORM added: right arm, height 1\.7 m, mass 100 kg")).wait_for(timeout=10000)
     shown = json.loads(cli("patient", "show", "P-FORM", "--json", data=clinic["data"]).stdout.splitlines()[-1])
     assert shown["patient"]["mass_kg"] == 100.0 and len(shown["patient"]["notes"]) == 2000
 
@@ -310,7 +313,17 @@ def test_a_short_peg_in_hole_protocol_runs_to_the_end_and_its_report_opens(brows
     text = report.inner_text()
     assert "manual: 2 of 2 complete" in text and "joint-admittance: 2 of 2 complete" in text
     assert (clinic["data"] / "reports").is_dir() and list((clinic["data"] / "reports").glob("session-*.pdf"))
+    # the report in its own panel, wide (it was a 340 px column), the E-STOP still in view and on top
+    assert report.bounding_box()["width"] >= 700
+    estop = page.get_by_role("button", name="E-STOP")
+    box = estop.bounding_box()
+    on_top = page.evaluate("([x, y]) => document.elementFromPoint(x, y).closest('button')?.innerText",
+                           [box["x"] + box["width"] / 2, box["y"] + box["height"] / 2])
+    assert on_top == "E-STOP"
+    assert report.locator("#trials tr").count() == 5  # a header and the 4 trials, each by its session time
     shot(page, artifacts_dir, "reports")
+    click(page, "Close the report")
+    report.wait_for(state="detached", timeout=10000)
     # the protocol ends in its last mode (joint-space admittance): back to manual, as a therapist would
     page.get_by_role("tab", name="Mode").click()
     choose(page, "Treatment mode", "manual")

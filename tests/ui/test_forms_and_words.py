@@ -64,3 +64,41 @@ def test_the_patient_screen_calls_the_next_target_over_the_last_success():
     assert "Release the button at the end" in moving
     stopped = words.patient_screen_html("running", {"target": "3"}, True, done, True)
     assert "Please relax" in stopped and "Target" not in stopped
+
+
+def test_the_live_arm_sends_only_what_a_viewer_would_see_change():
+    """At rest the sensors' noise (0.2 N) and a joint's jitter (1e-4 rad) send nothing to the
+    pages (each message re-renders every page's 3D view; software-rendered, an arm at rest kept a
+    page's main thread busy and the E-STOP banner late); a real motion or force is sent."""
+    import numpy as np
+    import viser
+
+    from clinic_ui.scene import ArmScene
+    from controller import model
+    from tests.ui.pages import free_port
+
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    try:
+        scene = ArmScene(server, model.arm("right"))
+        q = np.radians([10.0, 20.0, 5.0, 60.0, 0.0, 10.0, 0.0])
+        w = np.zeros(24)
+        w[2] = 20.0  # the upper arm's strap carrying 20 N
+        clock = iter(np.arange(1000) * 0.1)  # one update per 1 / SCENE_HZ
+        scene.update(q, w, next(clock))
+        arrows, circle = scene.forces.points.copy(), scene.circle.points.copy()
+        rng = np.random.default_rng(1)
+        for _ in range(50):
+            scene.update(q + rng.normal(0.0, 1e-4, 7), w + rng.normal(0.0, 0.2, 24), next(clock))
+        assert np.array_equal(scene.forces.points, arrows) and np.array_equal(scene.circle.points, circle)
+        bent = q + np.radians([0, 0, 0, 3.0, 0, 0, 0])
+        t = 5.0  # the last update's time
+        scene.update(bent, w, t + 0.05)  # too soon after the last: not sent
+        assert np.array_equal(scene.circle.points, circle)
+        scene.update(bent, w, t + 0.1)  # the elbow bends 3 deg
+        assert not np.array_equal(scene.circle.points, circle)
+        w[2] = 25.0  # 5 N more at the strap: 2 cm more arrow
+        scene.update(q, w, t + 0.2)
+        moved = np.linalg.norm(scene.forces.points - arrows, axis=-1)  # (sensor, base/tip)
+        assert moved[0, 1] == pytest.approx(5.0 * 0.004, rel=1e-5) and np.max(np.delete(moved.ravel(), 1)) < 1e-6
+    finally:
+        server.stop()
