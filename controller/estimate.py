@@ -14,7 +14,7 @@ In order, for one arm:
   each about its sensor's origin (eq. 4.1-4.5: the sensors' rotations R_k from the frames);
 - the gravity torque of the arm's model (``controller.gravity``, section 1.5.2);
 - the measured swivel angle (eq. 1.10, ``controller.swivel``; NaN at a straight elbow);
-- the EMG envelopes of the raw block (section 6.1.1 steps 1-5, ``controller.emg_filter``),
+- the EMG envelopes of the raw block (section 6.1.1 steps 1-5, ``controller.emg.activation``),
   whose filter state carries over from tick to tick;
 - the enable switch and its edges (pressed, released this tick) and the brakes.
 
@@ -28,8 +28,9 @@ import math
 
 import numpy as np
 
-from controller import emg_filter, jit
-from controller.emg_filter import envelope_last_kernel
+from controller import jit
+from controller.emg import activation as emg_activation
+from controller.emg.activation import envelope_last_kernel
 from controller.frames import FrameSet, frames_kernel
 from controller.model import GRAVITY_MPS2, N_JOINTS, SENSOR_NAMES, Arm
 from controller.gravity import gravity_torque
@@ -154,7 +155,7 @@ class Estimate:
         self.pressed = False  # the enable switch went down this tick
         self.released = False
         self.brakes = True
-        self.emg = emg_filter.Envelope(emg_rate_hz, emg_channels)
+        self.emg = emg_activation.Envelope(emg_rate_hz, emg_channels)
         self._result = np.zeros(2)
 
     @property

@@ -159,20 +159,58 @@ def thorax_frame(ster, xiph, t1, t10) -> tuple[np.ndarray, np.ndarray]:
     return np.stack([x, y, z], axis=-1), ster
 
 
-def read_c3d(path, trunk_markers=("STER", "XIPH", "T1", "T10")) -> Motion:
-    """The markers of a C3D file (by ``ezc3d``) in metres, in the ISB thorax frame of the four
-    ``trunk_markers`` (sternum, xiphoid, T1, T10: module docstring); NaN where a marker was not
-    seen. A marker's name is its label, without a ``Subject:`` prefix where that is unambiguous."""
+def _open_c3d(path):
     import ezc3d
 
     p = Path(path)
     if not p.is_file():
         raise InputError(str(p), "does not exist", "a C3D file")
     try:
-        c = ezc3d.c3d(str(p))
+        return p, ezc3d.c3d(str(p))
     except (RuntimeError, ValueError, IndexError, OSError) as exc:  # ezc3d's, on a foreign or cut file
         raise InputError(str(p), f"is not a readable C3D file ({str(exc).strip() or type(exc).__name__})",
                          "a C3D file") from None
+
+
+_ANALOG_UNITS_V = {"v": 1.0, "mv": 1e-3, "uv": 1e-6}
+
+
+def read_c3d_analogs(path, names=None) -> tuple[float, list[str], np.ndarray]:
+    """The analog channels of a C3D file: (rate in Hz, names, volts as (samples, channels)). A
+    channel's name is its label; ``names`` picks channels by label or by the part after the last
+    ``.`` (``Biceps`` for ``Biceps.EMG4``)."""
+    p, c = _open_c3d(path)
+    a = c["parameters"].get("ANALOG", {})
+    labels = [str(s).strip() for s in a.get("LABELS", {}).get("value", [])]
+    if not labels:
+        raise InputError(str(p), "has no analog channels", "a C3D file with analog data (EMG)")
+    rate = float(a["RATE"]["value"][0])
+    if not math.isfinite(rate) or rate <= 0:
+        raise InputError(str(p), f"has an analog rate of {rate}", "a positive rate in Hz")
+    units = [str(u).strip().lower() for u in a.get("UNITS", {}).get("value", ["V"] * len(labels))]
+    data = np.asarray(c["data"]["analogs"][0], dtype=float)  # (channels, samples)
+    if names is None:
+        picked = list(range(len(labels)))
+    else:
+        short = {label.split(".")[0]: k for k, label in enumerate(labels)}
+        picked = []
+        for n in names:
+            k = labels.index(n) if n in labels else short.get(n)
+            if k is None:
+                raise InputError("names", f"names {n!r}, not a channel of {p.name}", ", ".join(labels))
+            picked.append(k)
+    for k in picked:
+        if units[k] not in _ANALOG_UNITS_V:
+            raise InputError(str(p), f"gives channel {labels[k]} in {units[k]!r}", ", ".join(_ANALOG_UNITS_V))
+    volts = np.column_stack([data[k] * _ANALOG_UNITS_V[units[k]] for k in picked])
+    return rate, [labels[k] for k in picked], volts
+
+
+def read_c3d(path, trunk_markers=("STER", "XIPH", "T1", "T10")) -> Motion:
+    """The markers of a C3D file (by ``ezc3d``) in metres, in the ISB thorax frame of the four
+    ``trunk_markers`` (sternum, xiphoid, T1, T10: module docstring); NaN where a marker was not
+    seen. A marker's name is its label, without a ``Subject:`` prefix where that is unambiguous."""
+    p, c = _open_c3d(path)
     labels = [str(s).strip() for s in c["parameters"]["POINT"]["LABELS"]["value"]]
     short = [label.split(":")[-1] for label in labels]  # Vicon's "Subject:MARKER", where unambiguous
     if len(set(short)) == len(short):

@@ -15,7 +15,8 @@ import pinocchio as pin
 import pytest
 from scipy import signal
 
-from controller import emg_filter, frames as F, kinematics as K, model, swivel
+from controller import frames as F, kinematics as K, model, swivel
+from controller.emg import activation as emg_activation
 from controller.errors import SingularConfiguration
 from controller.gravity import GravityModel, gravity_torque
 from controller.joint_control import FrictionModel, PidGains, PidState, gain_table, joint_torque_kernel, pid_step
@@ -102,7 +103,7 @@ def test_swivel_kernel_agrees_with_the_tuple_form_of_eq_1_10():
 def test_streaming_envelope_equals_scipy_on_the_whole_signal():
     rng = np.random.default_rng(6)
     raw = rng.standard_normal((6000, 7)) * np.linspace(0.1, 1.0, 7)
-    env = emg_filter.Envelope(2000.0, 7)
+    env = emg_activation.Envelope(2000.0, 7)
     got, i = [], 0
     while i < len(raw):  # blocks of the sizes a loop sees: 0 to 4 samples
         k = int(rng.integers(0, 5))
@@ -110,7 +111,7 @@ def test_streaming_envelope_equals_scipy_on_the_whole_signal():
         if k:
             got.append((i + k - 1, env.last.copy()))
         i += k
-    pre, post = emg_filter.cascade(2000.0)
+    pre, post = emg_activation.cascade(2000.0)
     ref = signal.sosfilt(post, np.abs(signal.sosfilt(pre, raw, axis=0)), axis=0)
     worst = max(np.abs(ref[j] - v).max() for j, v in got)
     assert worst < 1e-9

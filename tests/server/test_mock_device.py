@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from controller import emg_filter, kinematics as K
+from controller import kinematics as K
+from controller.emg import activation as emg_activation
 from controller.decoupling import Decoupler
 from controller.errors import InputError
 from controller.gravity import GravityModel
@@ -159,7 +160,7 @@ def test_emg_spectrum_hum_and_envelope(manual_reach):
         p = psd[:, ch].copy()
         p[np.abs(freqs - 60.0) < 3] = 0.0  # the broadband peak, without the hum line
         assert 50.0 <= freqs[np.argmax(p)] <= 150.0
-    env = emg_filter.envelope(raw, fs)
+    env = emg_activation.envelope(raw, fs)
     skip = int(0.5 * fs)
     rs = []
     for ch in range(raw.shape[1]):
