@@ -63,9 +63,10 @@ SUCCESS_CUE_S = 3.0  # the success cue stays this long after a completed trial, 
 
 
 class ClinicUI:
-    def __init__(self, server, host: str = "127.0.0.1", port: int = 8080):
+    def __init__(self, server, host: str = "127.0.0.1", port: int = 8080, allowed_origins: tuple = ()):
         self.server = server
         self.host, self.port = host, int(port)
+        self.allowed_origins = {o.rstrip("/").lower() for o in allowed_origins}
         self.access = Access()
         self.viser = None
         self.scene = None
@@ -184,6 +185,27 @@ class ClinicUI:
 
         return cb
 
+    def _choice(self, c: Client, handle, field: str) -> str:
+        """A dropdown's value, only if the page offered it: viser takes any value a client sends,
+        so a forged one (a mode that does not exist, a protocol file's path) is refused, logged
+        and the dropdown set back to its first option."""
+        value = handle.value
+        if value in handle.options:
+            return value
+        shown = str(value)[:80]
+        print(f"refused a value no page offered for {field} from client {c.client_id}: {shown!r}", flush=True)
+        handle.value = handle.options[0]
+        raise InputError(field, f"is {shown!r}, not one of the offered choices", ", ".join(handle.options))
+
+    def _shown(self, c: Client, fn):
+        """An on_update callback that shows a refusal instead of raising in viser's thread."""
+        def cb(_=None):
+            try:
+                fn()
+            except ExoError as e:
+                self._say(c, html.escape(str(e)), error=True)
+        return cb
+
     # ------------------------------------------------------------------ clients
     def _client_path(self, client_id: int) -> str:
         """The path the page's websocket asked for ("/" for the therapist's UI; the patient's
@@ -198,7 +220,35 @@ class ClinicUI:
         page; its ``websocket`` search parameter names the socket)."""
         return f"http://{self.host}:{self.port}/?websocket=ws://{self.host}:{self.port}{PATIENT_PATH}"
 
+    def _origin_refused(self, client_id: int) -> str | None:
+        """Why a page may not connect, or None. A browser names the page's origin; only pages
+        served by this server (its Host) and the configured origins are let in, so a foreign site
+        or a file:// page (origin "null") cannot sign in, press E-STOP or watch. A client that
+        names no origin is not a browser page (a script can claim any origin anyway)."""
+        try:
+            headers = self.viser._websock_server._live_connections[client_id].request.headers
+        except Exception:
+            return None
+        origin, host = headers.get("Origin"), headers.get("Host", "")
+        if origin is None:
+            return None
+        o = origin.rstrip("/").lower()
+        if o in (f"http://{host}".lower(), f"https://{host}".lower()) or o in self.allowed_origins:
+            return None
+        return f"origin {origin[:100]!r} is not this clinic's ({host[:100]!r}; others with --allow-origin)"
+
+    def _close(self, client_id: int) -> None:
+        ws = self.viser._websock_server
+        conn = ws._live_connections.get(client_id)
+        if conn is not None and ws._background_event_loop is not None:
+            asyncio.run_coroutine_threadsafe(conn.close(1008, "origin not allowed"), ws._background_event_loop)
+
     def _on_connect(self, client) -> None:
+        refused = self._origin_refused(client.client_id)
+        if refused is not None:
+            print(f"refused a page: {refused}", flush=True)
+            self._close(client.client_id)
+            return
         c = self.access.connect(client.client_id)
         g = client.gui
         c.handles["client"] = client
@@ -286,9 +336,8 @@ class ClinicUI:
             except InputError as e:
                 self._say(c, html.escape(str(e)), error=True)
                 return
-            if role is None:
+            if role is None:  # (audited in the store, not in the patient's session recording)
                 self._say(c, "wrong username or password", error=True)
-                self._call(self.server.event, "sign_in_failed", user=name)
                 return
             controls = self.access.sign_in(c.client_id, name, role)
             self._call(self.server.event, "sign_in", user=name, role=role, controls=controls)
@@ -426,7 +475,8 @@ class ClinicUI:
         def do_add(event):
             values = {k: forms.parse_number(h.value, k, lo, hi, unit) for k, (h, lo, hi, unit) in nums.items()}
             text = forms.check_text(notes.value, "notes", NOTES_MAX_CHARS)
-            p = self._call(self.server.add_patient, patient_id=pid.value.strip(), side=side.value, notes=text, **values)
+            p = self._call(self.server.add_patient, patient_id=pid.value.strip(), side=self._choice(c, side, "side"),
+                           notes=text, **values)
             self._refresh_patients(select={c.client_id: p.id})
             # the values as stored, in words: what the therapist sees is what the server took
             took = ", ".join(f"{labels[k].lower()} {values[k]:g}{nums[k][3]}" for k in nums)
@@ -541,7 +591,7 @@ class ClinicUI:
         c.handles["mode_pick"] = pick
 
         def show(_=None):
-            m = by_name[pick.value]
+            m = by_name[self._choice(c, pick, "mode")]
             desc.content = f"**{html.escape(m['title'])}**: {html.escape(m['description'])}"
             for h, _p in holder["inputs"].values():
                 h.remove()
@@ -565,12 +615,12 @@ class ClinicUI:
                 label, scale, shown_unit = shown_param(p)
                 values[name] = forms.parse_number(h.value, label, round(p["lower"] * scale, 9),
                                                   round(p["upper"] * scale, 9), shown_unit) / scale
-            checked = self._call(self.server.set_mode, pick.value, **values)
+            checked = self._call(self.server.set_mode, self._choice(c, pick, "mode"), **values)
             said = ", ".join(f"{shown_param(p)[0].lower()} {forms.show_number(checked[n] * shown_param(p)[1])}"
                              f"{shown_param(p)[2]}" for n, (h, p) in holder["inputs"].items())
             self._say(c, f"mode {html.escape(pick.value)}" + (f": {html.escape(said)}" if said else ""))
 
-        pick.on_update(lambda e: show())
+        pick.on_update(self._shown(c, show))
         show()
         self._on(c, apply, "set_mode", do_apply)
 
@@ -591,7 +641,7 @@ class ClinicUI:
         c.handles["protocol_bar"] = g.add_progress_bar(0.0)
 
         def show(_=None):
-            p = load(pick.value)
+            p = load(self._choice(c, pick, "protocol"))
             info.content = (f"**{html.escape(p.title)}**: {p.trials()} trials; modes {', '.join(p.modes)}.\n\n"
                             + "\n".join(f"> {html.escape(i)}" for i in p.instructions))
 
@@ -604,7 +654,7 @@ class ClinicUI:
             if srv.session_id is None:
                 raise InputError("patient", "has no session", "start a session on the Patient page first")
             patient = self._call(srv.store.patient, srv.patient_id)
-            p = load(pick.value)
+            p = load(self._choice(c, pick, "protocol"))
             self.scene.show_targets([t.pose(patient.device_height_m, patient.side)[:3, 3] for t in p.targets])
             seed_value = int(validate_seed(seed.value))
             self.runner = ProtocolRunner(srv, p, seed_value, patient.device_height_m, patient.side)
@@ -613,7 +663,7 @@ class ClinicUI:
             self.run_future.add_done_callback(self._protocol_done)
             self._say(c, f"protocol {html.escape(p.name)} started (seed {seed_value})")
 
-        pick.on_update(lambda e: show())
+        pick.on_update(self._shown(c, show))
         show()
         self._on(c, start, "start_protocol", do_start)
         for button, action in ((pause, "pause"), (resume, "resume"), (abort, "abort")):

@@ -14,7 +14,8 @@ def ui_factory(args):
         raise UiError(f"port {args.port} on {args.host} is in use: stop what uses it or choose another with "
                       "--port (the clinic never moves to another port on its own)")
     ClinicUI.preload()  # before the server and its loop start
-    return lambda server: ClinicUI(server, host=args.host, port=args.port)
+    return lambda server: ClinicUI(server, host=args.host, port=args.port,
+                                   allowed_origins=tuple(getattr(args, "allow_origin", ()) or ()))
 
 
 def main(argv=None) -> int:

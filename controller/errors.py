@@ -73,3 +73,8 @@ class DeviceFault(ExoError):
     def __init__(self, message: str, code: str = "device"):
         self.code = code
         super().__init__(message)
+
+
+class StartError(ExoError):
+    """A process of the platform (the hardware loop, the mock device) did not start; the message
+    says which and why."""

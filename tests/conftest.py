@@ -1,6 +1,6 @@
 """Shared test setup. The browser and PDF tests use Debian's Chromium and poppler's pdftoppm:
-where either is missing the run stops with a message saying how to install it (never a
-silent skip)."""
+where either is missing and such a test is collected, the run stops with a message saying how
+to install them (never a silent skip); a run without them (`pytest tests/controller`) goes on."""
 
 import os
 import shutil
@@ -23,11 +23,19 @@ def chromium_path() -> str | None:
     return None
 
 
-def pytest_sessionstart(session):
+# modules whose tests drive Chromium or read PDFs with poppler (besides any test using ``browser``)
+NEEDS_BROWSER_OR_POPPLER = ("test_clinic_ui.py", "test_protocol_run_and_report.py")
+
+
+def pytest_collection_modifyitems(session, config, items):
+    needing = [i for i in items if "browser" in getattr(i, "fixturenames", ()) or
+               os.path.basename(str(i.fspath)) in NEEDS_BROWSER_OR_POPPLER]
+    if not needing:
+        return
     missing = [name for name, ok in (("chromium", chromium_path()), ("pdftoppm", shutil.which("pdftoppm"))) if not ok]
     if missing:
-        pytest.exit(f"{' and '.join(missing)} not found: the browser and report tests need them; {INSTALL_HINT}",
-                    returncode=4)
+        pytest.exit(f"{' and '.join(missing)} not found: {len(needing)} browser and report tests need them "
+                    f"(e.g. {needing[0].nodeid}); {INSTALL_HINT}", returncode=4)
 
 
 @pytest.fixture(scope="module")

@@ -20,6 +20,7 @@ import os
 import secrets
 import signal
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -322,6 +323,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--rate", type=float, default=1000.0, help="loop rate, Hz (default 1000)")
     s.add_argument("--host", default="127.0.0.1", help="UI address (default 127.0.0.1: this machine only)")
     s.add_argument("--port", type=int, default=8080, help="UI port (default 8080; a busy port is an error)")
+    s.add_argument("--allow-origin", action="append", default=[], metavar="URL",
+                   help="a web origin besides the server's own address whose pages may connect (for example "
+                        "the clinic's host name behind a proxy: https://exo.clinic.example); repeatable")
     s.add_argument("--sim-speed", type=float, metavar="S",
                    help="mock only: run on simulated time at S x real time (0 = as fast as the CPU allows) in "
                         "this process instead of the 1 kHz real-time loop process. Without it or --realtime, "
@@ -432,6 +436,21 @@ def main(argv=None, ui_factory=None) -> int:
         return EXIT_USAGE
     except ExoError as e:
         print(f"error: {e}", file=sys.stderr)
+        return EXIT_FAILURE
+    except OSError as e:  # the machine's (a data folder that cannot be made, a full disk): said plainly
+        print(f"error: {e.filename + ': ' if e.filename else ''}{e.strerror or e}", file=sys.stderr)
+        return EXIT_FAILURE
+    except Exception as e:  # a bug: one line for the user, the traceback kept for us
+        import traceback
+
+        where = Path(getattr(args, "data", DEFAULT_DATA)) / "logs" / time.strftime("crash-%Y%m%d-%H%M%S.txt")
+        try:
+            where.parent.mkdir(parents=True, exist_ok=True)
+            where.write_text(traceback.format_exc(), encoding="utf-8")
+            kept = f"the details are in {where}"
+        except OSError:
+            kept = "the details could not be written"
+        print(f"error: an unexpected {type(e).__name__}: {e} ({kept}; please report it)", file=sys.stderr)
         return EXIT_FAILURE
 
 

@@ -24,6 +24,7 @@ import traceback
 
 import numpy as np
 
+from controller.errors import StartError
 from controller.records import TickLayout
 from server.realtime.loop import LoopConfig, LoopCore, Stop
 from server.realtime.runners import realtime_setup, run_realtime
@@ -185,7 +186,9 @@ class ProcessRunner:
             self.beat()
             if not self.out_recv.poll(0.2):
                 if not self.proc.is_alive() or time.monotonic() > deadline:
-                    raise RuntimeError("the hardware loop process did not start")
+                    raise StartError("the hardware loop process did not start" + (
+                        f" (it exited with code {self.proc.exitcode})" if not self.proc.is_alive() else
+                        f" within {start_timeout_s:.0f} s"))
                 continue
             msg = self.out_recv.recv()
             if msg[0] == "ready":
@@ -194,7 +197,7 @@ class ProcessRunner:
                 self.layout = TickLayout(rec["layout"], tuple(rec["arms"]))
                 break
             if msg[0] == "error":
-                raise RuntimeError(f"the hardware loop failed to start: {msg[1]}")
+                raise StartError(f"the hardware loop failed to start: {msg[1]}")
 
     def beat(self) -> None:
         self.heartbeat.value = time.monotonic()

@@ -34,6 +34,7 @@ from multiprocessing import shared_memory
 import numpy as np
 
 from controller import model
+from controller.errors import StartError
 from server.devices.base import Sample
 
 log = logging.getLogger(__name__)
@@ -192,7 +193,8 @@ class RemoteMockDevice:
                                 args=(self.shm.name, options, child_calls, ready_send, self.stop_event, cpu), daemon=True)
         self.proc.start()
         if not ready_recv.poll(300):  # a first start compiles the mock's kernels (~30 s here)
-            raise RuntimeError("the mock device process did not start")
+            raise StartError("the mock device process did not start within 300 s" + (
+                f" (it exited with code {self.proc.exitcode})" if not self.proc.is_alive() else ""))
         info = ready_recv.recv()
         self.side = info["side"]
         self.arm = model.arm(self.side)

@@ -76,6 +76,11 @@ class Patient:
 
 
 NOTES_MAX_CHARS = 2000
+USERNAME = re.compile(r"^[a-z][a-z0-9_.-]{1,31}$")
+USERNAME_RULE = "2-32 lower-case letters, digits, '_', '.', '-', starting with a letter"
+PASSWORD_MAX_CHARS = 1024
+SIGN_IN_AUDIT_S = 30 * 86400.0  # sign-in attempts kept 30 days
+SIGN_IN_AUDIT_ROWS = 100_000  # and at most this many
 PATIENT_RANGES = {"height_m": (1.0, 2.3, " m"), "mass_kg": (25, 250, " kg"), "upper_arm_m": (0.2, 0.4, " m"),
                   "forearm_m": (0.18, 0.36, " m"), "device_height_m": (0.6, 1.1, " m")}
 
@@ -256,8 +261,9 @@ class Store:
 
     # ------------------------------------------------------------------ therapists
     def add_therapist(self, username: str, password: str, role: str = "therapist") -> None:
-        if not isinstance(username, str) or not re.match(r"^[a-z][a-z0-9_.-]{1,31}$", username):
-            raise InputError("username", f"is {username!r}", "2-32 lower-case letters, digits, '_', '.', '-'")
+        if not isinstance(username, str) or not USERNAME.match(username):
+            raise InputError("username", f"is {username[:40]!r}" if isinstance(username, str) else "is not text",
+                             USERNAME_RULE)
         if not isinstance(password, str) or len(password) < 10:
             raise InputError("password", "is shorter than 10 characters", "at least 10 characters")
         validate.choice(role, "role", ("therapist", "admin"))
@@ -273,6 +279,11 @@ class Store:
         """The account's role if the password is right, else None. After ``max_failures`` wrong
         attempts within ``window_s`` the account is locked for the rest of the window (no check)."""
         now = time.time()
+        # bounded before anything is stored or hashed: a stranger's 1 MB "username" grew the store
+        if not isinstance(username, str) or not USERNAME.match(username):
+            raise InputError("username", "is not a username", USERNAME_RULE)
+        if not isinstance(password, str) or len(password) > PASSWORD_MAX_CHARS:
+            raise InputError("password", "is too long", f"at most {PASSWORD_MAX_CHARS:,} characters")
         with self._lock:  # called from the UI's threads as well as the server's; the KDF runs unlocked
             fails = self.db.execute("SELECT COUNT(*) FROM sign_in_attempts WHERE username = ? AND ok = 0 AND at_s > ?",
                                     (username, now - window_s)).fetchone()[0]
@@ -286,8 +297,11 @@ class Store:
             ok = hmac.compare_digest(digest, row["pw_hash"])
         else:
             hashlib.pbkdf2_hmac("sha256", b"x", b"0" * 16, KDF_ITERATIONS)  # same time for unknown users
-        with self._tx() as db:
+        with self._tx() as db:  # the store's own audit of sign-ins, bounded in time and size
             db.execute("INSERT INTO sign_in_attempts VALUES (?, ?, ?)", (username, now, int(ok)))
+            db.execute("DELETE FROM sign_in_attempts WHERE at_s < ?", (now - SIGN_IN_AUDIT_S,))
+            db.execute("DELETE FROM sign_in_attempts WHERE rowid <= (SELECT MAX(rowid) FROM sign_in_attempts) - ?",
+                       (SIGN_IN_AUDIT_ROWS,))
         return row["role"] if ok else None
 
     def therapists(self) -> list[str]:

@@ -78,3 +78,13 @@ def test_every_command_has_help(args):
 def test_bad_usage_exits_2():
     assert cli("patient", "add").returncode == 2
     assert cli("fly").returncode == 2
+
+
+def test_no_traceback_reaches_a_user(tmp_path):
+    """Issue 17, item 3: a data folder that cannot be made is said in one line (it was a
+    traceback); an unexpected error is one line too, its traceback kept in DATA/logs."""
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    r = cli("patient", "list", data=blocker / "data")
+    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+    assert r.stderr.startswith("error: ") and "Not a directory" in r.stderr and len(r.stderr.splitlines()) == 1

@@ -207,6 +207,34 @@ def test_store_validates_input(tmp_path):
         store.verify_therapist("nobody", "wrong")
 
 
+def test_sign_in_fields_are_bounded_before_anything_is_stored_and_the_audit_is_bounded(tmp_path, monkeypatch):
+    """Issue 17, item 4: three 1 MB usernames grew the store from 0.15 to 8 MB; a 1 MB password
+    would also run the KDF over it. Both are refused before the store or the KDF sees them, and
+    the store's audit of sign-ins keeps a bounded number of rows."""
+    from controller.errors import InputError
+    from server.storage import store as S
+
+    path = tmp_path / "s.db"
+    store = Store(path)
+    store.add_therapist("sam", "a long enough password")
+    size = path.stat().st_size
+    for name in ("x" * 1_000_000, "Sam", "", "a"):
+        with pytest.raises(InputError) as e:
+            store.verify_therapist(name, "wrong")
+        assert e.value.field == "username"
+    with pytest.raises(InputError) as e:
+        store.verify_therapist("sam", "p" * 1_000_000)
+    assert e.value.field == "password"
+    assert store.db.execute("SELECT COUNT(*) FROM sign_in_attempts").fetchone()[0] == 0
+    assert path.stat().st_size <= size + 8192
+    monkeypatch.setattr(S, "SIGN_IN_AUDIT_ROWS", 3)
+    for k in range(8):
+        store.verify_therapist(f"nobody{k}", "wrong")
+    rows = [r[0] for r in store.db.execute("SELECT username FROM sign_in_attempts ORDER BY rowid")]
+    assert rows == ["nobody5", "nobody6", "nobody7"]  # the newest kept
+    assert store.verify_therapist("sam", "a long enough password") == "therapist"
+
+
 def test_tick_layout_is_recorded_in_the_channel(server):
     import asyncio
 

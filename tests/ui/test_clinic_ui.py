@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import msgspec
 import pytest
@@ -449,6 +450,110 @@ def test_the_controlling_client_leaving_puts_the_device_in_a_safe_hold(clinic):
     wait_status(ben, "Mode hold |")
     click(ben, "Take control")  # now nobody controls: the watcher may take over
     ben.get_by_text("you control the device").wait_for(timeout=5000)
+
+
+def _messages(ws, seconds):
+    """Every message the server sent in ``seconds``, decoded (viser's frame: 8-byte inner size,
+    8-byte compressed size, zstd-compressed msgpack {"messages": [...]}, binary buffers)."""
+    out, t_end = [], time.monotonic() + seconds
+    while time.monotonic() < t_end:
+        try:
+            chunk = ws.recv(timeout=0.3)
+        except TimeoutError:
+            continue
+        if not isinstance(chunk, bytes) or len(chunk) < 16:
+            continue
+        n = int.from_bytes(chunk[8:16], "little")
+        inner = zstandard.ZstdDecompressor().decompress(chunk[16:16 + n], max_output_size=1 << 26)
+        out += msgspec.msgpack.decode(inner)["messages"]
+    return out
+
+
+def _uuid(messages, label):
+    """The uuid of the newest widget with this label."""
+    found = [m["uuid"] for m in messages if isinstance(m.get("props"), dict) and m["props"].get("label") == label]
+    assert found, f"no widget {label!r} was sent"
+    return found[-1]
+
+
+def _send(ws, uuid, value):
+    ws.send(msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": uuid, "updates": {"value": value}}))
+    time.sleep(0.15)  # one edit per viser's 50 ms throttle, as a page would send them
+
+
+@pytest.mark.parametrize("origin", ["https://evil.example", "null"])
+def test_a_page_of_another_origin_is_refused_before_it_sees_anything(clinic, origin):
+    """Issue 17, item 4: a foreign site's page, or a file:// page (Origin "null"), could connect,
+    try sign-ins and press E-STOP. Now only this server's own pages (and --allow-origin) connect."""
+    import viser
+    from websockets.exceptions import ConnectionClosed
+    from websockets.sync.client import connect
+
+    before = (clinic["data"] / "serve.log").read_text()
+    ws = connect(f"ws://127.0.0.1:{clinic['port']}", subprotocols=["viser-v" + viser.__version__], max_size=None,
+                 origin=origin)
+    got, closed = [], None
+    try:
+        ws.send(msgspec.msgpack.encode(CAMERA))
+        t_end = time.monotonic() + 5.0
+        while time.monotonic() < t_end:
+            try:
+                chunk = ws.recv(timeout=0.5)
+            except TimeoutError:
+                continue
+            if isinstance(chunk, bytes) and len(chunk) >= 16:
+                n = int.from_bytes(chunk[8:16], "little")
+                got += msgspec.msgpack.decode(zstandard.ZstdDecompressor().decompress(
+                    chunk[16:16 + n], max_output_size=1 << 26))["messages"]
+    except ConnectionClosed as e:
+        closed = e.rcvd.code if e.rcvd else None
+    finally:
+        ws.close()
+    assert closed == 1008
+    labels = {m["props"].get("label") for m in got if isinstance(m.get("props"), dict)}
+    assert not labels & {"E-STOP", "Sign in", "Username"}
+    log = (clinic["data"] / "serve.log").read_text()[len(before):]
+    assert f"refused a page: origin '{origin}' is not this clinic's" in log
+
+
+def test_a_signed_in_client_forging_a_mode_or_protocol_the_page_never_offered_is_refused(clinic):
+    """Issue 17, item 4: viser accepts any value for a dropdown; a forged mode raised a KeyError
+    in the server, a forged protocol path opened and parsed any file (pyproject.toml). Now both
+    are refused with a message and a log line, and the dropdown is set back."""
+    import viser
+    from websockets.sync.client import connect
+
+    ben = clinic["pages"]["ben"]
+    click(ben, "Release control")
+    ben.get_by_text("Watching: nobody controls the device").wait_for(timeout=10000)
+    ws = connect(f"ws://127.0.0.1:{clinic['port']}", subprotocols=["viser-v" + viser.__version__], max_size=None)
+    try:
+        ws.send(msgspec.msgpack.encode(CAMERA))
+        seen = _messages(ws, 3.0)
+        _send(ws, _uuid(seen, "Username"), "anna")
+        _send(ws, _uuid(seen, "Password"), PASSWORDS["anna"])
+        _send(ws, _uuid(seen, "Sign in"), True)
+        seen += _messages(ws, 4.0)
+        _send(ws, _uuid(seen, "Take control"), True)
+        seen += _messages(ws, 2.0)
+        log_before = (clinic["data"] / "serve.log").read_text()
+        _send(ws, _uuid(seen, "Treatment mode"), "no-such-mode")
+        _send(ws, _uuid(seen, "Apply mode"), True)
+        target = str(Path(ROOT) / "pyproject.toml")
+        _send(ws, _uuid(seen, "Protocol"), target)
+        _send(ws, _uuid(seen, "Start protocol"), True)
+        said = _messages(ws, 3.0)
+    finally:
+        ws.close()
+    text = json.dumps([m for m in said if m.get("type") != "SetBonesMessage"], default=str)
+    assert re.search(r"mode: is (&#x27;|')no-such-mode(&#x27;|'), not one of the offered choices", text)
+    assert re.search(r"protocol: is (&#x27;|')/\S+pyproject\.toml(&#x27;|'), not one of the offered choices", text)
+    log = (clinic["data"] / "serve.log").read_text()[len(log_before):]
+    assert "refused a value no page offered for mode" in log and "refused a value no page offered for protocol" in log
+    assert "Traceback" not in log and "KeyError" not in log
+    assert "pyproject" not in text.replace(json.dumps(target)[1:-1], "")  # nothing of the file came back
+    click(ben, "Take control")  # (the raw client is gone: nobody controls)
+    ben.get_by_text("you control the device").wait_for(timeout=10000)
 
 
 def test_a_busy_port_is_refused_not_moved(clinic):
