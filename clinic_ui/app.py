@@ -15,6 +15,7 @@ from __future__ import annotations
 import asyncio
 import html
 import importlib
+import math
 import socket
 import threading
 import time
@@ -24,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from clinic_ui.access import Access, Client
+from clinic_ui.access import Access, Client, SignInThrottle
 from clinic_ui import electrodes, forms, words
 from controller import modes as M
 from controller.errors import ExoError, InputError
@@ -68,6 +69,8 @@ class ClinicUI:
         self.host, self.port = host, int(port)
         self.allowed_origins = {o.rstrip("/").lower() for o in allowed_origins}
         self.access = Access()
+        self.throttle = SignInThrottle()
+        self._swivel_shown_for = None  # the patient whose accepted swivel fit the 3D view draws
         self.viser = None
         self.scene = None
         self.loop: asyncio.AbstractEventLoop | None = None
@@ -169,6 +172,9 @@ class ClinicUI:
             cid = event.client_id if event is not None else None
             allowed = (self.access.may_view if view_only else self.access.may_control)(cid, action)
             if not allowed or cid != c.client_id:
+                who = self.access.clients.get(cid)
+                print(f"ignored {action} from client {cid} ({'signed in as ' + who.user if who and who.user else 'not signed in'}"
+                      f"{', not in control' if who and who.user else ''})", flush=True)
                 self._call(self.server.event, "ui_ignored", action=action, client=cid)
                 if c.signed_in:
                     self._say(c, f"{action}: only the controlling client may do this "
@@ -237,6 +243,12 @@ class ClinicUI:
             return None
         return f"origin {origin[:100]!r} is not this clinic's ({host[:100]!r}; others with --allow-origin)"
 
+    def _client_address(self, client_id: int) -> str:
+        try:
+            return str(self.viser._websock_server._live_connections[client_id].remote_address[0])
+        except Exception:
+            return "unknown"
+
     def _close(self, client_id: int) -> None:
         ws = self.viser._websock_server
         conn = ws._live_connections.get(client_id)
@@ -273,6 +285,7 @@ class ClinicUI:
         client.camera.look_at = (0.0, 0.35, -0.35)
 
     def _on_disconnect(self, client) -> None:
+        self.throttle.forget(client.client_id)
         was_controller = self.access.disconnect(client.client_id)
         if was_controller:
             try:
@@ -330,6 +343,11 @@ class ClinicUI:
         def sign_in(event):
             name, password = user.value.strip(), pw.value
             pw.value = ""
+            source = self._client_address(c.client_id)
+            wait = self.throttle.wait_s(c.client_id, source)
+            if wait > 0:  # not even checked: a guesser waits longer after each wrong attempt
+                self._say(c, f"too many wrong sign-ins from here: try again in {math.ceil(wait)} s", error=True)
+                return
             try:
                 # here, in viser's worker thread: the slow KDF must not hold up the server's loop
                 role = self.server.store.verify_therapist(name, password)
@@ -337,8 +355,10 @@ class ClinicUI:
                 self._say(c, html.escape(str(e)), error=True)
                 return
             if role is None:  # (audited in the store, not in the patient's session recording)
+                self.throttle.failed(c.client_id, source)
                 self._say(c, "wrong username or password", error=True)
                 return
+            self.throttle.succeeded(c.client_id)
             controls = self.access.sign_in(c.client_id, name, role)
             self._call(self.server.event, "sign_in", user=name, role=role, controls=controls)
             self._clear_pages(c)
@@ -678,20 +698,66 @@ class ClinicUI:
 
     # ---------------------------------------------------------------- fits
     def _fits_page(self, c: Client, g) -> None:
-        g.add_markdown("**EMG parameters** and the **mouth point** are fitted by the EMG-driven muscle model, "
-                       "which is not built in this version: there is nothing to fit yet. Fits stored in the "
-                       "patient store are listed here when it is.")
+        g.add_markdown("**Swivel (chapter 5)**: the elbow posture this patient takes along a reach, fitted from a "
+                       "session of recorded reaches (the enable button held) and scored on reaches it was not "
+                       "fitted on; an accepted fit guides the elbow in swivel-supported admittance. "
+                       "**EMG parameters** (chapter 6) are not fitted in this version.")
+        calibrate = g.add_button("Calibrate the swivel from the last ended session")
+        c.handles["fit_bar"] = bar = g.add_progress_bar(0.0, visible=False)
+        c.handles["fit_result_md"] = result = g.add_markdown("")
+        accept = g.add_button("Accept this swivel fit", visible=False)
         c.handles["fits_md"] = g.add_markdown("")
         refresh = g.add_button("List stored fits")
+        last: dict = {}
+
+        def patient_id():
+            pid = self.server.patient_id or (c.handles["patient_pick"].value if "patient_pick" in c.handles else None)
+            if pid is None or pid not in self._patient_ids():
+                raise InputError("patient", "is not chosen", "a patient on the Patient page")
+            return pid
+
+        def do_calibrate(event):
+            from server.app.headless import fit_swivel_in_child
+
+            pid = patient_id()
+            ended = [s for s in self._call(self.server.store.sessions, pid) if s.get("ended_s")]
+            if not ended:
+                raise InputError("session", f"none of {pid}'s sessions has ended", "a session of reaches, ended")
+            sid = ended[-1]["id"]
+            accept.visible = False
+            bar.visible, bar.animated, bar.value = True, True, 30.0
+            result.content = f"calibrating the swivel of {html.escape(pid)} from session {sid} ..."
+            try:
+                out = fit_swivel_in_child(self.server.config.data_dir, sid)
+            finally:
+                bar.animated, bar.value = False, 100.0
+            last.update(out)
+            result.content = (f"**Swivel fit v{out['version']}** of {html.escape(pid)} from session {sid}: "
+                              f"{html.escape(out['kind'])}, {out['poses']:,} poses, held-out error "
+                              f"**{out['score_deg']} deg** (fitted in {out['fit_s']} s); not accepted yet.")
+            accept.visible = True
+            do_list(None)
+
+        def do_accept(event):
+            if not last:
+                raise InputError("swivel fit", "is not calibrated yet", "calibrate first")
+            self._call(self.server.store.accept_fit, last["patient_id"], "mouth", last["version"])
+            accept.visible = False
+            result.content += " **Accepted**: swivel-supported admittance uses it; the 3D view shows its prediction."
+            self._show_swivel_fit(last["patient_id"])
+            self._say(c, f"swivel fit v{last['version']} of {html.escape(last['patient_id'])} accepted")
+            do_list(None)
 
         def do_list(event):
-            pid = self.server.patient_id
-            if pid is None:
-                raise InputError("patient", "has no session", "start a session on the Patient page first")
+            pid = patient_id()
             fits = self._call(self.server.store.fits, pid)
-            c.handles["fits_md"].content = "\n".join(f"- {f['kind']} v{f['version']}: score {f['score']}"
-                                                     for f in fits) or "no fits stored for this patient"
+            c.handles["fits_md"].content = "\n".join(
+                (f"- swivel v{f['version']}: held-out error {np.degrees(f['score']):.2f} deg" if f["kind"] == "mouth"
+                 else f"- {f['kind']} v{f['version']}: score {f['score']:.4g}")
+                + (" (accepted)" if f["accepted"] else "") for f in fits) or "no fits stored for this patient"
 
+        self._on(c, calibrate, "fit_swivel", do_calibrate)
+        self._on(c, accept, "accept_fit", do_accept)
         self._on(c, refresh, "list_fits", do_list, view_only=True)
 
     # ---------------------------------------------------------------- reports
@@ -822,7 +888,20 @@ class ClinicUI:
             h["t_wall"], h["seq"] = now, seq
         return h
 
+    def _show_swivel_fit(self, patient_id) -> None:
+        """The patient's accepted swivel fit on the 3D arm (the predicted elbow beside the real one)."""
+        from controller.swivel import Predictor
+
+        self._swivel_shown_for = patient_id
+        fit = self._call(self.server.store.accepted_fit, patient_id, "mouth") if patient_id else None
+        try:
+            self.scene.show_prediction(Predictor.from_dict(fit["params"]["predictor"]) if fit else None)
+        except (ExoError, KeyError, TypeError):  # a stored fit this version cannot read: not drawn
+            self.scene.show_prediction(None)
+
     def _update(self, snap: dict) -> None:
+        if snap.get("patient_id") != self._swivel_shown_for:
+            self._show_swivel_fit(snap.get("patient_id"))
         if "q_rad" in snap:
             self.scene.update(snap["q_rad"], snap["wrench"])
         status = snap.get("status", {})

@@ -1,6 +1,6 @@
 """The live 3D view shared by every client: the device from its exported URDF moving with the
-joint angles, force arrows at the four sensors, the elbow's swivel circle, and the current
-protocol's targets. Updated from snapshots (never the loop's objects) by the UI's updater."""
+joint angles, force arrows at the four sensors, the elbow's swivel circle with the swivel the
+patient's accepted fit predicts, and the current protocol's targets. Updated from snapshots (never the loop's objects) by the UI's updater."""
 
 from __future__ import annotations
 
@@ -41,6 +41,9 @@ class ArmScene:
                                           thickness=0.008)
         self.circle = s.add_line_segments("/swivel_circle", points=np.zeros((CIRCLE_SEGMENTS, 2, 3), np.float32),
                                           colors=(40, 170, 90), thickness=0.004)
+        # the swivel the patient's accepted fit predicts for this wrist, on the elbow's circle
+        self.predicted = s.add_icosphere("/swivel_predicted", radius=0.015, color=(235, 140, 30), visible=False)
+        self.predictor = None
         self.server = viser_server
         self.targets: list = []
         self.shown_q = np.full(7, np.inf)
@@ -83,8 +86,18 @@ class ArmScene:
             a = np.linspace(0.0, 2 * math.pi, CIRCLE_SEGMENTS + 1)
             ring = center + r * (np.cos(a)[:, None] * u + np.sin(a)[:, None] * v)
             self.circle.points = np.stack([ring[:-1], ring[1:]], axis=1).astype(np.float32)
+            if self.predictor is not None:
+                phi = float(self.predictor.predict(self.arm.shoulder_m, fk.wrist, self.arm.axes[0])[0])
+                self.predicted.position = tuple(float(x) for x in c.elbow(phi))
         except ExoError:  # a straight elbow has no circle
             pass
+
+    def show_prediction(self, predictor) -> None:
+        """Draw the swivel ``predictor`` (``controller.swivel.Predictor``, the patient's accepted
+        fit) gives for the current wrist as a marker on the elbow's circle; None hides it."""
+        self.predictor = predictor
+        self.predicted.visible = predictor is not None
+        self.shown_q = np.full(7, np.inf)  # drawn at the next update
 
     def show_targets(self, positions_m: list) -> None:
         for h in self.targets:

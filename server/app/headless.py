@@ -134,16 +134,29 @@ def write_report_in_child(data_dir: str | Path, out: str | Path, session_id: int
     a simulation at speed 1, over 120 s once on CI); in a process of their own they also leave
     the UI's event loop and, on hardware, its loop process alone. A failure raises ``ExoError``
     with the command's own error line."""
-    cmd = [sys.executable, "-m", "server.app.cli", "--data", str(data_dir), "report", "--out", str(out), "--json"]
-    cmd += ["--patient", str(patient_id)] if patient_id is not None else [str(int(session_id))]
+    args = ["report", "--out", str(out)] + (["--patient", str(patient_id)] if patient_id is not None
+                                            else [str(int(session_id))])
+    return _cli_in_child(data_dir, args, "the report", timeout_s)
+
+
+def fit_swivel_in_child(data_dir: str | Path, session_id: int, timeout_s: float = 300.0) -> dict:
+    """``fit_swivel`` in a child process (`exo-clinic fit swivel SESSION`), for the UI: reading
+    the recording and the fit hold the GIL for seconds (see ``write_report_in_child``)."""
+    return _cli_in_child(data_dir, ["fit", "swivel", str(int(session_id))], "the swivel calibration", timeout_s)
+
+
+def _cli_in_child(data_dir: str | Path, args: list, what: str, timeout_s: float) -> dict:
+    """``exo-clinic --data DATA ARGS --json`` in a child process: its JSON, or ``ExoError`` with
+    the command's own error line."""
+    cmd = [sys.executable, "-m", "server.app.cli", "--data", str(data_dir)] + list(args) + ["--json"]
     root = str(Path(__file__).resolve().parent.parent)  # this checkout, installed or not
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")])))
     try:
         r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, env=env)
     except subprocess.TimeoutExpired:
-        raise ExoError(f"the report did not finish in {timeout_s:.0f} s (its recording is kept; "
-                       f"try `exo-clinic report` from a shell)") from None
+        raise ExoError(f"{what} did not finish in {timeout_s:.0f} s (the recording is kept; "
+                       f"try `exo-clinic {' '.join(args[:2])}` from a shell)") from None
     if r.returncode != 0:
         lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip()]
-        raise ExoError(f"the report failed: {lines[-1] if lines else f'exit code {r.returncode}'}")
+        raise ExoError(f"{what} failed: {lines[-1] if lines else f'exit code {r.returncode}'}")
     return json.loads(r.stdout.strip().splitlines()[-1])

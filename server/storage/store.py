@@ -275,9 +275,10 @@ class Store:
             db.execute("INSERT INTO therapists VALUES (?, ?, ?, ?, ?, ?)",
                        (username, role, salt, digest, KDF_ITERATIONS, time.time()))
 
-    def verify_therapist(self, username: str, password: str, window_s: float = 300.0, max_failures: int = 5):
-        """The account's role if the password is right, else None. After ``max_failures`` wrong
-        attempts within ``window_s`` the account is locked for the rest of the window (no check)."""
+    def verify_therapist(self, username: str, password: str):
+        """The account's role if the password is right, else None. No account is ever locked (a
+        stranger could lock a therapist out): the UI slows down the connection and the source of
+        wrong attempts instead (``clinic_ui.access.SignInThrottle``); every attempt is audited."""
         now = time.time()
         # bounded before anything is stored or hashed: a stranger's 1 MB "username" grew the store
         if not isinstance(username, str) or not USERNAME.match(username):
@@ -285,12 +286,7 @@ class Store:
         if not isinstance(password, str) or len(password) > PASSWORD_MAX_CHARS:
             raise InputError("password", "is too long", f"at most {PASSWORD_MAX_CHARS:,} characters")
         with self._lock:  # called from the UI's threads as well as the server's; the KDF runs unlocked
-            fails = self.db.execute("SELECT COUNT(*) FROM sign_in_attempts WHERE username = ? AND ok = 0 AND at_s > ?",
-                                    (username, now - window_s)).fetchone()[0]
             row = self.db.execute("SELECT * FROM therapists WHERE username = ?", (username,)).fetchone()
-        if fails >= max_failures:
-            raise InputError("sign-in", f"too many failed attempts for {username!r}",
-                             f"wait {window_s / 60:.0f} minutes, or ask an admin")
         ok = False
         if row is not None:
             digest = hashlib.pbkdf2_hmac("sha256", str(password).encode(), row["salt"], row["iterations"])

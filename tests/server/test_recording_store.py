@@ -201,10 +201,10 @@ def test_store_validates_input(tmp_path):
     store.add_patient("P-2", "right", 1.7, 70, 0.3, 0.27, 0.86)
     with pytest.raises(InputError, match="already exists"):
         store.add_patient("P-2", "left", 1.7, 70, 0.3, 0.27, 0.86)
-    for i in range(5):
-        assert store.verify_therapist("nobody", "wrong") is None
-    with pytest.raises(InputError, match="too many failed attempts"):
-        store.verify_therapist("nobody", "wrong")
+    store.add_therapist("sam", "a long enough password")
+    for i in range(8):  # a stranger's wrong attempts never lock the account (issue 17, item 4)
+        assert store.verify_therapist("sam", "wrong") is None
+    assert store.verify_therapist("sam", "a long enough password") == "therapist"
 
 
 def test_sign_in_fields_are_bounded_before_anything_is_stored_and_the_audit_is_bounded(tmp_path, monkeypatch):

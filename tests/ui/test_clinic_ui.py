@@ -300,9 +300,6 @@ def test_a_short_peg_in_hole_protocol_runs_to_the_end_and_its_report_opens(brows
     page.get_by_text(re.compile(r"now target \d in manual")).wait_for(timeout=30000)
     shot(page, artifacts_dir, "protocol")
     page.get_by_text(re.compile(r"peg-in-hole-short \(session \d+, patient P-UI-1\): done; trial 4 of 4")).wait_for(timeout=240000)
-    page.get_by_role("tab", name="Fits").click()
-    page.get_by_text("not built in this version").wait_for(timeout=5000)
-    shot(page, artifacts_dir, "fits")
     page.get_by_role("tab", name="Reports").click()
     click(page, "End the session and write its report")
     click(page, "Yes, end the session and write its report")
@@ -325,6 +322,24 @@ def test_a_short_peg_in_hole_protocol_runs_to_the_end_and_its_report_opens(brows
     shot(page, artifacts_dir, "reports")
     click(page, "Close the report")
     report.wait_for(state="detached", timeout=10000)
+    # issue 15, item 6: the patient's swivel calibrated from the session's reaches, then accepted
+    page.get_by_role("tab", name="Fits").click()
+    click(page, "Calibrate the swivel from the last ended session")
+    page.get_by_text(re.compile(r"Swivel fit v\d+ of P-UI-1 from session \d+: [\w+-]+, [\d,]+ poses, held-out "
+                                r"error [\d.]+ deg")).wait_for(timeout=120000)
+    shot(page, artifacts_dir, "fits")
+    click(page, "Accept this swivel fit")
+    page.get_by_text(re.compile(r"swivel v\d+: held-out error [\d.]+ deg \(accepted\)")).wait_for(timeout=10000)
+    from server.storage.store import Store
+
+    st = Store(clinic["data"] / "clinic.db")
+    try:
+        fit = st.accepted_fit("P-UI-1", "mouth")
+    finally:
+        st.close()
+    from controller.swivel.predictor import N_PACKED
+
+    assert fit is not None and len(fit["params"]["packed"]) == N_PACKED  # what swivel-admittance reads
     # the protocol ends in its last mode (joint-space admittance): back to manual, as a therapist would
     page.get_by_role("tab", name="Mode").click()
     choose(page, "Treatment mode", "manual")
@@ -554,6 +569,31 @@ def test_a_signed_in_client_forging_a_mode_or_protocol_the_page_never_offered_is
     assert "pyproject" not in text.replace(json.dumps(target)[1:-1], "")  # nothing of the file came back
     click(ben, "Take control")  # (the raw client is gone: nobody controls)
     ben.get_by_text("you control the device").wait_for(timeout=10000)
+
+
+def test_a_stranger_guessing_passwords_is_slowed_down_and_never_locks_the_therapist_out(browser, clinic):
+    """Issue 17, item 4: five wrong passwords for an account locked it for 5 minutes, for
+    everyone: anyone, without signing in, could lock the only admin out. Now the guessing
+    connection waits longer after each wrong attempt, and the account stays open."""
+    import viser
+    from websockets.sync.client import connect
+
+    ws = connect(f"ws://127.0.0.1:{clinic['port']}", subprotocols=["viser-v" + viser.__version__], max_size=None)
+    try:
+        ws.send(msgspec.msgpack.encode(CAMERA))
+        seen = _messages(ws, 3.0)
+        user, pw, button = (_uuid(seen, label) for label in ("Username", "Password", "Sign in"))
+        for k in range(6):
+            _send(ws, user, "anna")
+            _send(ws, pw, f"guess-{k}-password")
+            _send(ws, button, True)
+        said = json.dumps(_messages(ws, 2.0), default=str)
+    finally:
+        ws.close()
+    assert "wrong username or password" in said and "too many wrong sign-ins from here: try again in" in said
+    page = open_page(browser, clinic, "anna-again")
+    sign_in(page, "anna")  # at once: the account was not locked
+    page.context.close()
 
 
 def test_a_busy_port_is_refused_not_moved(clinic):

@@ -102,3 +102,60 @@ def test_the_live_arm_sends_only_what_a_viewer_would_see_change():
         assert moved[0, 1] == pytest.approx(5.0 * 0.004, rel=1e-5) and np.max(np.delete(moved.ravel(), 1)) < 1e-6
     finally:
         server.stop()
+
+
+def test_the_sign_in_throttle_grows_per_connection_and_per_source_and_never_locks():
+    from clinic_ui.access import SignInThrottle
+
+    now = [0.0]
+    t = SignInThrottle(clock=lambda: now[0])
+    assert t.wait_s(1, "10.0.0.9") == 0.0
+    waits = []
+    for k in range(5):  # one connection guessing as fast as it is let
+        if k:
+            now[0] += waits[-1]
+        t.failed(1, "10.0.0.9")
+        waits.append(t.wait_s(1, "10.0.0.9"))
+    assert waits == [0.5, 1.0, 2.0, 4.0, 8.0]
+    assert t.wait_s(2, "10.0.0.9") == pytest.approx(0.5)  # the source's 5 free failures are used: a new connection waits too
+    assert t.wait_s(3, "10.0.0.7") == 0.0  # another source does not
+    now[0] += 600.0
+    assert t.wait_s(2, "10.0.0.9") == 0.0  # the window passed: nothing is locked for good
+    t.failed(4, "10.0.0.7")
+    t.succeeded(4)
+    assert t.wait_s(4, "10.0.0.7") == 0.0
+
+
+def test_the_live_arm_draws_the_accepted_swivel_fit_on_the_elbow_circle():
+    """The predicted swivel (here a constant 0.4 rad) drawn where eq. 1.9 puts the elbow for it:
+    on the circle, at that swivel by eq. 1.10; hidden without a fit."""
+    import numpy as np
+    import viser
+
+    from clinic_ui.scene import ArmScene
+    from controller import kinematics as K
+    from controller import model
+    from controller.swivel import Predictor
+    from tests.ui.pages import free_port
+
+    arm = model.arm("right")
+    fit = Predictor.from_dict({"kind": "constant", "mouth_m": None, "offset_rad": 0.4, "coef": [0, 0, 0, 0],
+                               "scale_m": 1.0, "box": [[-9, -9, -9], [9, 9, 9]], "vertical": None,
+                               "score_rad": 0.1, "poses": 100})
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    try:
+        scene = ArmScene(server, arm)
+        assert not scene.predicted.visible
+        scene.show_prediction(fit)
+        q = np.radians([20.0, 30.0, 10.0, 70.0, 0.0, 0.0, 0.0])
+        scene.update(q, np.zeros(24), 0.0)
+        fk = K.forward(arm, q)
+        marker = np.array(scene.predicted.position)
+        assert scene.predicted.visible
+        assert K.swivel_from_points(arm, marker, fk.wrist) == pytest.approx(0.4, abs=1e-6)
+        c = K.elbow_circle(arm, fk.wrist)
+        assert np.linalg.norm(marker - np.array(c.center_m)) == pytest.approx(c.radius_m, abs=1e-6)
+        scene.show_prediction(None)
+        assert not scene.predicted.visible
+    finally:
+        server.stop()
