@@ -70,6 +70,16 @@ def scalar(value, name: str, lower: float = -math.inf, upper: float = math.inf, 
     return x
 
 
+def integer(value, name: str, lower: int, upper: int) -> int:
+    """Return ``value`` as an int inside [lower, upper]; 2.5 or true is refused, not truncated."""
+    if isinstance(value, bool):
+        raise InputError(name, f"is {value!r}", f"a whole number {lower} .. {upper}")
+    x = scalar(value, name, lower, upper)
+    if x != int(x):
+        raise InputError(name, f"is {x:g}, not a whole number", f"a whole number {lower} .. {upper}")
+    return int(x)
+
+
 def choice(value, name: str, allowed: tuple[str, ...]) -> str:
     """Return ``value`` if it is one of ``allowed``."""
     if value not in allowed:

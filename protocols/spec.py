@@ -84,7 +84,7 @@ def parse(doc: dict, source: str = "") -> Protocol:
     if not isinstance(name, str) or not name.replace("-", "").replace("_", "").isalnum():
         raise InputError("name", f"is {name!r}", "letters, digits, '-' and '_'")
     kind = validate.choice(doc.get("kind", "touch"), "kind", ("peg", "touch"))
-    reps = int(validate.scalar(doc.get("repetitions", 1), "repetitions", 1, 100))
+    reps = validate.integer(doc.get("repetitions", 1), "repetitions", 1, 100)
     modes = doc.get("modes")
     if not isinstance(modes, list) or not modes or not all(isinstance(m, str) for m in modes):
         raise InputError("modes", f"is {modes!r}", "a non-empty list of treatment mode names")
@@ -113,7 +113,7 @@ def parse(doc: dict, source: str = "") -> Protocol:
     return Protocol(
         name=name, title=str(doc.get("title", name)), kind=kind, repetitions=reps, modes=tuple(modes),
         rest_between_s=validate.scalar(doc.get("rest_between_s", 1.0), "rest_between_s", 0.0, 60.0, " s"),
-        instructions=tuple(instructions), targets=tuple(tlist), randomise=bool(doc.get("randomise", True)),
+        instructions=tuple(instructions), targets=tuple(tlist), randomise=_boolean(doc.get("randomise", True), "randomise"),
         sequence=seq, insert_depth_m=validate.scalar(doc.get("insert_depth_m", 0.02), "insert_depth_m", 0, 0.05, " m"),
         standoff_m=validate.scalar(doc.get("standoff_m", 0.04), "standoff_m", 0.0, 0.2, " m"),
         plates=_boolean(doc.get("plates", False), "plates"), source=source)

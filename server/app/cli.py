@@ -191,6 +191,10 @@ def _cmd_serve(args) -> int:
     from server.app.clinic import ClinicServer, ServerConfig
 
     if not args.mock:
+        if args.device_config:  # checked here, before any process starts (exit 2, the key named)
+            from server.devices.can import read_config
+
+            read_config(args.device_config)
         device, options = "can", {"config": args.device_config} if args.device_config else {}
     else:
         device, options = "mock", {"patient": args.patient_sim}

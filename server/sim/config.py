@@ -98,6 +98,25 @@ def _section(doc: dict, name: str) -> dict:
     return s
 
 
+SECTION_KEYS = {  # a key a table does not know is refused (a misspelt one was silently ignored)
+    "anthropometry": ("height_m", "mass_kg", "upper_arm_m", "forearm_m", "misalignment_mm", "device_height_m"),
+    "strength": ("joint_scale",),
+    "habit": ("mouth_m", "swivel", "swivel_deg", "reach_speed", "reaction_s"),
+    "emg": ("rate_hz", "emd_s", "activation_tau_s", "hum_v", "baseline_v"),
+    "straps": ("stiffness_n_per_m", "damping_ns_per_m", "rot_stiffness_nm_per_rad", "rot_damping_nms_per_rad",
+               "grip_stiffness_n_per_m", "grip_rot_stiffness_nm_per_rad"),
+    "sensors": ("force_noise_n", "torque_noise_nm", "force_bias_n", "torque_bias_nm"),
+    "muscle": ("f_max_n", "optimal_fiber_m", "tendon_slack_m", "v_max_per_s", "moment_arm_shoulder_m",
+               "elbow_moment_arm_m", "emg_mvc_v", "electrode_impedance_kohm"),
+}
+
+
+def _known(table: dict, where: str, kind: str) -> None:
+    for key in table:
+        if key not in SECTION_KEYS[kind]:
+            raise InputError(f"{where}.{key}", "is not a known key", ", ".join(SECTION_KEYS[kind]))
+
+
 def parse(doc: dict, source: str = "") -> PatientConfig:
     """Check and convert a parsed TOML document."""
     known = {"id", "description", "side", "anthropometry", "strength", "habit", "emg", "muscles", "straps",
@@ -110,12 +129,16 @@ def parse(doc: dict, source: str = "") -> PatientConfig:
     side = validate.choice(doc.get("side"), "side", ("right", "left"))
     an, st, hb = _section(doc, "anthropometry"), _section(doc, "strength"), _section(doc, "habit")
     emg, mus, sp, se = _section(doc, "emg"), _section(doc, "muscles"), _section(doc, "straps"), _section(doc, "sensors")
+    for name, table in (("anthropometry", an), ("strength", st), ("habit", hb), ("emg", emg), ("straps", sp),
+                        ("sensors", se)):
+        _known(table, name, name)
     muscles = []
     for name in MUSCLES:
         m = mus.get(name)
         where = f"muscles.{name}"
         if not isinstance(m, dict):
             raise InputError(where, "is missing", f"a table for each of {', '.join(MUSCLES)}")
+        _known(m, where, "muscle")
         muscles.append(Muscle(
             name=name,
             f_max_n=_get(m, "f_max_n", where, 10, 3000, " N"),
@@ -160,7 +183,7 @@ def parse(doc: dict, source: str = "") -> PatientConfig:
         sensor_torque_noise_nm=_get(se, "torque_noise_nm", "sensors", 0, 0.5, " N m"),
         sensor_force_bias_n=_get(se, "force_bias_n", "sensors", 0, 10, " N"),
         sensor_torque_bias_nm=_get(se, "torque_bias_nm", "sensors", 0, 1, " N m"),
-        seed=int(validate.scalar(doc.get("seed", 0), "seed", 0, 2**31)),
+        seed=validate.integer(doc.get("seed", 0), "seed", 0, 2**31),
         source=source,
     )
 

@@ -54,6 +54,19 @@ class RecordingData:
         return [names[i] if 0 <= i < len(names) else f"mode#{i}" for i in idx]
 
 
+MCAP_MAGIC = b"\x89MCAP0\r\n"  # the MCAP specification's file magic
+
+
+def _check_magic(path: Path, field: str) -> None:
+    """A file that does not start as MCAP is not a recording cut short, it is not a recording
+    (random bytes were reported as a cut-short recording of 0 ticks)."""
+    with open(path, "rb") as f:
+        head = f.read(len(MCAP_MAGIC))
+    if head != MCAP_MAGIC:
+        raise InputError(field, f"{path} is empty" if not head else f"{path} is not an MCAP file "
+                         "(it does not start with MCAP's magic bytes)", "the path of an .mcap recording")
+
+
 def read(path: str | Path) -> RecordingData:
     """Read a whole recording back (cut-short files too: every complete record is kept)."""
     path = Path(path)
@@ -63,6 +76,7 @@ def read(path: str | Path) -> RecordingData:
     complete = False
     layout = TICK_LAYOUT.describe()
     arms, mode_names = None, None
+    _check_magic(path, "recording")
     with open(path, "rb") as f:
         try:
             for record in StreamReader(f, skip_magic=False).records:
@@ -174,6 +188,7 @@ def recover(src: str | Path, dst: str | Path) -> dict:
         raise InputError("IN", f"{src} is not a file", "the path of a (cut-short) .mcap recording")
     if dst.exists() and dst.samefile(src):
         raise InputError("OUT", "is the same file as IN", "a new path")
+    _check_magic(src, "IN")
     schemas, channels, messages, metas, attachments = {}, {}, 0, [], []
     with open(src, "rb") as f, open(dst, "wb") as out:
         writer = Writer(out, chunk_size=CHUNK_BYTES, compression=CompressionType.LZ4)

@@ -34,7 +34,7 @@ import can
 import canopen
 import numpy as np
 
-from controller import validate
+from controller import model, validate
 from controller.errors import DeviceFault, InputError
 from server.devices.base import DriveState, Sample
 from server.devices.can import cia402
@@ -59,6 +59,37 @@ DEFAULT_COUNTS_PER_RAD = 40000 / (2 * math.pi)  # 10,000-line encoder, quadratur
 DEFAULT_SENSOR_SCALE = (0.01, 0.01, 0.01, 0.0005, 0.0005, 0.0005)  # N, N m per count
 
 
+def read_config(path) -> dict:
+    """A CAN configuration file's ``[can]`` table, checked before any process starts: nothing but
+    ``[can]`` at the top (a setting outside it was silently ignored, and the drives were then
+    configured with the defaults), only known keys, a known side, a rate and channels of the
+    right shape. Errors name the key and what is allowed."""
+    doc = validate.toml_file(path, "--device-config", Path(path).parent, "CAN configuration")[0]
+    for key in doc:
+        if key != "can":
+            raise InputError(f"--device-config: {key}", "is outside the [can] table", "settings under [can]: "
+                             + ", ".join(CONFIG_KEYS))
+    can = doc.get("can", {})
+    if not isinstance(can, dict):
+        raise InputError("--device-config: can", "is not a table", "[can] with " + ", ".join(CONFIG_KEYS))
+    for key in can:
+        if key not in CONFIG_KEYS:
+            raise InputError(f"[can].{key}", "is not a CAN configuration key", ", ".join(CONFIG_KEYS))
+    if "side" in can:
+        validate.choice(can["side"], "[can].side", model.SIDES)
+    if "rate_hz" in can:
+        validate.scalar(can["rate_hz"], "[can].rate_hz", 50.0, 2000.0, " Hz")
+    channels = can.get("channels", [])
+    if not isinstance(channels, list) or not all(isinstance(ch, dict) for ch in channels):
+        raise InputError("[can].channels", "is not a list of tables", "[[can.channels]] tables with "
+                         + ", ".join(CHANNEL_KEYS))
+    for c, ch in enumerate(channels):
+        for key in ch:
+            if key not in CHANNEL_KEYS:
+                raise InputError(f"channels[{c}].{key}", "is not a channel key", ", ".join(CHANNEL_KEYS))
+    return can
+
+
 class CanDevice:
     max_feedback_gap_ticks = STALE_CYCLES  # the supervisor's stale-feedback limit for this backend
 
@@ -67,11 +98,7 @@ class CanDevice:
                  home_offset_counts=(0,) * 7, sensor_scale=DEFAULT_SENSOR_SCALE, calibration=None,
                  emg_source=None, sdo_timeout_s: float = 0.5, config: str | None = None, clock=None):
         if config is not None:
-            doc = validate.toml_file(config, "--device-config", Path(config).parent, "CAN configuration")[0]
-            doc = doc.get("can", {})
-            for key in doc:
-                if key not in CONFIG_KEYS:
-                    raise InputError(f"[can].{key}", "is not a CAN configuration key", ", ".join(CONFIG_KEYS))
+            doc = read_config(config)
             side = doc.get("side", side)
             channels = doc.get("channels", channels)
             rate_hz = doc.get("rate_hz", rate_hz)
