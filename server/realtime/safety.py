@@ -27,6 +27,8 @@ FAULTS = ("estop", "joint_position", "joint_velocity", "joint_acceleration", "dr
           "sensor_nan", "sensor_saturated", "sensor_stuck", "sensor_jump", "loop_overrun", "server_watchdog",
           "angle_nan", "client_lost")
 FAULT_BIT = {name: 1 << i for i, name in enumerate(FAULTS)}
+SENSOR_WORDS = ("upper arm", "forearm", "handle", "tip")  # the four sensors, in the order of controller.model
+AXES, AXIS_UNITS = ("Fx", "Fy", "Fz", "Tx", "Ty", "Tz"), ("N", "N", "N", "N m", "N m", "N m")
 _DRIVE, _ANGLE_NAN, _POSITION, _VELOCITY, _ACCEL = (FAULT_BIT[c] for c in (
     "drive", "angle_nan", "joint_position", "joint_velocity", "joint_acceleration"))
 _SENSOR_NAN, _SATURATED, _STUCK, _JUMP = (FAULT_BIT[c] for c in ("sensor_nan", "sensor_saturated", "sensor_stuck",
@@ -327,12 +329,15 @@ class Supervisor:
             self.trip("sensor_nan", t_s, f"force sensor {k + 1} reads NaN or infinity")
         if bits & _SATURATED:
             k = int(np.argmax((np.abs(w) >= self.range).any(axis=1)))
-            self.trip("sensor_saturated", t_s, f"force sensor {k + 1} at or beyond its range {list(self.range)}")
+            a = int(np.argmax(np.abs(w[k]) / self.range))
+            self.trip("sensor_saturated", t_s, f"force sensor {k + 1} ({SENSOR_WORDS[k]}) {AXES[a]} reads "
+                      f"{w[k, a]:.1f} {AXIS_UNITS[a]}; allowed -{self.range[a]:g} .. {self.range[a]:g} {AXIS_UNITS[a]}")
         if bits & _STUCK:
             self.trip("sensor_stuck", t_s, f"force sensors unchanged for {int(self._flags[2])} ticks")
         if bits & _JUMP:
-            self.trip("sensor_jump", t_s, f"force sensor {int(self._flags[3]) + 1} jumped beyond {list(self.jump)} "
-                      "in one tick")
+            k = int(self._flags[3])
+            self.trip("sensor_jump", t_s, f"force sensor {k + 1} ({SENSOR_WORDS[k]}) changed by more than "
+                      + ", ".join(f"{AXES[a]} {self.jump[a]:g} {AXIS_UNITS[a]}" for a in range(6)) + " in one tick")
 
 
 @jit.warms
