@@ -1,7 +1,9 @@
 """The therapist's browser UI: a viser application, pages and widgets only. Every action goes
 through the clinic server's facade (``server.app.ClinicServer``), marshalled onto the server's
 asyncio loop; the UI reads only snapshots, throttled to about 30 Hz by its own updater thread,
-so it never touches or slows the hardware loop (which runs in its own process).
+so it never touches or slows the hardware loop (which runs in its own process). This module
+holds the application, sign-in, the patient and device pages and the updater; the therapy pages
+(mode, protocol, fits, reports) are in ``clinic_ui.therapy_pages``.
 
 Access control (viser has none): bound to 127.0.0.1 by default; a port in use is refused, never
 silently replaced; the share-tunnel request is refused server-side; every client starts signed
@@ -26,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from clinic_ui.access import Access, Client, SignInThrottle
-from clinic_ui import electrodes, forms, words
+from clinic_ui import electrodes, forms, therapy_pages, words
 from controller import modes as M
 from controller.errors import ExoError, InputError
 from server.storage.store import NOTES_MAX_CHARS, PATIENT_RANGES
@@ -51,15 +53,9 @@ def port_is_free(host: str, port: int) -> bool:
     return True
 
 
-def _range_label(label: str, lo, hi, unit: str) -> str:
-    return f"{label} [{lo:g} .. {hi:g}{unit}]"
-
-
 DEVICE_PAGE_HZ = 5.0  # the force readout: readable, and a browser is not kept busy re-rendering it
 PATIENTS_REFRESH_S = 2.0  # a patient added from the CLI or another browser reaches every list this soon
 PATIENT_PATH = "/patient"  # the websocket path of the patient's screen
-REPORT_MIN_WIDTH_PX = 640  # a report narrower than this wraps its tables
-CONTROL_PANEL_PX = 460  # viser's "large" control panel and its margin, left clear beside an open report
 SUCCESS_CUE_S = 3.0  # the success cue stays this long after a completed trial, unless the next target is called
 
 
@@ -424,13 +420,13 @@ class ClinicUI:
         with tabs.add_tab("Device"):
             self._device_page(c, g)
         with tabs.add_tab("Mode"):
-            self._mode_page(c, g)
+            therapy_pages.mode_page(self, c, g)
         with tabs.add_tab("Protocol"):
-            self._protocol_page(c, g)
+            therapy_pages.protocol_page(self, c, g)
         with tabs.add_tab("Fits"):
-            self._fits_page(c, g)
+            therapy_pages.fits_page(self, c, g)
         with tabs.add_tab("Reports"):
-            self._reports_page(c, g)
+            therapy_pages.reports_page(self, c, g)
 
     # ---------------------------------------------------------------- patient
     def _patient_page(self, c: Client, g) -> None:
@@ -449,7 +445,7 @@ class ClinicUI:
         labels = {"height_m": "Height", "mass_kg": "Mass", "upper_arm_m": "Upper arm", "forearm_m": "Forearm",
                   "device_height_m": "Device height"}
         for key, (lo, hi, unit) in PATIENT_RANGES.items():
-            nums[key] = (self._ctl(c, g.add_text(_range_label(labels[key], lo, hi, unit), forms.show_number(defaults[key]),
+            nums[key] = (self._ctl(c, g.add_text(forms.range_label(labels[key], lo, hi, unit), forms.show_number(defaults[key]),
                                                  hint=f"allowed {lo:g} .. {hi:g}{unit}")), lo, hi, unit)
         notes = self._ctl(c, g.add_text(f"Notes (at most {NOTES_MAX_CHARS:,} characters)", "", multiline=True,
                                         hint="clinical notes; no names"))
@@ -552,7 +548,7 @@ class ClinicUI:
         reset = g.add_button("Reset faults")
         tare = g.add_button("Zero force sensors (arm relaxed, not touching)")
         g.add_markdown("**EMG electrodes** (section 6.1.1, table 6.1): impedance of each pair, kOhm")
-        imp = [self._ctl(c, g.add_text(_range_label(m, 0, electrodes.MAX_ENTRY_KOHM, " kOhm"), "0",
+        imp = [self._ctl(c, g.add_text(forms.range_label(m, 0, electrodes.MAX_ENTRY_KOHM, " kOhm"), "0",
                                        hint="below 10 kOhm to start (chapter 6)")) for m in MUSCLES]
         check = g.add_button("Check electrodes")
         verdict = g.add_markdown("")
@@ -600,265 +596,12 @@ class ClinicUI:
     def _last_reset_event(self):
         return next((e for e in reversed(self.server.events) if e.get("kind") == "reset"), None)
 
-    # ---------------------------------------------------------------- treatment mode
-    def _mode_page(self, c: Client, g) -> None:
-        modes = self._call(self.server.modes)
-        by_name = {m["name"]: m for m in modes}
-        pick = self._ctl(c, g.add_dropdown("Treatment mode", tuple(by_name)))
-        desc = g.add_markdown("")
-        holder = {"inputs": {}, "folder": g.add_folder("Gains (within their safe bounds)")}
-        apply = g.add_button("Apply mode")
-        c.handles["mode_pick"] = pick
-
-        def show(_=None):
-            m = by_name[self._choice(c, pick, "mode")]
-            desc.content = f"**{html.escape(m['title'])}**: {html.escape(m['description'])}"
-            for h, _p in holder["inputs"].values():
-                h.remove()
-                if h in c.controls:
-                    c.controls.remove(h)
-            holder["inputs"] = {}
-            with holder["folder"]:
-                for p in m["params"]:
-                    label, scale, shown_unit = shown_param(p)
-                    unit = f" {p['unit']}" if p["unit"] else ""
-                    h = self._ctl(c, g.add_text(
-                        _range_label(label, round(p["lower"] * scale, 9), round(p["upper"] * scale, 9), shown_unit),
-                        forms.show_number(p["default"] * scale),
-                        hint=f"{p['description']}; engineering: {p['name']} = {p['lower']:g} .. {p['upper']:g}{unit}"))
-                    holder["inputs"][p["name"]] = (h, p)
-            holder["folder"].visible = bool(m["params"])
-
-        def do_apply(event):
-            values = {}
-            for name, (h, p) in holder["inputs"].items():
-                label, scale, shown_unit = shown_param(p)
-                values[name] = forms.parse_number(h.value, label, round(p["lower"] * scale, 9),
-                                                  round(p["upper"] * scale, 9), shown_unit) / scale
-            checked = self._call(self.server.set_mode, self._choice(c, pick, "mode"), **values)
-            said = ", ".join(f"{shown_param(p)[0].lower()} {forms.show_number(checked[n] * shown_param(p)[1])}"
-                             f"{shown_param(p)[2]}" for n, (h, p) in holder["inputs"].items())
-            self._say(c, f"mode {html.escape(pick.value)}" + (f": {html.escape(said)}" if said else ""))
-
-        pick.on_update(self._shown(c, show))
-        show()
-        self._on(c, apply, "set_mode", do_apply)
-
-    # ---------------------------------------------------------------- protocols
-    def _protocol_page(self, c: Client, g) -> None:
-        from protocols.spec import builtin, load
-
-        names = builtin()
-        pick = self._ctl(c, g.add_dropdown("Protocol", tuple(names), initial_value="peg-in-hole-short" if
-                                           "peg-in-hole-short" in names else names[0]))
-        seed = self._ctl(c, g.add_text("Seed [0 .. 1000000]", "0", hint="recorded; same seed, same order"))
-        info = g.add_markdown("")
-        start = g.add_button("Start protocol")
-        pause = g.add_button("Pause")
-        resume = g.add_button("Resume")
-        abort = g.add_button("Abort", color="orange")
-        c.handles["protocol_md"] = g.add_markdown("")
-        c.handles["protocol_bar"] = g.add_progress_bar(0.0)
-
-        def show(_=None):
-            p = load(self._choice(c, pick, "protocol"))
-            info.content = (f"**{html.escape(p.title)}**: {p.trials()} trials; modes {', '.join(p.modes)}.\n\n"
-                            + "\n".join(f"> {html.escape(i)}" for i in p.instructions))
-
-        def do_start(event):
-            from protocols.runner import ProtocolRunner
-
-            if self.runner is not None and self.runner.active:
-                raise InputError("protocol", f"{self.runner.protocol.name} is {self.runner.state}", "abort it first")
-            srv = self.server
-            if srv.session_id is None:
-                raise InputError("patient", "has no session", "start a session on the Patient page first")
-            patient = self._call(srv.store.patient, srv.patient_id)
-            p = load(self._choice(c, pick, "protocol"))
-            self.scene.show_targets([t.pose(patient.device_height_m, patient.side)[:3, 3] for t in p.targets])
-            seed_value = int(validate_seed(seed.value))
-            self.runner = ProtocolRunner(srv, p, seed_value, patient.device_height_m, patient.side)
-            srv.protocol = self.runner
-            self.run_future = asyncio.run_coroutine_threadsafe(self.runner.run(), self.loop)
-            self.run_future.add_done_callback(self._protocol_done)
-            self._say(c, f"protocol {html.escape(p.name)} started (seed {seed_value})")
-
-        pick.on_update(self._shown(c, show))
-        show()
-        self._on(c, start, "start_protocol", do_start)
-        for button, action in ((pause, "pause"), (resume, "resume"), (abort, "abort")):
-            self._on(c, button, f"{action}_protocol", lambda e, a=action: self.runner and
-                     self._call(getattr(self.runner, a)))
-
     def _protocol_done(self, fut) -> None:
         try:
             self.last_result = fut.result()
         except Exception as e:  # recorded, shown; the device is the loop's business
             self.last_result = {"status": "error", "error": str(e)}
 
-    # ---------------------------------------------------------------- fits
-    def _fits_page(self, c: Client, g) -> None:
-        g.add_markdown("**Swivel (chapter 5)**: the elbow posture this patient takes along a reach, fitted from a "
-                       "session of recorded reaches (the enable button held) and scored on reaches it was not "
-                       "fitted on; an accepted fit guides the elbow in swivel-supported admittance. "
-                       "**EMG parameters** (chapter 6) are not fitted in this version.")
-        calibrate = g.add_button("Calibrate the swivel from the last ended session")
-        c.handles["fit_bar"] = bar = g.add_progress_bar(0.0, visible=False)
-        c.handles["fit_result_md"] = result = g.add_markdown("")
-        accept = g.add_button("Accept this swivel fit", visible=False)
-        c.handles["fits_md"] = g.add_markdown("")
-        refresh = g.add_button("List stored fits")
-        last: dict = {}
-
-        def patient_id():
-            pid = self.server.patient_id or (c.handles["patient_pick"].value if "patient_pick" in c.handles else None)
-            if pid is None or pid not in self._patient_ids():
-                raise InputError("patient", "is not chosen", "a patient on the Patient page")
-            return pid
-
-        def do_calibrate(event):
-            from server.app.headless import fit_swivel_in_child
-
-            pid = patient_id()
-            ended = [s for s in self._call(self.server.store.sessions, pid) if s.get("ended_s")]
-            if not ended:
-                raise InputError("session", f"none of {pid}'s sessions has ended", "a session of reaches, ended")
-            sid = ended[-1]["id"]
-            accept.visible = False
-            bar.visible, bar.animated, bar.value = True, True, 30.0
-            result.content = f"calibrating the swivel of {html.escape(pid)} from session {sid} ..."
-            try:
-                out = fit_swivel_in_child(self.server.config.data_dir, sid)
-            finally:
-                bar.animated, bar.value = False, 100.0
-            last.update(out)
-            result.content = (f"**Swivel fit v{out['version']}** of {html.escape(pid)} from session {sid}: "
-                              f"{html.escape(out['kind'])}, {out['poses']:,} poses, held-out error "
-                              f"**{out['score_deg']} deg** (fitted in {out['fit_s']} s); not accepted yet.")
-            accept.visible = True
-            do_list(None)
-
-        def do_accept(event):
-            if not last:
-                raise InputError("swivel fit", "is not calibrated yet", "calibrate first")
-            self._call(self.server.store.accept_fit, last["patient_id"], "mouth", last["version"])
-            accept.visible = False
-            result.content += " **Accepted**: swivel-supported admittance uses it; the 3D view shows its prediction."
-            self._show_swivel_fit(last["patient_id"])
-            self._say(c, f"swivel fit v{last['version']} of {html.escape(last['patient_id'])} accepted")
-            do_list(None)
-
-        def do_list(event):
-            pid = patient_id()
-            fits = self._call(self.server.store.fits, pid)
-            c.handles["fits_md"].content = "\n".join(
-                (f"- swivel v{f['version']}: held-out error {np.degrees(f['score']):.2f} deg" if f["kind"] == "mouth"
-                 else f"- {f['kind']} v{f['version']}: score {f['score']:.4g}")
-                + (" (accepted)" if f["accepted"] else "") for f in fits) or "no fits stored for this patient"
-
-        self._on(c, calibrate, "fit_swivel", do_calibrate)
-        self._on(c, accept, "accept_fit", do_accept)
-        self._on(c, refresh, "list_fits", do_list, view_only=True)
-
-    # ---------------------------------------------------------------- reports
-    def _reports_page(self, c: Client, g) -> None:
-        make = g.add_button("End the session and write its report")
-        make_confirm = g.add_button("Yes, end the session and write its report", color="orange", visible=False)
-        progress = g.add_button("Progress report across this patient's sessions")
-        listing = g.add_dropdown("Stored reports", ("(none)",))
-        show = g.add_button("Open report")
-        c.handles["report_where"] = g.add_markdown("")  # where the open report is (its own panel)
-        paths: dict = {}
-
-        def refresh():
-            pid = self.server.patient_id or (c.handles["patient_pick"].value if "patient_pick" in c.handles else None)
-            reps = self._call(self.server.store.reports, pid) if pid else []
-            paths.clear()
-            for r in reps:
-                paths[f"#{r['id']} {r['kind']} (session {r['session_id']})"] = r["path"]
-            listing.options = tuple(paths) or ("(none)",)
-            if paths:
-                listing.value = list(paths)[-1]
-
-        def do_make(event):
-            sid = self.server.session_id
-            if sid is None:
-                raise InputError("session", "is not open", "start a session and run a protocol first")
-            self._call(self.server.protocol_blocks, "ending the session")
-            make_confirm.visible = True
-            self._say(c, f"end session {sid} of patient {html.escape(str(self.server.patient_id))} and write its "
-                         "report? Confirm below.")
-
-        def do_make_confirmed(event):
-            from server.app.headless import write_report_in_child
-
-            make_confirm.visible = False
-            sid = self.server.session_id
-            if sid is None:
-                raise InputError("session", "is not open", "start a session and run a protocol first")
-            self._call(self.server.protocol_blocks, "ending the session")
-            self._call(self.server.end_session)
-            out = self.reports_dir / f"session-{sid}.html"
-            self._say(c, f"writing the report of session {sid} ...")
-            write_report_in_child(self.server.config.data_dir, out, session_id=sid)
-            refresh()
-            open_report(None)
-            self._say(c, f"report of session {sid} written (HTML, PDF, CSV in {html.escape(str(out.parent))})")
-
-        def do_progress(event):
-            from server.app.headless import write_report_in_child
-
-            pid = self.server.patient_id or c.handles["patient_pick"].value
-            out = self.reports_dir / f"progress-{pid}.html"
-            self._say(c, f"writing the progress report of {html.escape(str(pid))} ...")
-            write_report_in_child(self.server.config.data_dir, out, patient_id=pid)
-            refresh()
-            open_report(None)
-
-        def open_report(event):
-            refresh() if event is not None and not paths else None
-            path = paths.get(listing.value)
-            if not path:
-                raise InputError("report", "is not chosen", "a stored report from the list")
-            text = Path(path).read_text(encoding="utf-8")
-            body = text[text.index("<body>") + 6:text.rindex("</body>")] if "<body>" in text else text
-            style = text[text.index("<style>"):text.index("</style>") + 8] if "<style>" in text else ""
-            # the report's page styles, scoped to the report so they do not restyle the UI
-            style = style.replace("body{", ".exo-report{").replace("}h1{", "}.exo-report h1{")
-            self._show_report(c, listing.value, f"<div class='exo-report'>{style}{body}</div>")
-
-        self._on(c, make, "write_report", do_make)
-        self._on(c, make_confirm, "write_report", do_make_confirmed)
-        self._on(c, progress, "progress_report", do_progress, view_only=True)
-        self._on(c, show, "open_report", open_report, view_only=True)
-        refresh()
-
-    def _show_report(self, c: Client, name: str, content: str) -> None:
-        """A report in its own panel docked left, as wide as the window leaves beside the control
-        panel (which keeps the E-STOP in view), with a button that closes it."""
-        client = c.handles["client"]
-        old = c.handles.pop("report_panel", None)
-        if old is not None:
-            old.remove()
-        try:
-            width_px = int(client.camera.image_width)
-        except (AssertionError, AttributeError):  # no camera message from this page yet
-            width_px = 1280
-        panel = client.gui.add_panel()
-        with panel.add_tab("Report"):
-            close = client.gui.add_button("Close the report")
-            client.gui.add_html(content)
-        panel.dock_left()
-        panel.set_width(max(REPORT_MIN_WIDTH_PX, width_px - CONTROL_PANEL_PX))
-        c.handles["report_panel"] = panel
-        c.handles["report_where"].content = f"Report **{html.escape(name)}** is open on the left."
-
-        def do_close(event):
-            if c.handles.get("report_panel") is panel:
-                c.handles.pop("report_panel").remove()
-                c.handles["report_where"].content = ""
-
-        close.on_click(do_close)
 
     # ------------------------------------------------------------------ 30 Hz updater
     def _updater(self) -> None:
@@ -1004,15 +747,3 @@ def _set(handle, prop: str, value) -> None:
     (the E-STOP banner)."""
     if getattr(handle, prop) != value:
         setattr(handle, prop, value)
-
-
-def validate_seed(value) -> int:
-    return forms.parse_int(value, "seed", 0, 1_000_000)
-
-
-def shown_param(p: dict) -> tuple[str, float, str]:
-    """A mode parameter as a therapist reads it: (label, scale from the engineering value, unit)."""
-    label = p.get("label") or p["name"]
-    scale = float(p.get("display_scale") or 1.0)
-    unit = p.get("display_unit") or p.get("unit") or ""
-    return label, scale, f" {unit}" if unit else ""

@@ -45,6 +45,11 @@ def check_text(text, field: str, max_chars: int) -> str:
     return s
 
 
+def range_label(label: str, lo, hi, unit: str) -> str:
+    """A field's label with its allowed range, as the page shows it: "Height [1 .. 2.3 m]"."""
+    return f"{label} [{lo:g} .. {hi:g}{unit}]"
+
+
 def show_number(x: float) -> str:
     """A value as the field shows it at first (no float noise: 0.30000000000000004 -> 0.3)."""
     return f"{x:.6g}"
