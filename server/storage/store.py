@@ -141,7 +141,12 @@ class Store:
 
         def __enter__(self):
             self.store._lock.acquire()
-            self.store.db.execute("BEGIN IMMEDIATE")
+            try:
+                self.store.db.execute("BEGIN IMMEDIATE")
+            except sqlite3.OperationalError as e:  # another program holds the write lock past the timeout
+                self.store._lock.release()
+                raise StoreError(f"{self.store.path}: the patient store is locked by another program ({e}); "
+                                 "nothing was written: close the other program (or wait) and try again") from None
             return self.store.db
 
         def __exit__(self, exc_type, exc, tb):

@@ -244,3 +244,27 @@ def test_tick_layout_is_recorded_in_the_channel(server):
     path = server.recorder.path
     server.end_session()
     assert reading.read(path).layout == TICK_LAYOUT.describe()
+
+
+def test_a_store_locked_by_another_program_is_said_and_nothing_is_written(tmp_path):
+    """Issue 17, item 3: another program holding the store's write lock made `patient add` fail
+    after 10 s with "an unexpected OperationalError"; it is a StoreError saying what to do, and
+    the store is unchanged once the lock is gone."""
+    import sqlite3
+
+    from server.storage.store import StoreError
+
+    path = tmp_path / "locked.db"
+    store = Store(path)
+    other = sqlite3.connect(path, isolation_level=None)
+    other.execute("BEGIN EXCLUSIVE")
+    store.db.execute("PRAGMA busy_timeout = 200")  # (the store waits 10 s by default)
+    try:
+        with pytest.raises(StoreError, match="locked by another program.*nothing was written"):
+            store.add_patient("P-LOCK", "right", 1.7, 70, 0.3, 0.27, 0.86)
+    finally:
+        other.execute("ROLLBACK")
+        other.close()
+    assert store.patients() == []
+    store.add_patient("P-LOCK", "right", 1.7, 70, 0.3, 0.27, 0.86)  # the lock gone: it works
+    assert [p.id for p in store.patients()] == ["P-LOCK"]
