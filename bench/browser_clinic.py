@@ -74,3 +74,18 @@ def sign_in(page, user: str, password: str) -> None:
     page.wait_for_timeout(300)  # the text inputs reach the server
     click(page, "Sign in")
     page.get_by_text(f"signed in as {user}").wait_for()
+
+
+def open_session(page, patient_id: str, protocol: str) -> None:
+    """On a signed-in page: add a patient, start a session with it, and choose ``protocol`` on
+    the Protocol page (not started)."""
+    import re
+
+    field(page, "Patient id").fill(patient_id)
+    page.wait_for_timeout(300)
+    click(page, "Add patient")
+    page.get_by_text(f"patient {patient_id} added").wait_for()
+    click(page, "Start session with this patient")
+    page.get_by_text(re.compile(rf"session \d+ started for {re.escape(patient_id)}")).wait_for()
+    page.get_by_role("tab", name="Protocol").click()
+    choose(page, "Protocol", protocol)

@@ -22,7 +22,7 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from browser_clinic import chromium, choose, click, field, running_clinic, sign_in  # noqa: E402
+from browser_clinic import chromium, click, open_session, running_clinic, sign_in  # noqa: E402
 
 PASSWORD = "demo-password-12"
 
@@ -65,14 +65,7 @@ def main() -> None:
             page.set_default_timeout(120000)
             page.goto(f"http://127.0.0.1:{port}")
             sign_in(page, "demo", PASSWORD)
-            field(page, "Patient id").fill("DEMO-1")
-            page.wait_for_timeout(300)
-            click(page, "Add patient")
-            page.get_by_text("patient DEMO-1 added").wait_for()
-            click(page, "Start session with this patient")
-            page.get_by_text(re.compile(r"session \d+ started for DEMO-1")).wait_for()
-            page.get_by_role("tab", name="Protocol").click()
-            choose(page, "Protocol", args.protocol)
+            open_session(page, "DEMO-1", args.protocol)
             runs, end_at = 0, time.monotonic() + 60 * args.minutes
             while time.monotonic() < end_at:
                 page.wait_for_timeout(300)

@@ -19,7 +19,6 @@ import argparse
 import json
 import os
 import random
-import re
 import statistics
 import sys
 
@@ -27,9 +26,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import subprocess  # noqa: E402
 
-from browser_clinic import ENV, chromium, running_clinic, sign_in  # noqa: E402
-
-from tests.ui.pages import choose, click, field  # noqa: E402
+from browser_clinic import ENV, chromium, click, open_session, running_clinic, sign_in  # noqa: E402
 
 PASSWORD = "bench-password-1"
 LOAD = r"""
@@ -107,14 +104,7 @@ def main() -> None:
                     pg.get_by_role("button", name="E-STOP").wait_for()
                 sign_in(page, "bench", PASSWORD)
                 if args.moving:  # a patient, a session and a protocol whose trials move the arm
-                    field(page, "Patient id").fill("BENCH-1")
-                    page.wait_for_timeout(300)
-                    click(page, "Add patient")
-                    page.get_by_text("patient BENCH-1 added").wait_for()
-                    click(page, "Start session with this patient")
-                    page.get_by_text(re.compile(r"session \d+ started for BENCH-1")).wait_for()
-                    page.get_by_role("tab", name="Protocol").click()
-                    choose(page, "Protocol", "peg-in-hole")
+                    open_session(page, "BENCH-1", "peg-in-hole")
                     page.wait_for_timeout(300)
                     click(page, "Start protocol")
                 else:

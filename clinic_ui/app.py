@@ -2,8 +2,9 @@
 through the clinic server's facade (``server.app.ClinicServer``), marshalled onto the server's
 asyncio loop; the UI reads only snapshots, throttled to about 30 Hz by its own updater thread,
 so it never touches or slows the hardware loop (which runs in its own process). This module
-holds the application, sign-in, the patient and device pages and the updater; the therapy pages
-(mode, protocol, fits, reports) are in ``clinic_ui.therapy_pages``.
+holds the application, sign-in and the updater; the patient and device pages are in
+``clinic_ui.care_pages``, the therapy pages (mode, protocol, fits, reports) in
+``clinic_ui.therapy_pages``.
 
 Access control (viser has none): bound to 127.0.0.1 by default; a port in use is refused, never
 silently replaced; the share-tunnel request is refused server-side; every client starts signed
@@ -28,14 +29,11 @@ from pathlib import Path
 import numpy as np
 
 from clinic_ui.access import Access, Client, SignInThrottle
-from clinic_ui import electrodes, forms, therapy_pages, words
+from clinic_ui import care_pages, therapy_pages, words
 from controller import modes as M
 from controller.errors import ExoError, InputError
-from server.storage.store import NOTES_MAX_CHARS, PATIENT_RANGES
 
 UPDATE_HZ = 30.0
-MUSCLES = ("biceps", "triceps", "pectoralis sternal", "pectoralis clavicular", "deltoid clavicular",
-           "deltoid acromial", "deltoid scapular")
 
 
 class UiError(ExoError):
@@ -209,13 +207,18 @@ class ClinicUI:
         return cb
 
     # ------------------------------------------------------------------ clients
+    def _connection(self, client_id: int):
+        """The page's websocket connection (viser keeps it in a private table), or None."""
+        try:
+            return self.viser._websock_server._live_connections.get(client_id)
+        except AttributeError:  # a viser without it
+            return None
+
     def _client_path(self, client_id: int) -> str:
         """The path the page's websocket asked for ("/" for the therapist's UI; the patient's
         screen connects to ``PATIENT_PATH``, see ``patient_url``)."""
-        try:
-            return self.viser._websock_server._live_connections[client_id].request.path.partition("?")[0]
-        except Exception:  # a viser without it: every page is the therapist's
-            return "/"
+        conn = self._connection(client_id)
+        return conn.request.path.partition("?")[0] if conn is not None else "/"
 
     def patient_url(self) -> str:
         """The patient's screen: viser's page, its websocket on PATIENT_PATH (viser serves one
@@ -227,11 +230,10 @@ class ClinicUI:
         served by this server (its Host) and the configured origins are let in, so a foreign site
         or a file:// page (origin "null") cannot sign in, press E-STOP or watch. A client that
         names no origin is not a browser page (a script can claim any origin anyway)."""
-        try:
-            headers = self.viser._websock_server._live_connections[client_id].request.headers
-        except Exception:
-            return None
-        origin, host = headers.get("Origin"), headers.get("Host", "")
+        conn = self._connection(client_id)
+        if conn is None:  # refused rather than unchecked
+            return "the page's origin cannot be read (this viser keeps no connection table)"
+        origin, host = conn.request.headers.get("Origin"), conn.request.headers.get("Host", "")
         if origin is None:
             return None
         o = origin.rstrip("/").lower()
@@ -240,16 +242,13 @@ class ClinicUI:
         return f"origin {origin[:100]!r} is not this clinic's ({host[:100]!r}; others with --allow-origin)"
 
     def _client_address(self, client_id: int) -> str:
-        try:
-            return str(self.viser._websock_server._live_connections[client_id].remote_address[0])
-        except Exception:
-            return "unknown"
+        conn = self._connection(client_id)
+        return str(conn.remote_address[0]) if conn is not None and conn.remote_address else "unknown"
 
     def _close(self, client_id: int) -> None:
-        ws = self.viser._websock_server
-        conn = ws._live_connections.get(client_id)
-        if conn is not None and ws._background_event_loop is not None:
-            asyncio.run_coroutine_threadsafe(conn.close(1008, "origin not allowed"), ws._background_event_loop)
+        conn, loop = self._connection(client_id), getattr(self.viser._websock_server, "_background_event_loop", None)
+        if conn is not None and loop is not None:
+            asyncio.run_coroutine_threadsafe(conn.close(1008, "origin not allowed"), loop)
 
     def _on_connect(self, client) -> None:
         refused = self._origin_refused(client.client_id)
@@ -416,9 +415,9 @@ class ClinicUI:
         tabs = g.add_tab_group(order=4)
         c.handles["tabs"] = tabs
         with tabs.add_tab("Patient"):
-            self._patient_page(c, g)
+            care_pages.patient_page(self, c, g)
         with tabs.add_tab("Device"):
-            self._device_page(c, g)
+            care_pages.device_page(self, c, g)
         with tabs.add_tab("Mode"):
             therapy_pages.mode_page(self, c, g)
         with tabs.add_tab("Protocol"):
@@ -427,99 +426,6 @@ class ClinicUI:
             therapy_pages.fits_page(self, c, g)
         with tabs.add_tab("Reports"):
             therapy_pages.reports_page(self, c, g)
-
-    # ---------------------------------------------------------------- patient
-    def _patient_page(self, c: Client, g) -> None:
-        ids = list(self._patient_ids())
-        pick = g.add_dropdown("Patient", tuple(ids) or ("(none yet)",))  # watchers may browse (reports)
-        history = g.add_markdown("")
-        start = g.add_button("Start session with this patient")
-        end = g.add_button("End session")
-        confirm = g.add_button("Yes, end the session", color="orange", visible=False)
-        cancel = g.add_button("Keep the session open", visible=False)
-        g.add_markdown("**New patient** (a pseudonymous id, never a name)")
-        pid = self._ctl(c, g.add_text("Patient id", ""))
-        side = self._ctl(c, g.add_dropdown("Side", ("right", "left")))
-        nums = {}
-        defaults = {"height_m": 1.75, "mass_kg": 75.0, "upper_arm_m": 0.30, "forearm_m": 0.27, "device_height_m": 0.85}
-        labels = {"height_m": "Height", "mass_kg": "Mass", "upper_arm_m": "Upper arm", "forearm_m": "Forearm",
-                  "device_height_m": "Device height"}
-        for key, (lo, hi, unit) in PATIENT_RANGES.items():
-            nums[key] = (self._ctl(c, g.add_text(forms.range_label(labels[key], lo, hi, unit), forms.show_number(defaults[key]),
-                                                 hint=f"allowed {lo:g} .. {hi:g}{unit}")), lo, hi, unit)
-        notes = self._ctl(c, g.add_text(f"Notes (at most {NOTES_MAX_CHARS:,} characters)", "", multiline=True,
-                                        hint="clinical notes; no names"))
-        add = g.add_button("Add patient")
-        c.handles.update(patient_pick=pick, end_confirm=confirm, end_cancel=cancel, history=history)
-
-        def show_history(_=None):
-            history.content = self._history_md(pick.value)
-
-        pick.on_update(lambda e: self.access.may_view(e.client_id, "patient_history") and show_history())
-        show_history()
-
-        def do_start(event):
-            if pick.value not in self._patient_ids():
-                raise InputError("patient", "is not chosen", "a patient from the list, or add one")
-            sid = self._call(self.server.select_patient, pick.value)
-            show_history()
-            self._say(c, f"session {sid} started for {html.escape(pick.value)}; recording")
-
-        def do_end(event):
-            sid = self.server.session_id
-            if sid is None:
-                raise InputError("session", "is not open", "start a session first")
-            self._call(self.server.protocol_blocks, "ending the session")
-            confirm.visible = cancel.visible = True
-            self._say(c, f"end session {sid} of patient {html.escape(str(self.server.patient_id))}? Its recording is "
-                         "closed and kept. Confirm or keep it open below.")
-
-        def do_confirm(event):
-            confirm.visible = cancel.visible = False
-            sid = self.server.session_id
-            if sid is None:
-                raise InputError("session", "is not open", "start a session first")
-            self._call(self.server.protocol_blocks, "ending the session")
-            self._call(self.server.end_session)
-            show_history()
-            self._say(c, f"session {sid} ended; its recording is stored")
-
-        def do_cancel(event):
-            confirm.visible = cancel.visible = False
-            self._say(c, "the session stays open")
-
-        def do_add(event):
-            values = {k: forms.parse_number(h.value, k, lo, hi, unit) for k, (h, lo, hi, unit) in nums.items()}
-            text = forms.check_text(notes.value, "notes", NOTES_MAX_CHARS)
-            p = self._call(self.server.add_patient, patient_id=pid.value.strip(), side=self._choice(c, side, "side"),
-                           notes=text, **values)
-            self._refresh_patients(select={c.client_id: p.id})
-            # the values as stored, in words: what the therapist sees is what the server took
-            took = ", ".join(f"{labels[k].lower()} {values[k]:g}{nums[k][3]}" for k in nums)
-            self._say(c, f"patient {html.escape(p.id)} added: {html.escape(side.value)} arm, {html.escape(took)}")
-
-        self._on(c, start, "start_session", do_start)
-        self._on(c, end, "end_session", do_end)
-        self._on(c, confirm, "end_session", do_confirm)
-        self._on(c, cancel, "end_session", do_cancel)
-        self._on(c, add, "add_patient", do_add)
-
-    def _history_md(self, patient_id: str) -> str:
-        """The chosen patient's sessions, newest first: when, how long, how it ended, the reports."""
-        if patient_id not in self._patients:
-            return ""
-        sessions = self._call(self.server.store.sessions, patient_id)
-        reports = {r["session_id"] for r in self._call(self.server.store.reports, patient_id) if r.get("session_id")}
-        if not sessions:
-            return "**Session history:** no sessions yet"
-        lines = []
-        for r in reversed(sessions[-10:]):
-            when = time.strftime("%Y-%m-%d %H:%M", time.localtime(r["started_s"]))
-            minutes = f", {(r['ended_s'] - r['started_s']) / 60:.0f} min" if r.get("ended_s") else ""
-            lines.append(f"- session {r['id']}: {when}{minutes}, {r['status']}"
-                         + (", report written" if r["id"] in reports else ""))
-        more = f"\n\n({len(sessions) - 10} earlier)" if len(sessions) > 10 else ""
-        return "**Session history** (newest first):\n\n" + "\n".join(lines) + more
 
     def _patient_ids(self) -> tuple:
         self._patients = tuple(p.id for p in self._call(self.server.patients))
@@ -541,44 +447,6 @@ class ClinicUI:
             h.options = ids or ("(none yet)",)
             if value in ids:
                 h.value = value
-
-    # ---------------------------------------------------------------- device check
-    def _device_page(self, c: Client, g) -> None:
-        c.handles["device_md"] = g.add_markdown("")
-        reset = g.add_button("Reset faults")
-        tare = g.add_button("Zero force sensors (arm relaxed, not touching)")
-        g.add_markdown("**EMG electrodes** (section 6.1.1, table 6.1): impedance of each pair, kOhm")
-        imp = [self._ctl(c, g.add_text(forms.range_label(m, 0, electrodes.MAX_ENTRY_KOHM, " kOhm"), "0",
-                                       hint="below 10 kOhm to start (chapter 6)")) for m in MUSCLES]
-        check = g.add_button("Check electrodes")
-        verdict = g.add_markdown("")
-
-        def do_reset(event):
-            before = list(self.server.status.get("faults", []))
-            ok = self._reset_and_wait()
-            after = list(self.server.status.get("faults", []))
-            self._say(c, html.escape(words.reset_report(before, after, self.server.health.get("overruns", 0))
-                                     + ("" if ok else " (the loop has not answered yet)")))
-
-        def do_tare(event):
-            self._call(self.server.tare)
-            self._say(c, "force sensors zeroed")
-
-        def do_check(event):
-            lines, ok_all = [], True
-            values = [forms.parse_number(h.value, f"impedance of {m}", 0, electrodes.MAX_ENTRY_KOHM, " kOhm")
-                      for m, h in zip(MUSCLES, imp)]
-            for m, v in zip(MUSCLES, values):
-                label, ok = electrodes.rate(v, f"impedance of {m}")
-                ok_all &= ok
-                lines.append(f"- {m}: {v:g} kOhm, {label}{'' if ok else ' - prepare the skin again'}")
-            verdict.content = "\n".join(lines) + ("\n\n**All pairs below 10 kOhm.**" if ok_all else
-                                                  "\n\n**Not ready:** every pair must be below 10 kOhm.")
-            self._call(self.server.event, "electrode_check", impedance_kohm=values, ok=ok_all)
-
-        self._on(c, reset, "reset", do_reset)
-        self._on(c, tare, "tare", do_tare)
-        self._on(c, check, "electrode_check", do_check)
 
     def _reset_and_wait(self, timeout_s: float = 2.0) -> bool:
         """Reset the faults and wait for the loop's answer (its ``reset`` event), then one more

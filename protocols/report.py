@@ -68,17 +68,17 @@ def summarise(a: SessionAnalysis) -> dict:
             comparisons[key] = {"anova": stats.anova(vals, factors),
                                 "tukey": stats.tukey({m: [t.scalars()[key] for t in complete if t.mode == m]
                                                       for m in modes})}
+    rows = trial_rows(a)
     return {"session": a.session, "protocol": (a.protocol or {}).get("protocol"),
             "seed": (a.protocol or {}).get("seed"), "modes": per_mode, "unavailable_modes": a.unavailable_modes,
-            "comparisons": comparisons, "issues": a.issues, "trials": len(a.trials),
-            "trial_rows": trial_rows(a),
+            "comparisons": comparisons, "issues": a.issues, "trials": len(a.trials), "trial_rows": rows,
             "insertions": [f"at {r['at']}, {r['mode']}, target {r['target']}, repetition {r['repetition']}: "
-                           f"{t.insertion['note']}" for r, t in zip(trial_rows(a), a.trials) if t.insertion is not None]}
+                           f"{t.insertion['note']}" for r, t in zip(rows, a.trials) if t.insertion is not None]}
 
 
 def trial_rows(a: SessionAnalysis) -> list[dict]:
     """One row per trial, labelled by its time in the session (``m:ss`` from the recording's start)."""
-    t0 = float(a.session.get("t0_s", a.trials[0].t_press_s if a.trials else 0.0))
+    t0 = float(a.session.get("t0_s", 0.0))  # (set by ``metrics.analyse``)
     rows = []
     for t in a.trials:
         v = t.scalars()
@@ -225,13 +225,18 @@ def comparison_absent(summary: dict) -> str:
     return "Too few completed trials per mode for a comparison between modes."
 
 
+def comparison_pairs(c: dict) -> str:
+    """A comparison's Tukey pairs in one line: "manual vs gravity: p = 0.03 *" (* p < 0.05)."""
+    return "; ".join(f"{k}: p = {_fmt(v['p'])}{' *' if v['significant'] else ''}" for k, v in c["tukey"].items())
+
+
 def _html_comparisons(summary: dict) -> str:
     if not summary["comparisons"]:
         return f"<p>{html.escape(comparison_absent(summary))}</p>"
     rows = []
     for key, c in summary["comparisons"].items():
         a = c["anova"].get("mode", {})
-        pairs = "; ".join(f"{k}: p = {_fmt(v['p'])}{' *' if v['significant'] else ''}" for k, v in c["tukey"].items())
+        pairs = comparison_pairs(c)
         rows.append(f"<tr><th>{html.escape(LABELS.get(key, key))}</th><td>F = {_fmt(a.get('F'))}, p = {_fmt(a.get('p'))}</td>"
                     f"<td>{html.escape(pairs)}</td></tr>")
     return ("<table class='metrics'><tr><th>measure</th><th>ANOVA, mode</th><th>Tukey HSD (* p &lt; 0.05)</th></tr>"

@@ -110,8 +110,8 @@ def _first_pages(pdf: PdfPages, summary: dict) -> None:
         f.text(R.comparison_absent(summary))
     for key, c in summary["comparisons"].items():
         a = c["anova"].get("mode", {})
-        pairs = "; ".join(f"{k}: p = {R._fmt(v['p'])}{' *' if v['significant'] else ''}" for k, v in c["tukey"].items())
-        f.text(f"{R.LABELS.get(key, key)}: ANOVA F = {R._fmt(a.get('F'))}, p = {R._fmt(a.get('p'))}; Tukey HSD {pairs}",
+        f.text(f"{R.LABELS.get(key, key)}: ANOVA F = {R._fmt(a.get('F'))}, p = {R._fmt(a.get('p'))}; "
+               f"Tukey HSD {R.comparison_pairs(c)}",
                bullet=True)
     f.close()
 

@@ -62,6 +62,8 @@ class _State:
         lim = np.array(est.arm.joint_limits_rad)
         self.lo, self.hi = np.ascontiguousarray(lim[:, 0]), np.ascontiguousarray(lim[:, 1])
         self.q_des, self.qd_des = np.zeros(7), np.zeros(7)
+        self.released_s = 0.0  # since the brakes last released (the soft start)
+        self.p_soft = params.copy()  # the parameters with the gains ramped during the soft start
 
 
 def _idle(est) -> bool:
@@ -211,33 +213,37 @@ SOFT_START_S = 0.5  # after the brakes release (a press, a reset after a fault) 
 
 
 def _soft_start(st: _State, est, gains: tuple) -> np.ndarray:
-    """The packed parameters with ``gains`` scaled from 0 to 1 over SOFT_START_S since the brakes
-    released: a patient still pulling on a device that stopped mid-reach (an E-STOP, a fault) is
-    not let go at once (joint 7 reached 5 rad/s within 0.14 s of a reset; tests/faults)."""
-    st.released_s = getattr(st, "released_s", 0.0) + est.dt_s
+    """The packed parameters with the ``gains`` (indices) scaled from 0 to 1 over SOFT_START_S since
+    the brakes released: a patient still pulling on a device that stopped mid-reach (an E-STOP, a
+    fault) is not let go at once (joint 7 reached 5 rad/s within 0.14 s of a reset; tests/faults)."""
+    st.released_s += est.dt_s
     ramp = st.released_s / SOFT_START_S
     if ramp >= 1.0:
         return st.p
-    if not hasattr(st, "p_soft"):
-        st.p_soft = st.p.copy()
     st.p_soft[:] = st.p
-    st.p_soft[list(gains)] *= ramp
+    for g in gains:  # (two or three numbers, no temporary array in the tick)
+        st.p_soft[g] = st.p[g] * ramp
     return st.p_soft
+
+
+_TASK_GAINS = (T.P_KI, T.P_KO, T.P_KS)
+_JOINT_GAINS = (J.P_KI_ARM, J.P_KI_WRIST)
 
 
 def _task_step(st: _State, est, p: dict, data: dict, cmd: ModeCommand):
     if _idle(est):
         _task_reset(st, est)
-        st.released_s = 0.0
+        st.released_s = st.joint.released_s = 0.0
         _hold(est, cmd)
     else:
         fs, ik, jt = est.frames, st.ik, st.joint
         _handover(st, est)
         phi_eq = _guide(st, est, p) if st.guided else math.nan
-        T.step_kernel(_soft_start(st, est, (T.P_KI, T.P_KO, T.P_KS)), est.dt_s, est.wrench_world, fs.frames, est.sensor_index, est.tool_index, fs.links, fs.axes,
+        T.step_kernel(_soft_start(st, est, _TASK_GAINS), est.dt_s, est.wrench_world, fs.frames, est.sensor_index, est.tool_index, fs.links, fs.axes,
                       est.q, est.qd, est.swivel_rad, st.target, phi_eq, ik.w, ik.pts, ik.tool0_inv, ik.branch,
                       ik.lengths, ik.wrist_in_tool, st.lo, st.hi, st.s, st.work, st.q_des, st.qd_des)
-        J.step_kernel(jt.p, est.dt_s, est.wrench_world, fs.jac, est.sensor_index, est.q, est.qd, st.lo, st.hi, jt.s,
+        J.step_kernel(_soft_start(jt, est, _JOINT_GAINS), est.dt_s, est.wrench_world, fs.jac, est.sensor_index, est.q,
+                      est.qd, st.lo, st.hi, jt.s,
                       jt.q_des, jt.qd_des)
         T.blend_kernel(st.share, st.q_des, st.qd_des, jt.q_des, jt.qd_des, st.q_out, st.qd_out)
         cmd.hold_at(st.q_out, st.qd_out)
@@ -274,7 +280,8 @@ def _joint_step(st: _State, est, p: dict, data: dict, cmd: ModeCommand):
         st.released_s = 0.0
         _hold(est, cmd)
     else:
-        J.step_kernel(_soft_start(st, est, (J.P_KI_ARM, J.P_KI_WRIST)), est.dt_s, est.wrench_world, est.frames.jac, est.sensor_index, est.q, est.qd, st.lo, st.hi,
+        J.step_kernel(_soft_start(st, est, _JOINT_GAINS), est.dt_s, est.wrench_world, est.frames.jac, est.sensor_index,
+                      est.q, est.qd, st.lo, st.hi,
                       st.s, st.q_des, st.qd_des)
         cmd.hold_at(st.q_des, st.qd_des)
     support(cmd, p)

@@ -76,47 +76,40 @@ def envelope(raw_v: np.ndarray, rate_hz: float, mvc_v=None, notch_hz: float = NO
     return env
 
 
+@jit.inline
+def _sample(pre, post, zi_pre, zi_post, x, c) -> float:
+    """One raw sample of channel ``c`` through steps 1-4 with carried state: each second-order
+    section in scipy's direct form II transposed (``sosfilt``: y = b0 x + z0; z0 = b1 x - a1 y + z1;
+    z1 = b2 x - a2 y), rectification between the two cascades."""
+    for k in range(pre.shape[0]):
+        y = pre[k, 0] * x + zi_pre[k, 0, c]
+        zi_pre[k, 0, c] = pre[k, 1] * x - pre[k, 4] * y + zi_pre[k, 1, c]
+        zi_pre[k, 1, c] = pre[k, 2] * x - pre[k, 5] * y
+        x = y
+    x = abs(x)
+    for k in range(post.shape[0]):
+        y = post[k, 0] * x + zi_post[k, 0, c]
+        zi_post[k, 0, c] = post[k, 1] * x - post[k, 4] * y + zi_post[k, 1, c]
+        zi_post[k, 1, c] = post[k, 2] * x - post[k, 5] * y
+        x = y
+    return x
+
+
 @jit.kernel
 def envelope_last_kernel(pre, post, zi_pre, zi_post, block, inv_mvc, last) -> None:
     """``envelope_kernel`` keeping only the block's last envelope value per channel (``last``)."""
     for i in range(block.shape[0]):
         for c in range(block.shape[1]):
-            x = block[i, c]
-            for k in range(pre.shape[0]):
-                y = pre[k, 0] * x + zi_pre[k, 0, c]
-                zi_pre[k, 0, c] = pre[k, 1] * x - pre[k, 4] * y + zi_pre[k, 1, c]
-                zi_pre[k, 1, c] = pre[k, 2] * x - pre[k, 5] * y
-                x = y
-            x = abs(x)
-            for k in range(post.shape[0]):
-                y = post[k, 0] * x + zi_post[k, 0, c]
-                zi_post[k, 0, c] = post[k, 1] * x - post[k, 4] * y + zi_post[k, 1, c]
-                zi_post[k, 1, c] = post[k, 2] * x - post[k, 5] * y
-                x = y
-            last[c] = x * inv_mvc[c]
+            last[c] = _sample(pre, post, zi_pre, zi_post, block[i, c], c) * inv_mvc[c]
 
 
 @jit.kernel
 def envelope_kernel(pre, post, zi_pre, zi_post, block, inv_mvc, out) -> None:
-    """Steps 1-5 on a block (samples x channels) with carried state: each second-order section
-    in scipy's direct form II transposed (``sosfilt``: y = b0 x + z0; z0 = b1 x - a1 y + z1;
-    z1 = b2 x - a2 y), rectification between the two cascades, 1 / MVC after. Writes the
-    envelope of the block's samples into ``out`` (samples x channels)."""
+    """Steps 1-5 on a block (samples x channels) with carried state, 1 / MVC after: the envelope
+    of the block's samples into ``out`` (samples x channels)."""
     for i in range(block.shape[0]):
         for c in range(block.shape[1]):
-            x = block[i, c]
-            for k in range(pre.shape[0]):
-                y = pre[k, 0] * x + zi_pre[k, 0, c]
-                zi_pre[k, 0, c] = pre[k, 1] * x - pre[k, 4] * y + zi_pre[k, 1, c]
-                zi_pre[k, 1, c] = pre[k, 2] * x - pre[k, 5] * y
-                x = y
-            x = abs(x)
-            for k in range(post.shape[0]):
-                y = post[k, 0] * x + zi_post[k, 0, c]
-                zi_post[k, 0, c] = post[k, 1] * x - post[k, 4] * y + zi_post[k, 1, c]
-                zi_post[k, 1, c] = post[k, 2] * x - post[k, 5] * y
-                x = y
-            out[i, c] = x * inv_mvc[c]
+            out[i, c] = _sample(pre, post, zi_pre, zi_post, block[i, c], c) * inv_mvc[c]
 
 
 def activation(raw_v: np.ndarray, rate_hz: float, mvc_v, shape_a: float, notch_hz: float = NOTCH_HZ) -> np.ndarray:

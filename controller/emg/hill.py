@@ -138,14 +138,9 @@ def muscle_force(l_mt_m: float, a: float, l_ce_prev_m: float, dt_s: float, p: Hi
 
 
 def static_ce_length(l_mt_m: float, a: float, p: HillParams) -> float:
-    """The isometric solution (no velocity: f_v(0)): the CE's length of a muscle held at a length."""
-    lo, hi = _bracket(l_mt_m, p)
-    fv0 = float(force_velocity(0.0, a, p.v_max_mps))
-    for _ in range(BISECTIONS):
-        mid = 0.5 * (lo + hi)
-        g = float(passive(l_mt_m - mid, p.se_a1_n, p.se_a2_per_m, p.se_a3_m)) - a * fv0 * float(force_length(mid, p))
-        lo, hi = (mid, hi) if g > 0.0 else (lo, mid)
-    return 0.5 * (lo + hi)
+    """The isometric solution (no velocity: f_v(0)): the CE's length of a muscle held at a length
+    (``ce_length`` with an infinite step: the finite-difference velocity is 0)."""
+    return ce_length(l_mt_m, a, 0.0, math.inf, p)
 
 
 def validity_margin(p: HillParams) -> float:

@@ -28,17 +28,16 @@ import math
 import struct
 import time
 import collections
-from pathlib import Path
 
 import can
 import canopen
 import numpy as np
 
-from controller import model, validate
 from controller.errors import DeviceFault, InputError
 from server.devices.base import DriveState, Sample
 from server.devices.can import cia402
 from server.devices.can import layout as L
+from server.devices.can.config import check_channel_keys, read_config
 
 log = logging.getLogger("exo.can")
 
@@ -50,44 +49,10 @@ DEFAULT_CHANNELS = (
     {"interface": "virtual", "channel": "exo-drives-b", "bitrate": 1_000_000, "drives": [5, 6, 7], "io": True},
     {"interface": "virtual", "channel": "exo-sensors", "bitrate": 1_000_000, "sensors": True},
 )
-CONFIG_KEYS = ("side", "channels", "rate_hz", "counts_per_rad", "rated_torque_nm", "home_offset_counts",
-               "sensor_scale", "calibration")
 LATENCY_SAMPLES = 10_000  # the round trips kept for latency_summary (the last 20 s at 500 Hz)
-CHANNEL_KEYS = ("interface", "channel", "port", "bitrate", "fd", "data_bitrate", "drives", "sensors", "io")
 DEFAULT_RATED_TORQUE_NM = (0.4, 0.4, 0.4, 0.4, 0.1, 0.1, 0.1)
 DEFAULT_COUNTS_PER_RAD = 40000 / (2 * math.pi)  # 10,000-line encoder, quadrature
 DEFAULT_SENSOR_SCALE = (0.01, 0.01, 0.01, 0.0005, 0.0005, 0.0005)  # N, N m per count
-
-
-def read_config(path) -> dict:
-    """A CAN configuration file's ``[can]`` table, checked before any process starts: nothing but
-    ``[can]`` at the top (a setting outside it was silently ignored, and the drives were then
-    configured with the defaults), only known keys, a known side, a rate and channels of the
-    right shape. Errors name the key and what is allowed."""
-    doc = validate.toml_file(path, "--device-config", Path(path).parent, "CAN configuration")[0]
-    for key in doc:
-        if key != "can":
-            raise InputError(f"--device-config: {key}", "is outside the [can] table", "settings under [can]: "
-                             + ", ".join(CONFIG_KEYS))
-    can = doc.get("can", {})
-    if not isinstance(can, dict):
-        raise InputError("--device-config: can", "is not a table", "[can] with " + ", ".join(CONFIG_KEYS))
-    for key in can:
-        if key not in CONFIG_KEYS:
-            raise InputError(f"[can].{key}", "is not a CAN configuration key", ", ".join(CONFIG_KEYS))
-    if "side" in can:
-        validate.choice(can["side"], "[can].side", model.SIDES)
-    if "rate_hz" in can:
-        validate.scalar(can["rate_hz"], "[can].rate_hz", 50.0, 2000.0, " Hz")
-    channels = can.get("channels", [])
-    if not isinstance(channels, list) or not all(isinstance(ch, dict) for ch in channels):
-        raise InputError("[can].channels", "is not a list of tables", "[[can.channels]] tables with "
-                         + ", ".join(CHANNEL_KEYS))
-    for c, ch in enumerate(channels):
-        for key in ch:
-            if key not in CHANNEL_KEYS:
-                raise InputError(f"channels[{c}].{key}", "is not a channel key", ", ".join(CHANNEL_KEYS))
-    return can
 
 
 class CanDevice:
@@ -159,9 +124,7 @@ class CanDevice:
     def _open(self, channels, sdo_timeout_s) -> None:
         seen = set()
         for c, ch in enumerate(channels):
-            for key in ch:
-                if key not in CHANNEL_KEYS:
-                    raise InputError(f"channels[{c}].{key}", "is not a channel key", ", ".join(CHANNEL_KEYS))
+            check_channel_keys(c, ch)
             drives = [int(d) for d in ch.get("drives", [])]
             for d in drives:
                 if not 1 <= d <= 7 or d in seen:
