@@ -32,6 +32,15 @@ from server.sim import MockDevice, Move, Plate
 RECORD_EVERY = 10  # states every 10 ms
 
 
+REFERENCE_DIR = Path(__file__).resolve().parents[1] / "tests" / "data" / "reference"
+
+
+def reference_patient(name: str) -> str:
+    """The patient's TOML as it was when the references were recorded (tests/data/reference/NAME.toml:
+    the shipped patients have changed since, e.g. their moment arms on 2026-12-23)."""
+    return str(REFERENCE_DIR / f"{name}.toml")
+
+
 def _sample_row(dev: MockDevice, s) -> np.ndarray:
     w = dev.world
     return np.concatenate([[s.t_s], w.q, w.v, s.angle_motor_rad, s.velocity_motor_radps, s.wrenches_in_sensor.ravel(),
@@ -63,7 +72,7 @@ def recorded_habit(dev: MockDevice, moves: list[Move]) -> list[Move]:
 
 def mock_reference(patient: str, seconds: float, controller: str, plate_target: int | None) -> dict:
     clock = SimClock()
-    dev = MockDevice(patient, clock=clock)
+    dev = MockDevice(reference_patient(patient), clock=clock)
     cfg = dev.cfg
     dec, grav = Decoupler(dev.arm), GravityModel(dev.arm)
     if plate_target is not None:
@@ -103,7 +112,7 @@ def loop_reference(seconds: float) -> dict:
     from server.realtime.runners import SimRunner
 
     clock = SimClock()
-    dev = MockDevice("p01_mild", clock=clock)
+    dev = MockDevice(reference_patient("p01_mild"), clock=clock)
     # (the reference was recorded before the automatic tare at each press: off here, as then)
     core = LoopCore(dev.arm, LoopConfig(initial_mode="gravity", auto_tare=False))
     runner = SimRunner(core, dev, clock)

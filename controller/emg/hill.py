@@ -40,6 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import optimize
 
+from controller import jit
 from controller.errors import InputError
 
 FV_A, FV_B, FV_C, FV_D, FV_E = 0.1433, 0.1074, 1.3, 2.8, 1.64  # eq. 6.8's constants
@@ -49,7 +50,7 @@ BISECTIONS = 40  # halvings of the bracket: precision (bracket width) / 2^40, be
 PARAMS = ("c1_n", "c2_m", "c3_m", "se_a1_n", "se_a2_per_m", "se_a3_m", "pe_a1_n", "pe_a2_per_m", "pe_a3_m")
 # a plausible box for an upper-limb muscle's reduced parameters (forces in N, lengths in m)
 BOUNDS = {"c1_n": (10.0, 5000.0), "c2_m": (0.002, 0.2), "c3_m": (0.02, 0.6), "se_a1_n": (0.1, 2000.0),
-          "se_a2_per_m": (5.0, 2000.0), "se_a3_m": (0.0, 0.6), "pe_a1_n": (0.01, 2000.0),
+          "se_a2_per_m": (5.0, 20000.0), "se_a3_m": (0.0, 0.6), "pe_a1_n": (0.01, 2000.0),
           "pe_a2_per_m": (1.0, 500.0), "pe_a3_m": (0.02, 1.0), "v_max_mps": (0.1, 10.0)}
 
 
@@ -116,18 +117,58 @@ def _bracket(l_mt_m: float, p: HillParams) -> tuple[float, float]:
 
 def ce_length(l_mt_m: float, a: float, l_ce_prev_m: float, dt_s: float, p: HillParams) -> float:
     """Eq. 6.10: L_CE[n] with F_SE(L - L_CE) = F_CE(L_CE), by bisection to ``length_tolerance``."""
-    lo, hi = _bracket(l_mt_m, p)
-    v0 = 0.5 * (a + 1.0) * p.v_max_mps
-    for _ in range(BISECTIONS):
+    return float(ce_step(l_mt_m, a, l_ce_prev_m, dt_s, p.vector(), BISECTIONS))
+
+
+@jit.inline
+def ce_step(l_mt, a, l_ce_prev, dt, v, bisections):
+    """``ce_length`` on the parameter vector ``v`` (``PARAMS`` order, then v_max) with a given
+    number of halvings: the one implementation the scalar and the batch paths run."""
+    c1, c2, c3, a1, a2, a3, v_max = v[0], v[1], v[2], v[3], v[4], v[5], v[9]
+    hi = l_mt - a3
+    lo = l_mt - (a3 + math.log1p(1.01 * FV_MAX * c1 / a1) / a2)
+    v0 = 0.5 * (a + 1.0) * v_max
+    for _ in range(bisections):
         mid = 0.5 * (lo + hi)
-        f_se = p.se_a1_n * math.expm1(p.se_a2_per_m * max(l_mt_m - mid - p.se_a3_m, 0.0))
-        x = min(max(FV_D * (mid - l_ce_prev_m) / (dt_s * v0) + FV_E, -FV_ARG_LIMIT), FV_ARG_LIMIT)
-        f_ce = a * p.c1_n * math.exp(-0.5 * ((mid - p.c3_m) / p.c2_m) ** 2) * FV_A / (FV_B + math.exp(-FV_C * math.sinh(x)))
+        f_se = a1 * math.expm1(a2 * max(l_mt - mid - a3, 0.0))
+        x = min(max(FV_D * (mid - l_ce_prev) / (dt * v0) + FV_E, -FV_ARG_LIMIT), FV_ARG_LIMIT)
+        f_ce = a * c1 * math.exp(-0.5 * ((mid - c3) / c2) ** 2) * FV_A / (FV_B + math.exp(-FV_C * math.sinh(x)))
         if f_se - f_ce > 0.0:
             lo = mid
         else:
             hi = mid
     return 0.5 * (lo + hi)
+
+
+@jit.kernel
+def forces_kernel(params, l_mt, act, restart, dt, bisections, force, l_ce) -> None:
+    """Muscle forces along a trajectory: ``params`` (M, 10), muscle-tendon lengths and activations
+    (N, M), the step dt (s). Each muscle starts from its isometric solution at every sample where
+    ``restart`` (N,) is set (the first one always: a new stretch of recording), then steps eq.
+    6.10; force (N, M) = F_SE + F_PE (eq. 6.4), l_ce (N, M) its CE length."""
+    n, m = l_mt.shape
+    for j in range(m):
+        v = params[j]
+        prev = 0.0
+        for i in range(n):
+            if i == 0 or restart[i]:
+                prev = ce_step(l_mt[i, j], act[i, j], 0.0, math.inf, v, bisections)
+            prev = ce_step(l_mt[i, j], act[i, j], prev, dt, v, bisections)
+            l_ce[i, j] = prev
+            f_se = v[3] * math.expm1(v[4] * max(l_mt[i, j] - prev - v[5], 0.0))
+            force[i, j] = f_se + v[6] * math.expm1(v[7] * max(l_mt[i, j] - v[8], 0.0))
+
+
+def forces(params: np.ndarray, l_mt_m: np.ndarray, activation: np.ndarray, dt_s: float,
+           bisections: int = BISECTIONS, restart=None) -> tuple[np.ndarray, np.ndarray]:
+    """Batch ``muscle_force`` over a trajectory: (force (N, M) in N, L_CE (N, M) in m);
+    ``restart`` (N,) marks the first sample of each stretch (``forces_kernel``)."""
+    l_mt = np.ascontiguousarray(l_mt_m, dtype=np.float64)
+    f, l_ce = np.empty_like(l_mt), np.empty_like(l_mt)
+    starts = np.zeros(len(l_mt), dtype=np.bool_) if restart is None else np.ascontiguousarray(restart, dtype=np.bool_)
+    forces_kernel(np.ascontiguousarray(params, dtype=np.float64), l_mt,
+                  np.ascontiguousarray(activation, dtype=np.float64), starts, float(dt_s), int(bisections), f, l_ce)
+    return f, l_ce
 
 
 def muscle_force(l_mt_m: float, a: float, l_ce_prev_m: float, dt_s: float, p: HillParams) -> tuple[float, float]:
@@ -163,3 +204,9 @@ def validity_margin(p: HillParams) -> float:
 def valid(p: HillParams) -> bool:
     """Section 6.2.2 step 6: one crossing of the CE and SE curves at every length and activation."""
     return validity_margin(p) > 0.0
+
+
+@jit.warms
+def _warm() -> None:
+    v = np.array([[800, 0.03, 0.12, 20, 120, 0.2, 2, 30, 0.33, 1.2]], dtype=float)
+    forces(v, np.full((2, 1), 0.33), np.full((2, 1), 0.5), 0.01, 4)

@@ -170,6 +170,37 @@ def _cmd_protocol_run(args) -> int:
     return EXIT_OK
 
 
+def _cmd_emg_fit(args) -> int:
+    from server.app.emg_fit import fit_emg
+
+    def progress(evaluations, cost):
+        if args.progress:
+            print(json.dumps({"evaluations": evaluations, "cost": cost}), flush=True)
+
+    out = fit_emg(args.data, patient=args.patient, session_id=args.session, method=args.method, seed=args.seed,
+                  max_evaluations=args.evaluations, device=args.device, progress=progress)
+    r2 = ", ".join(f"{v:.3f}" for v in out["r2_held_out"])
+    text = (f"patient {out['patient_id']}: EMG fit version {out['version']} ({out['method']}, seed {out['seed']}) from "
+            f"session {out['session']}: {out['evaluations']} evaluations in {out['wall_s']:.1f} s; held-out R^2 "
+            f"per joint 1-4: {r2}")
+    if "ceiling" in out:
+        text += "\n  the patient's own muscles from the same EMG (ceiling): " + ", ".join(
+            f"{v:.3f}" for v in out["ceiling"]["r2_held_out"])
+    if not out["valid"]:
+        text += "\n  warning: a muscle's parameters fail the validity check (section 6.2.2 step 6)"
+    _print(out, args.json, text)
+    return EXIT_OK
+
+
+def _cmd_emg_check(args) -> int:
+    from server.app.emg_fit import check_session
+
+    checks = check_session(args.data, args.session)
+    lines = [f"channel {c['channel']}: " + ("ok" if c["ok"] else ", ".join(c["problems"])) for c in checks]
+    _print({"session": args.session, "channels": checks}, args.json, "\n".join(lines))
+    return EXIT_OK if all(c["ok"] for c in checks) else EXIT_USAGE
+
+
 def _cmd_report(args) -> int:
     from server.app.headless import write_progress, write_report
 
@@ -314,6 +345,24 @@ def build_parser() -> argparse.ArgumentParser:
     fs.add_argument("--accept", action="store_true", help="make it the fit the swivel-admittance mode uses")
     fs.add_argument("--json", action="store_true")
     fs.set_defaults(func=_cmd_fit_swivel)
+
+    emg = sub.add_parser("emg", help="EMG: the per-patient muscle-model fit and the electrode check (chapter 6)")
+    emg_sub = emg.add_subparsers(dest="action", required=True)
+    ef = emg_sub.add_parser("fit", help="fit a patient's muscle model from a training session (section 6.2.2)")
+    ef.add_argument("--device", default="mock", choices=["mock"], help="with --patient: record the training on the mock")
+    ef.add_argument("--patient", help="a virtual patient: run the emg-training protocol on the mock, then fit")
+    ef.add_argument("--session", type=int, help="fit from this stored training session instead")
+    ef.add_argument("--method", default="cma", choices=["cma", "ga", "anneal"],
+                    help="cma (default), ga (the dissertation's), anneal (simulated annealing)")
+    ef.add_argument("--seed", type=int, default=0)
+    ef.add_argument("--evaluations", type=int, help="the cost evaluations allowed (default per method)")
+    ef.add_argument("--progress", action="store_true", help="print the best cost as the fit goes (JSON lines)")
+    ef.add_argument("--json", action="store_true")
+    ef.set_defaults(func=_cmd_emg_fit)
+    ec = emg_sub.add_parser("check", help="check a session's EMG channels (flat, saturated, mains hum, drift)")
+    ec.add_argument("session", type=int, help="the session id")
+    ec.add_argument("--json", action="store_true")
+    ec.set_defaults(func=_cmd_emg_check)
 
     ex = sub.add_parser("experiment", help="reproduce one of the dissertation's experiments (headless)")
     ex.add_argument("name", choices=["swivel-mocap"],

@@ -146,7 +146,7 @@ def parse(doc: dict, source: str = "") -> PatientConfig:
             tendon_slack_m=_get(m, "tendon_slack_m", where, 0.0, 0.4, " m"),
             v_max_per_s=_get(m, "v_max_per_s", where, 1, 20, " L_opt/s"),
             moment_arm_shoulder_m=_vec(m, "moment_arm_shoulder_m", where, 3, -0.06, 0.06),
-            elbow_moment_arm_m=_vec(m, "elbow_moment_arm_m", where, 2, -0.06, 0.06),
+            elbow_moment_arm_m=_vec(m, "elbow_moment_arm_m", where, 2, -0.08, 0.08),
             emg_mvc_v=_get(m, "emg_mvc_v", where, 0.01, 5, " V"),
             electrode_impedance_kohm=_get(m, "electrode_impedance_kohm", where, 0.1, 200, " kOhm"),
         ))

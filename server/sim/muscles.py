@@ -240,3 +240,23 @@ def _warm() -> None:
     torques_kernel(g, z, np.zeros(2), z, z, np.zeros((2, 6)), np.zeros(4))
     curves_kernel(g, z, z, z, np.zeros(2), np.zeros(2), np.zeros((2, 4)))
     static_optimisation_kernel(g, z, z, z, z, np.ones(2), np.zeros(2), np.zeros((2, 6)), np.zeros(2), np.zeros(4))
+
+
+def ceiling_torques(cfg: PatientConfig, q_rad: np.ndarray, qd_radps: np.ndarray, envelope_v: np.ndarray) -> np.ndarray:
+    """The most of the joint torque the seven muscles can explain from the EMG: this patient's
+    own muscles (its true geometry and parameters) driven by the activations its EMG envelopes
+    give (``envelope_v`` (N, 7), section 6.1.1's filter, in volts, normalised by the patient's
+    true MVC: mean |EMG| at full activation is mvc_v sqrt(2 / pi)), at the device's joint
+    angles (N, >= 4); (N, 4) torques on joints 1-4. The scoring's ceiling for a fitted model."""
+    muscles = MuscleSet(cfg, model_axes_right())
+    full = np.array([m.emg_mvc_v for m in cfg.muscles]) * math.sqrt(2.0 / math.pi)
+    act = np.clip(np.asarray(envelope_v) / full, 0.0, 1.0)
+    q = np.ascontiguousarray(q_rad, dtype=np.float64)
+    qd = np.ascontiguousarray(qd_radps, dtype=np.float64)
+    return np.array([muscles.joint_torques(act[i], q[i, :4], qd[i, :4]) for i in range(len(q))])
+
+
+def model_axes_right() -> np.ndarray:
+    from controller import model
+
+    return model.arm("right").axes

@@ -61,7 +61,7 @@ def test_the_mock_replays_its_reference_trajectory(name):
 
     ref = np.load(os.path.join(REF, f"{name}.npz"))
     clock = SimClock()
-    dev = MockDevice(str(ref["patient"]), clock=clock)
+    dev = MockDevice(_record_reference().reference_patient(str(ref["patient"])), clock=clock)
     cfg = dev.cfg
     target = int(ref["plate_target"])
     if target > 0:

@@ -1,0 +1,457 @@
+"""The per-patient fit of the muscle model, section 6.2.2, from a training recording.
+
+Data (step 1): the training protocol's trials (``protocols/builtin/emg-training.toml``) at
+``FIT_RATE_HZ``: joint angles, activations from the EMG (section 6.1.1, each channel normalised
+by its MVC), and the joint torques the patient applied, from the four force sensors
+(Gamma = sum_k J_k^T F_k, eq. 4.25-4.30). The patient's muscles also hold up the patient's own arm,
+which the sensors do not see, so the torque the muscles must explain is
+    tau_muscles = Gamma + Phi(q) theta + b,
+with Phi the limb's gravity regressor (the first mass moments of the upper arm and of the forearm
+with the hand, ``limb_gravity_regressor``) and b a constant per joint (the sensors' residual bias,
+passive tissue). theta and b enter linearly, so each evaluation solves them by least squares
+(variable projection): the optimiser searches only the muscles' parameters.
+
+Model (steps 2-3): per muscle the Hill model's nine reduced parameters (eq. 6.13-6.14; v_max fixed
+at 10 optimal lengths per second), the paths' lengths and moment arms, eq. 6.11; the cost is
+sum_j W_j sum_t (tau_model - tau_muscles)^2 over joints 1-4 with W = ``JOINT_WEIGHTS``: 1 for
+the shoulder's joints 1-2 and the elbow, 0 for joint 3, the humerus' axial rotation, which is the
+rotator cuff's (none of the seven muscles; the mock's patients make 80 % of it with "other
+muscles"), so that its torque does not pull the fit; its R^2 is still reported. Each parameter is
+searched in a box around the DAS4 model's own values (``parameter_box``), mapped to [0, 1] (log
+scale for the scale-like ones). A set that fails step 6's validity check costs ``INVALID_COST``.
+
+Methods: ``cma`` (the default, CMA-ES from the ``cma`` package), ``ga`` (the dissertation's steps
+4-8: every parameter moved by (rand - 0.5) * Span, the move kept if the cost falls), ``anneal``
+(``scipy.optimize.dual_annealing``, CEINMS's calibration method). Held-out validation (step 10):
+the fit sees the first repetitions' trials and is scored on the last repetition's.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from controller import frames as F
+from controller import model, validate
+from controller.emg import activation as A
+from controller.emg import hill, paths
+from controller.emg.predictor import N_MODEL_JOINTS, joint_torques
+from controller.errors import InputError
+
+FIT_RATE_HZ = 25.0  # the activations' 5 Hz envelope sampled at 2.5 times its Nyquist rate
+FIT_BISECTIONS = 14  # L_CE to (bracket, about 1 cm) / 2^14, below 1 um: a force error below 0.3 N
+METHODS = ("cma", "ga", "anneal")
+INVALID_COST_FACTOR = 10.0  # an invalid set costs this many times the cost of predicting zero torque
+V_MAX_PER_S = 10.0  # the CE's maximal speed, optimal lengths per second (not fitted)
+GA_SPAN = 0.1  # step 4's Span, in the unit box
+CMA_SIGMA0 = 0.15
+JOINT_WEIGHTS = np.array([1.0, 1.0, 0.0, 1.0])
+DEFAULT_EVALUATIONS = {"cma": 6000, "ga": 60000, "anneal": 60000}
+GRAVITY_MPS2 = np.array([0.0, 0.0, -model.GRAVITY_MPS2])
+
+
+@dataclass(frozen=True, eq=False)
+class TrainingData:
+    """A training recording at ``FIT_RATE_HZ``: only the samples with the pedal pressed, each
+    trial a stretch (``restart`` marks its first sample)."""
+
+    t_s: np.ndarray  # (N,)
+    q_rad: np.ndarray  # (N, 7)
+    activation: np.ndarray  # (N, M)
+    envelope_v: np.ndarray  # (N, M): the EMG's envelopes before normalisation (section 6.1.1 steps 1-4)
+    tau_sensor_nm: np.ndarray  # (N, 4): Gamma, joints 1-4
+    gravity: np.ndarray  # (N, 4, 2): the limb's gravity regressor
+    lengths_m: np.ndarray  # (N, M)
+    moment_arms_m: np.ndarray  # (N, M, 4)
+    trial: np.ndarray  # (N,) the trial's index
+    repetition: np.ndarray  # (N,) its repetition (1, 2, ...)
+    restart: np.ndarray  # (N,) bool
+    dt_s: float
+    mvc_v: np.ndarray  # the MVC each channel was normalised by
+    limb_moments_kg_m: np.ndarray | None = None  # (2,) known (``limb_moments``) or None: fitted
+
+    def known_torques(self, rows) -> np.ndarray:
+        """Gamma plus, where the limb's moments are known, the torque that holds the limb up."""
+        tau = self.tau_sensor_nm[rows]
+        if self.limb_moments_kg_m is not None:
+            tau = tau + self.gravity[rows] @ self.limb_moments_kg_m
+        return tau
+
+    def design(self, rows) -> np.ndarray:
+        """The linear terms' regressors: one constant per joint, and the limb's two moments when unknown."""
+        return _linear_design(self.gravity[rows], with_gravity=self.limb_moments_kg_m is None)
+
+
+def interaction_torques(arm: model.Arm, q_rad: np.ndarray, wrench_sensor: np.ndarray) -> np.ndarray:
+    """Gamma (N, 7) = sum_k J_k^T F_k: the sensors' wrenches (N, 4, 6, in their own frames, about
+    their origins) rotated into the world and through each sensor's Jacobian (eq. 4.25-4.30)."""
+    _, frames, _, jac = F.batch(arm, q_rad)
+    names = tuple(arm.frames0)
+    idx = [names.index(n) for n in model.SENSOR_NAMES]
+    rot = frames[:, idx, :3, :3]
+    world = np.concatenate([np.einsum("nkij,nkj->nki", rot, wrench_sensor[..., :3]),
+                            np.einsum("nkij,nkj->nki", rot, wrench_sensor[..., 3:])], axis=-1)
+    return np.einsum("nkij,nki->nj", jac[:, idx], world)
+
+
+def limb_gravity_regressor(arm: model.Arm, q_rad: np.ndarray) -> np.ndarray:
+    """(N, 4, 2): the torques about joints 1-4 that hold up a unit first mass moment (1 kg m)
+    along the upper arm (from the shoulder) and along the forearm (from the elbow). The forearm's
+    and hand's mass at the elbow acts along the upper arm, so two moments describe the limb."""
+    links, _, axes, _ = F.batch(arm, q_rad)
+    elbow, wrist = links[:, 3, :3, 3], links[:, 4, :3, 3]
+    d_upper = elbow / np.linalg.norm(elbow, axis=1, keepdims=True)
+    d_fore = (wrist - elbow) / np.linalg.norm(wrist - elbow, axis=1, keepdims=True)
+    out = np.zeros((len(q_rad), N_MODEL_JOINTS, 2))
+    for j in range(N_MODEL_JOINTS):
+        if j < 3:
+            out[:, j, 0] = -np.einsum("ni,ni->n", axes[:, j], np.cross(d_upper, GRAVITY_MPS2))
+        out[:, j, 1] = -np.einsum("ni,ni->n", axes[:, j], np.cross(d_fore, GRAVITY_MPS2))
+    return out
+
+
+def limb_moments(mass_kg: float, upper_arm_m: float, forearm_m: float) -> np.ndarray:
+    """The limb's first mass moments (kg m) from Winter's anthropometry (Biomechanics and Motor
+    Control of Human Movement, table 4.1): upper arm 2.8 % of the body's mass with its centre at
+    43.6 % of its length, forearm 1.6 % at 43.0 %, hand 0.6 % about 5 cm beyond the wrist; the
+    forearm and hand at the elbow count along the upper arm (``limb_gravity_regressor``)."""
+    m_u, m_f, m_h = 0.028 * mass_kg, 0.016 * mass_kg, 0.006 * mass_kg
+    return np.array([m_u * 0.436 * upper_arm_m + (m_f + m_h) * upper_arm_m,
+                     m_f * 0.430 * forearm_m + m_h * (forearm_m + 0.05)])
+
+
+def from_recording(rec, arm: model.Arm, mvc_v=None, shape_a: float = 1.0, notch_hz: float = A.NOTCH_HZ,
+                   rate_hz: float = FIT_RATE_HZ, limb_moments_kg_m=None) -> TrainingData:
+    """Training data from a session recording (``server.storage.reading.RecordingData``): every
+    trial (the pedal pressed) resampled at ``rate_hz``. ``mvc_v``: each channel's MVC envelope
+    (V); None takes the largest 0.5 s mean of the recording's own envelope (a stand-in when no
+    maximal-effort recording exists: the fit's C1 absorbs the scale). ``limb_moments_kg_m``:
+    the patient's limb (``limb_moments``); None fits them with the offsets."""
+    if len(rec.ticks) == 0 or len(rec.emg) == 0:
+        raise InputError("recording", "has no ticks or no EMG", "a training session recorded with EMG")
+    t = rec.column("t_s")
+    enable = rec.column("enable") > 0.5
+    emg_rate = float(len(rec.emg)) / len(t) * (1.0 / float(np.median(np.diff(t))))
+    env = A.envelope(rec.emg, emg_rate, notch_hz=notch_hz)
+    mvc = A.mvc_from_effort(rec.emg, emg_rate, notch_hz=notch_hz) if mvc_v is None else \
+        validate.vector(mvc_v, "mvc_v", rec.emg.shape[1])
+    step = max(1, int(round(1.0 / (rate_hz * float(np.median(np.diff(t)))))))
+    edges = np.diff(np.concatenate([[0], enable.astype(int), [0]]))
+    starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
+    rows, trial, restart = [], [], []
+    for k, (s, e) in enumerate(zip(starts, ends)):
+        idx = np.arange(s, e, step)
+        if len(idx) < 10:
+            continue
+        rows.append(idx)
+        trial.append(np.full(len(idx), k))
+        restart.append(np.arange(len(idx)) == 0)
+    if not rows:
+        raise InputError("recording", "has no trial (the pedal was never held for 0.2 s)", "a training session")
+    idx = np.concatenate(rows)
+    reps = _repetitions(rec, t[starts])
+    q = rec.column("q_rad")[idx]
+    emg_idx = np.minimum((idx * len(rec.emg)) // len(t), len(rec.emg) - 1)
+    act = A.nonlinear_gain(np.clip(env[emg_idx] / mvc, 0.0, 1.0), shape_a)
+    tau = interaction_torques(arm, q, rec.column("wrench")[idx].reshape(-1, 4, 6))[:, :N_MODEL_JOINTS]
+    lengths, arms = paths.lengths_and_moment_arms(q)
+    trial_arr = np.concatenate(trial)
+    return TrainingData(t_s=t[idx], q_rad=q, activation=act, envelope_v=env[emg_idx], tau_sensor_nm=tau, gravity=limb_gravity_regressor(arm, q),
+                        lengths_m=lengths, moment_arms_m=arms[:, :, :N_MODEL_JOINTS], trial=trial_arr,
+                        repetition=np.array([reps[k] for k in trial_arr]), restart=np.concatenate(restart),
+                        dt_s=step * float(np.median(np.diff(t))), mvc_v=np.asarray(mvc),
+                        limb_moments_kg_m=None if limb_moments_kg_m is None else
+                        np.array([validate.scalar(v, "limb_moments_kg_m", 0.0, 5.0, " kg m") for v in limb_moments_kg_m]))
+
+
+def _repetitions(rec, press_times) -> list:
+    """Each trial's repetition from the protocol's trial_start events (1 for all without them)."""
+    starts = sorted((e for e in rec.events if e.get("kind") == "trial_start"), key=lambda e: e["t_s"])
+    out = []
+    for tp in press_times:
+        ev = max((e for e in starts if e["t_s"] <= tp + 1e-9), key=lambda e: e["t_s"], default=None)
+        out.append(int(ev.get("repetition", 1)) if ev else 1)
+    return out
+
+
+# ---------------------------------------------------------------- the parameter box
+_LOG = np.array([True, False, False, True, True, False, True, True, False])  # per PARAMS entry
+
+
+def das4_values() -> dict:
+    """Per muscle: the DAS4 group's summed maximal force and its force-weighted optimal fibre and
+    tendon slack lengths (the published model's own values)."""
+    geo = paths.geometry()
+    out = {}
+    for g in paths.MUSCLES:
+        els, w = geo.groups[g], geo.weights[g]
+        out[g] = {"f_max_n": float(sum(geo.elements[e]["max_isometric_force_n"] for e in els)),
+                  "l_opt_m": float(sum(wi * geo.elements[e]["optimal_fiber_length_m"] for e, wi in zip(els, w))),
+                  "l_slack_m": float(sum(wi * geo.elements[e]["tendon_slack_length_m"] for e, wi in zip(els, w)))}
+    return out
+
+
+def parameter_box() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(start, lower, upper), each (M, 9) in ``hill.PARAMS`` order: the start from DAS4's values
+    (C1 a quarter of the maximal force: a patient, a Gaussian width of 0.35 optimal lengths, the tendon 3 % longer at
+    the maximal force, the PE engaging at the optimal length, Thelen's k_PE = 5 at 60 % strain),
+    the box around it wide enough for any patient."""
+    start, lo, hi = [], [], []
+    for g in paths.MUSCLES:
+        v = das4_values()[g]
+        f, lo_m, ls = v["f_max_n"], v["l_opt_m"], v["l_slack_m"]
+        se_a1 = f / math.expm1(3.0)
+        pe_a1 = f / math.expm1(5.0)
+        s = [0.25 * f, 0.35 * lo_m, lo_m, se_a1, 3.0 / (0.03 * ls), ls, pe_a1, 5.0 / (0.6 * lo_m), ls + lo_m]
+        lower = [0.05 * f, 0.15 * lo_m, 0.6 * lo_m, se_a1 / 10, s[4] / 4, ls - 0.4 * lo_m, pe_a1 / 100, s[7] / 4,
+                 ls + 0.7 * lo_m]
+        upper = [3.0 * f, 1.0 * lo_m, 1.6 * lo_m, se_a1 * 10, s[4] * 4, ls + 0.4 * lo_m, pe_a1 * 10, s[7] * 4,
+                 ls + 1.6 * lo_m]
+        for k, name in enumerate(hill.PARAMS):  # inside hill's plausible bounds
+            b_lo, b_hi = hill.BOUNDS[name]
+            lower[k], upper[k] = max(lower[k], b_lo), min(upper[k], b_hi)
+            s[k] = min(max(s[k], lower[k]), upper[k])
+        start.append(s), lo.append(lower), hi.append(upper)
+    return np.array(start), np.array(lo), np.array(hi)
+
+
+def to_unit(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    logs = np.broadcast_to(_LOG, p.shape)
+    with np.errstate(divide="ignore", invalid="ignore"):  # np.where evaluates both branches
+        return np.where(logs, np.log(p / lo) / np.log(hi / lo), (p - lo) / (hi - lo))
+
+
+def from_unit(u: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    u = np.clip(u, 0.0, 1.0)
+    logs = np.broadcast_to(_LOG, lo.shape)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(logs, lo * np.power(hi / lo, u), lo + u * (hi - lo))
+
+
+def full_params(p9: np.ndarray) -> np.ndarray:
+    """(M, 9) -> (M, 10): v_max appended (``V_MAX_PER_S`` optimal lengths per second)."""
+    v_max = V_MAX_PER_S * p9[:, 2]
+    return np.column_stack([p9, np.clip(v_max, *hill.BOUNDS["v_max_mps"])])
+
+
+def validity_margins(p9: np.ndarray) -> np.ndarray:
+    """``hill.validity_margin`` per muscle on a fixed grid of forces (the fit's quick check; the
+    result is checked with ``hill.valid`` itself)."""
+    x = np.concatenate([np.geomspace(1e-6, 0.5, 60), np.linspace(0.5, 1.0 - 1e-9, 60)])[None, :]
+    c1, c2, a1, a2 = p9[:, 0:1], p9[:, 1:2], p9[:, 3:4], p9[:, 4:5]
+    f = x * c1
+    margin = (a2 * (f + a1) - f * np.sqrt(2.0 * np.log(1.0 / x)) / c2) / (a2 * a1)
+    return margin.min(axis=1)
+
+
+# ---------------------------------------------------------------- the cost
+class Problem:
+    """The fit's cost on a set of training rows, as a function of the unit-box vector."""
+
+    def __init__(self, data: TrainingData, rows: np.ndarray, bisections: int = FIT_BISECTIONS):
+        self.data, self.rows, self.bisections = data, np.asarray(rows, dtype=bool), bisections
+        self.start, self.lo, self.hi = parameter_box()
+        self.u0 = to_unit(self.start, self.lo, self.hi).ravel()
+        self.dim = self.u0.size
+        d = self.data
+        self._len = np.ascontiguousarray(d.lengths_m[self.rows])
+        self._act = np.ascontiguousarray(d.activation[self.rows])
+        self._arms = d.moment_arms_m[self.rows]
+        self._restart = np.asarray(d.restart[self.rows]) | _first_of_stretch(self.rows)
+        self._tau = d.known_torques(self.rows)
+        self._design = d.design(self.rows)
+        self.zero_cost = _fit_linear(np.zeros_like(self._tau), self._tau, self._design)[0]
+        self.evaluations = 0
+        self._lock = threading.Lock()
+
+    def params(self, u: np.ndarray) -> np.ndarray:
+        return full_params(from_unit(np.asarray(u).reshape(self.start.shape), self.lo, self.hi))
+
+    def model_torques(self, params: np.ndarray) -> np.ndarray:
+        force, _ = hill.forces(params, self._len, self._act, self.data.dt_s, self.bisections, self._restart)
+        return joint_torques(force, self._arms)
+
+    def __call__(self, u) -> float:
+        with self._lock:
+            self.evaluations += 1
+        p = self.params(u)
+        if np.any(validity_margins(p[:, :9]) <= 0.0):
+            return INVALID_COST_FACTOR * self.zero_cost
+        cost, _ = _fit_linear(self.model_torques(p), self._tau, self._design)
+        return cost if math.isfinite(cost) else INVALID_COST_FACTOR * self.zero_cost
+
+
+def _first_of_stretch(rows: np.ndarray) -> np.ndarray:
+    """Samples that follow a skipped one: a stretch of the selection starts there."""
+    idx = np.nonzero(rows)[0]
+    return np.concatenate([[True], np.diff(idx) > 1])
+
+
+def _linear_design(gravity: np.ndarray, with_gravity: bool = True) -> np.ndarray:
+    """(N, 4, 4 or 6): one constant per joint, after the gravity regressor's two moments."""
+    n = gravity.shape[0]
+    offsets = np.broadcast_to(np.eye(N_MODEL_JOINTS), (n, N_MODEL_JOINTS, N_MODEL_JOINTS))
+    return np.concatenate([gravity, offsets], axis=2) if with_gravity else np.array(offsets)
+
+
+def _fit_linear(tau_model: np.ndarray, tau_sensor: np.ndarray, design: np.ndarray):
+    """min over z of sum_j W_j |tau_model - tau_sensor - design z|_j^2: (cost, z)."""
+    w = np.sqrt(JOINT_WEIGHTS)
+    x = (design * w[None, :, None]).reshape(-1, design.shape[2])
+    y = ((tau_model - tau_sensor) * w).reshape(-1)
+    z, *_ = np.linalg.lstsq(x, y, rcond=None)
+    res = y - x @ z
+    return float(res @ res), z
+
+
+def r2_per_joint(tau_model: np.ndarray, tau_sensor: np.ndarray, design: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """R^2 per joint of ``tau_model`` against the torque the muscles must explain, Gamma +
+    design z (z from the training rows)."""
+    target = tau_sensor + design @ z
+    ss_res = np.sum((tau_model - target) ** 2, axis=0)
+    ss_tot = np.sum((target - target.mean(axis=0)) ** 2, axis=0)
+    return 1.0 - ss_res / ss_tot
+
+
+# ---------------------------------------------------------------- the methods
+@dataclass
+class FitResult:
+    method: str
+    seed: int
+    params: np.ndarray  # (M, 10)
+    cost: float
+    evaluations: int
+    wall_s: float
+    history: list = field(default_factory=list)  # (evaluations, best cost) as the fit goes
+    linear: np.ndarray | None = None  # gravity moments (2, kg m) and joint offsets (4, N m)
+    r2_train: np.ndarray | None = None
+    r2_held_out: np.ndarray | None = None
+    valid: bool = True
+
+    def summary(self) -> dict:
+        return {"method": self.method, "seed": self.seed, "cost": self.cost, "evaluations": self.evaluations,
+                "wall_s": round(self.wall_s, 2), "valid": self.valid,
+                "r2_train": _rounded(self.r2_train), "r2_held_out": _rounded(self.r2_held_out),
+                "gravity_moments_kg_m": _rounded(self.linear[:2]), "offsets_nm": _rounded(self.linear[2:]),
+                "params": {g: dict(zip(hill.PARAMS + ("v_max_mps",), map(float, p)))
+                           for g, p in zip(paths.MUSCLES, self.params)}}
+
+
+def _rounded(a):
+    return None if a is None else [round(float(v), 4) for v in a]
+
+
+def split(data: TrainingData) -> tuple[np.ndarray, np.ndarray]:
+    """Step 10: (training rows, held-out rows): the last repetition is held out."""
+    last = int(data.repetition.max())
+    if last < 2:
+        raise InputError("recording", "has one repetition", "at least two (the last one is held out)")
+    return data.repetition < last, data.repetition == last
+
+
+def workers() -> int:
+    """The threads a fit uses: the cores this process may run on (a clinic's server starts the fit
+    off the loop's core; the Hill kernel releases the GIL, so a population runs in parallel)."""
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
+
+
+def fit(data: TrainingData, method: str = "cma", seed: int = 0, max_evaluations: int | None = None,
+        target_cost: float | None = None, progress=None, threads: int | None = None) -> FitResult:
+    """Fit the seven muscles' parameters on the training rows (``split``) and score them on the
+    held-out ones. ``progress(evaluations, best_cost)`` is called as the fit goes; ``target_cost``
+    stops it once reached (to count the evaluations a method needs). CMA-ES evaluates each
+    generation on ``threads`` (default ``workers()``); the baselines are sequential by nature."""
+    method = validate.choice(method, "method", METHODS)
+    budget = DEFAULT_EVALUATIONS[method] if max_evaluations is None else \
+        validate.integer(max_evaluations, "max_evaluations", 10, 10_000_000)
+    seed = validate.integer(seed, "seed", 0, 2 ** 32 - 1)
+    train, held = split(data)
+    prob = Problem(data, train)
+    rng = np.random.default_rng(seed)
+    t0 = time.perf_counter()
+    best = {"u": prob.u0.copy(), "cost": prob(prob.u0)}
+    history = [(prob.evaluations, best["cost"])]
+
+    def seen(u, cost):
+        if cost < best["cost"]:
+            best["u"], best["cost"] = np.array(u, dtype=float), float(cost)
+        if prob.evaluations % 50 == 0 or cost <= best["cost"]:
+            if not history or history[-1][1] != best["cost"] or prob.evaluations % 50 == 0:
+                history.append((prob.evaluations, best["cost"]))
+                if progress is not None:
+                    progress(prob.evaluations, best["cost"])
+        return target_cost is not None and best["cost"] <= target_cost
+
+    if method == "cma":
+        import cma
+
+        es = cma.CMAEvolutionStrategy(prob.u0, CMA_SIGMA0, {"bounds": [0.0, 1.0], "seed": seed + 1, "verbose": -9,
+                                                            "maxfevals": budget})
+        done = False
+        with ThreadPoolExecutor(max_workers=threads or workers()) as pool:
+            while not es.stop() and not done and prob.evaluations < budget:
+                xs = es.ask()
+                costs = list(pool.map(prob, xs))
+                for x, c in zip(xs, costs):
+                    done = seen(x, c) or done
+                es.tell(xs, costs)
+    elif method == "ga":
+        current_u, current = prob.u0.copy(), best["cost"]
+        while prob.evaluations < budget:
+            u = np.clip(current_u + (rng.random(prob.dim) - 0.5) * GA_SPAN, 0.0, 1.0)  # steps 4-5
+            c = prob(u)  # steps 6-7 (an invalid set costs INVALID_COST: discarded at step 8)
+            if c < current:
+                current_u, current = u, c
+            if seen(u, c):
+                break
+    else:
+        from scipy import optimize
+
+        class _Stop(Exception):
+            pass
+
+        def f(u):
+            if prob.evaluations >= budget:
+                raise _Stop
+            c = prob(u)
+            if seen(u, c):
+                raise _Stop
+            return c
+
+        try:
+            optimize.dual_annealing(f, bounds=[(0.0, 1.0)] * prob.dim, x0=prob.u0, maxfun=budget, seed=seed)
+        except _Stop:
+            pass
+    wall = time.perf_counter() - t0
+    history.append((prob.evaluations, best["cost"]))
+    params = prob.params(best["u"])
+    result = FitResult(method=method, seed=seed, params=params, cost=best["cost"], evaluations=prob.evaluations,
+                       wall_s=wall, history=history)
+    score(result, data, train, held)
+    return result
+
+
+def score(result: FitResult, data: TrainingData, train: np.ndarray, held: np.ndarray) -> FitResult:
+    """The linear terms from the training rows, R^2 per joint on both, validity by ``hill.valid``."""
+    tau_train = Problem(data, train).model_torques(result.params)
+    tau_held = Problem(data, held).model_torques(result.params)
+    score_torques(result, data, train, held, tau_train, tau_held)
+    result.valid = all(hill.valid(hill.HillParams(*p)) for p in result.params)
+    return result
+
+
+def score_torques(result, data, train, held, tau_train, tau_held):
+    """``score`` for model torques given on the training and held-out rows (also the ceiling's)."""
+    design_train, design_held = data.design(train), data.design(held)
+    _, z = _fit_linear(tau_train, data.known_torques(train), design_train)
+    known = data.limb_moments_kg_m is not None
+    result.linear = np.concatenate([data.limb_moments_kg_m, z]) if known else z
+    result.r2_train = r2_per_joint(tau_train, data.known_torques(train), design_train, z)
+    result.r2_held_out = r2_per_joint(tau_held, data.known_torques(held), design_held, z)
+    return result
