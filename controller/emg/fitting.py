@@ -188,12 +188,14 @@ def das4_values() -> dict:
     """Per muscle: the DAS4 group's summed maximal force and its force-weighted optimal fibre and
     tendon slack lengths (the published model's own values)."""
     geo = paths.geometry()
+    raw = geo.raw["elements"]
     out = {}
-    for g in paths.MUSCLES:
-        els, w = geo.groups[g], geo.weights[g]
-        out[g] = {"f_max_n": float(sum(geo.elements[e]["max_isometric_force_n"] for e in els)),
-                  "l_opt_m": float(sum(wi * geo.elements[e]["optimal_fiber_length_m"] for e, wi in zip(els, w))),
-                  "l_slack_m": float(sum(wi * geo.elements[e]["tendon_slack_length_m"] for e, wi in zip(els, w)))}
+    for i, g in enumerate(paths.MUSCLES):
+        els = geo.groups[g]
+        w = geo.weights[i, [geo.elements.index(e) for e in els]]
+        out[g] = {"f_max_n": float(sum(raw[e]["max_isometric_force_n"] for e in els)),
+                  "l_opt_m": float(sum(wi * raw[e]["optimal_fiber_length_m"] for e, wi in zip(els, w))),
+                  "l_slack_m": float(sum(wi * raw[e]["tendon_slack_length_m"] for e, wi in zip(els, w)))}
     return out
 
 

@@ -15,20 +15,23 @@ Wrapping, as OpenSim decides it, computed exactly:
   projection on the cross-section is tangent line, arc, tangent line, and unrolled it is one
   straight line, so the length is sqrt(L_xy^2 + dz^2). (OpenSim approximates this helix
   iteratively; tests compare the two.)
-Several wrap objects on one element are applied in the model's order, each to the segment of the
-path so far that it crosses.
+Several wrap objects on one element are applied in the model's order, each to the first segment of
+the path that it crosses.
 
-Frames. Everything is computed in DAS4's thorax frame (x right, y up, z backward). The device's
-joints 1-3 turn the humerus about the glenohumeral centre: the humerus at q = 0 hangs with its
-long axis straight down and its elbow axis as close to the device's x as the carrying angle lets
-it, and ``R_humerus(q) = A^T R_device(q) A R_humerus(0)`` with A the thorax-to-device rotation.
-The shoulder girdle (clavicle, scapula) stays at DAS4's default posture: the device has no
-scapular joints (scapulohumeral rhythm ignored; docs/emg.md says what that costs). Joint 4 is
+Frames. Everything is computed in DAS4's thorax frame (x right, y up, z backward). The shoulder
+girdle (clavicle, scapula) stays at DAS4's default posture: the device has no scapular joints
+(scapulohumeral rhythm ignored; docs/emg.md says what that costs). The device's joints 1-3 turn
+the humerus about the glenohumeral centre: at q = 0 it hangs with its long axis straight down and
+its elbow axis as close to the device's x as the carrying angle lets it, and
+``R_humerus(q) = A^T R_device(q) A R_humerus(0)`` with A the thorax-to-device rotation. Joint 4 is
 DAS4's elbow flexion EL_x; joint 5 (pronation +) turns DAS4's PS_y about its mid-range. The left
 arm mirrors the right, so lengths are the same functions of q on both sides.
 
 Moment arms (eq. 6.1, r_j = -dL/dq_j) by central differences (step 1e-5 rad): the wrapped length
 is continuously differentiable, so the error is O(h^2), below 1e-8 m.
+
+The computation is one compiled kernel per posture (``element_lengths_kernel``), run over a batch
+for the fit and on one posture for the EMG mode (``Paths.update``).
 """
 
 from __future__ import annotations
@@ -41,7 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controller import model
+from controller import jit, model
 
 GEOMETRY_FILE = Path(__file__).with_name("das4_paths.json")
 MUSCLES = ("biceps", "triceps", "pect_sternal", "pect_clavicular", "delt_clavicular", "delt_acromial",
@@ -51,26 +54,47 @@ PS_NEUTRAL_RAD = 1.5  # DAS4's PS_y at the device's q5 = 0 (mid-range of 0 .. 3 
 STEP_RAD = 1e-5
 # thorax (x right, y up, z back) -> device world (x right, y forward, z up)
 THORAX_TO_DEVICE = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+BODIES = ("thorax", "clavicle_r", "scapula_r", "humerus_r", "ulna_r", "radius_r")
+MOVING = ("humerus_r", "ulna_r", "radius_r")  # the bodies the device's joints turn
+SPHERE, CYLINDER = 0, 1
+MAX_POINTS, MAX_WRAPS = 4, 2
 
 
 @dataclass(frozen=True, eq=False)
 class Geometry:
-    chain: tuple  # joints from thorax to radius (dicts from the JSON)
-    wraps: dict
-    elements: dict
-    groups: dict
-    weights: dict  # group -> (elements,) maximal-force fractions, summing to 1
-    humerus0: np.ndarray  # (3, 3) humerus orientation in the thorax at the device's q = 0
+    """The DAS4 geometry as arrays for the kernel (and as read, for reference)."""
+
+    groups: dict  # muscle -> its elements' names
+    weights: np.ndarray  # (7, E): each muscle's elements' maximal-force fractions
+    elements: tuple  # element names, kernel order
+    raw: dict  # the JSON
+    fixed_poses: np.ndarray  # (3, 3, 4): thorax, clavicle, scapula [R | p] at DAS4's default posture
+    gh_origin: np.ndarray  # (3,) the glenohumeral centre in the thorax
+    hu_offset: np.ndarray  # humerus -> ulna origin, in the humerus
+    el_axis: np.ndarray  # the elbow's axis, in the humerus
+    ur_offset: np.ndarray  # ulna -> radius origin, in the ulna
+    ps_axis: np.ndarray  # the forearm's axis, in the ulna
+    humerus0: np.ndarray  # (3, 3) the humerus in the scapula at the device's q = 0
+    point_body: np.ndarray  # (P,) body index
+    point_xyz: np.ndarray  # (P, 3)
+    element_points: np.ndarray  # (E, 2): first point, end
+    element_wraps: np.ndarray  # (E, MAX_WRAPS) wrap index or -1
+    wrap_body: np.ndarray  # (W,)
+    wrap_rot: np.ndarray  # (W, 3, 3) in its body
+    wrap_pos: np.ndarray  # (W, 3)
+    wrap_radius: np.ndarray  # (W,)
+    wrap_kind: np.ndarray  # (W,) SPHERE or CYLINDER
+    wrap_axis: np.ndarray  # (W,) -1 (all), 0 (x) or 1 (y)
+    wrap_sign: np.ndarray  # (W,) +1 or -1
 
 
 def rotation_xyz(angles) -> np.ndarray:
     """OpenSim's body-fixed X-Y-Z rotation: Rx(a) Ry(b) Rz(c)."""
     a, b, c = angles
-    return _axis_rotation(np.array([1.0, 0, 0]), a) @ _axis_rotation(np.array([0, 1.0, 0]), b) \
-        @ _axis_rotation(np.array([0, 0, 1.0]), c)
+    return axis_rotation([1.0, 0, 0], a) @ axis_rotation([0, 1.0, 0], b) @ axis_rotation([0, 0, 1.0], c)
 
 
-def _axis_rotation(axis, angle) -> np.ndarray:
+def axis_rotation(axis, angle) -> np.ndarray:
     """Rodrigues' rotation about ``axis`` by ``angle``; angle (N,) gives (N, 3, 3)."""
     k = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
     kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
@@ -79,166 +103,293 @@ def _axis_rotation(axis, angle) -> np.ndarray:
     return np.eye(3) + s * kx + (1.0 - c) * (kx @ kx)
 
 
+def _chain_poses(chain, coords: dict) -> dict:
+    """Every body's (R, p) in the thorax for scalar DAS4 coordinates (missing: defaults)."""
+    poses = {"thorax": (np.eye(3), np.zeros(3))}
+    for j in chain:
+        if any(v != 0.0 for v in j["orientation_xyz_rad"]):
+            raise ValueError(f"{j['joint']}: rotated parent offsets are not supported")
+        r, p = poses[j["parent"]]
+        value = float(coords.get(j["coordinate"], j["default_rad"]))
+        poses[j["child"]] = (r @ axis_rotation(j["axis"], value), p + r @ np.array(j["translation_m"]))
+    return poses
+
+
 @lru_cache(maxsize=1)
 def geometry() -> Geometry:
     d = json.loads(GEOMETRY_FILE.read_text())
-    weights = {}
-    for g, names in d["groups"].items():
-        f = np.array([d["elements"][n]["max_isometric_force_n"] for n in names])
-        weights[g] = f / f.sum()
-    geo = Geometry(tuple(d["chain"]), d["wraps"], d["elements"], d["groups"], weights, np.eye(3))
+    chain = d["chain"]
+    joints = {j["joint"]: j for j in chain}
+    for name in ("gh2", "gh3"):
+        if any(v != 0.0 for v in joints[name]["translation_m"]):
+            raise ValueError(f"{name}: the glenohumeral joint's rotations must share its centre")
+    poses = _chain_poses(chain, {})
+    fixed = np.array([np.column_stack([poses[b][0], poses[b][1]]) for b in BODIES[:3]])
+    r_s, p_s = poses["scapula_r"]
+    hu, ur = joints["hu"], joints["ur"]
     # the humerus at q = 0: long axis (shoulder -> elbow) straight down, elbow axis towards +x
-    hu = next(j for j in geo.chain if j["joint"] == "hu")
     down = np.array(hu["translation_m"]) / np.linalg.norm(hu["translation_m"])
     ax = np.array(hu["axis"]) / np.linalg.norm(hu["axis"])
     ax = ax - (ax @ down) * down
     ax /= np.linalg.norm(ax)
     in_humerus = np.column_stack([ax, -down, np.cross(ax, -down)])
-    in_thorax = np.column_stack([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]])
-    return Geometry(geo.chain, geo.wraps, geo.elements, geo.groups, weights, in_thorax @ in_humerus.T)
+    humerus0 = r_s.T @ in_humerus.T  # thorax axes = identity: R_thorax = in_thorax @ in_humerus^T
+    elements = tuple(e for g in MUSCLES for e in d["groups"][g])
+    wraps = sorted({w for e in elements for w in d["elements"][e]["wraps"]})
+    pb, pxyz, ep, ew = [], [], [], []
+    for e in elements:
+        el = d["elements"][e]
+        if len(el["points"]) > MAX_POINTS or len(el["wraps"]) > MAX_WRAPS:
+            raise ValueError(f"{e}: more than {MAX_POINTS} points or {MAX_WRAPS} wraps")
+        ep.append((len(pb), len(pb) + len(el["points"])))
+        for p in el["points"]:
+            pb.append(BODIES.index(p["body"]))
+            pxyz.append(p["location_m"])
+        ew.append([wraps.index(w) for w in el["wraps"]] + [-1] * (MAX_WRAPS - len(el["wraps"])))
+    ws = [d["wraps"][w] for w in wraps]
+    weights = np.zeros((len(MUSCLES), len(elements)))
+    for i, g in enumerate(MUSCLES):
+        f = np.array([d["elements"][e]["max_isometric_force_n"] for e in d["groups"][g]])
+        for e, wi in zip(d["groups"][g], f / f.sum()):
+            weights[i, elements.index(e)] = wi
+    return Geometry(
+        groups={g: tuple(d["groups"][g]) for g in MUSCLES}, weights=weights, elements=elements, raw=d,
+        fixed_poses=fixed, gh_origin=p_s + r_s @ np.array(joints["gh1"]["translation_m"]),
+        hu_offset=np.array(hu["translation_m"]), el_axis=np.array(hu["axis"]) / np.linalg.norm(hu["axis"]),
+        ur_offset=np.array(ur["translation_m"]), ps_axis=np.array(ur["axis"]) / np.linalg.norm(ur["axis"]),
+        humerus0=humerus0, point_body=np.array(pb, dtype=np.int64), point_xyz=np.array(pxyz),
+        element_points=np.array(ep, dtype=np.int64), element_wraps=np.array(ew, dtype=np.int64),
+        wrap_body=np.array([BODIES.index(w["body"]) for w in ws], dtype=np.int64),
+        wrap_rot=np.array([rotation_xyz(w["rotation_xyz_rad"]) for w in ws]),
+        wrap_pos=np.array([w["translation_m"] for w in ws], dtype=float),
+        wrap_radius=np.array([w["radius_m"] for w in ws]),
+        wrap_kind=np.array([SPHERE if w["type"] == "WrapSphere" else CYLINDER for w in ws], dtype=np.int64),
+        wrap_axis=np.array([-1 if w["quadrant"] == "all" else "xy".index(w["quadrant"][-1]) for w in ws], dtype=np.int64),
+        wrap_sign=np.array([-1.0 if w["quadrant"].startswith("-") else 1.0 for w in ws]))
 
 
 def default_coordinates() -> dict:
-    return {j["coordinate"]: j["default_rad"] for j in geometry().chain}
+    return {j["coordinate"]: j["default_rad"] for j in geometry().raw["chain"]}
 
 
-def body_poses(coords: dict, n: int, humerus_in_scapula=None) -> dict:
-    """Each body's orientation (N, 3, 3) and origin (N, 3) in the thorax frame, for DAS4
-    coordinates ``coords`` (name -> scalar or (N,)); missing ones take their defaults. With
-    ``humerus_in_scapula`` (N, 3, 3) the glenohumeral joint takes that rotation instead of
-    GH_y, GH_z, GH_yy."""
-    geo = geometry()
-    poses = {"thorax": (np.broadcast_to(np.eye(3), (n, 3, 3)), np.zeros((n, 3)))}
-    for j in geo.chain:
-        r_parent, p_parent = poses[j["parent"]]
-        if any(v != 0.0 for v in j["orientation_xyz_rad"]):
-            raise ValueError(f"{j['joint']}: rotated parent offsets are not supported")
-        origin = p_parent + r_parent @ np.array(j["translation_m"])
-        if humerus_in_scapula is not None and j["joint"].startswith("gh"):
-            turn = humerus_in_scapula if j["joint"] == "gh1" else np.eye(3)
-        else:
-            value = np.broadcast_to(np.asarray(coords.get(j["coordinate"], j["default_rad"]), dtype=float), (n,))
-            turn = _axis_rotation(j["axis"], value)
-        poses[j["child"]] = (r_parent @ turn, origin)
-    return poses
+# ---------------------------------------------------------------- the wraps (scalar, compiled)
+@jit.inline
+def wrap_sphere(p1, p2, radius):
+    """Points (3,) in the sphere's frame: (wrapped, length). Wraps where the segment crosses the
+    sphere (neither point inside): the shortest path around it, two tangents and a great arc."""
+    d1 = math.sqrt(p1[0] * p1[0] + p1[1] * p1[1] + p1[2] * p1[2])
+    d2 = math.sqrt(p2[0] * p2[0] + p2[1] * p2[1] + p2[2] * p2[2])
+    s0, s1, s2 = p2[0] - p1[0], p2[1] - p1[1], p2[2] - p1[2]
+    straight = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
+    if d1 <= radius or d2 <= radius or straight == 0.0:
+        return False, straight
+    t = -(p1[0] * s0 + p1[1] * s1 + p1[2] * s2) / (straight * straight)
+    t = min(max(t, 0.0), 1.0)
+    c0, c1, c2 = p1[0] + t * s0, p1[1] + t * s1, p1[2] + t * s2
+    if c0 * c0 + c1 * c1 + c2 * c2 >= radius * radius:
+        return False, straight
+    cos12 = min(max((p1[0] * p2[0] + p1[1] * p2[1] + p1[2] * p2[2]) / (d1 * d2), -1.0), 1.0)
+    arc = math.acos(cos12) - math.acos(radius / d1) - math.acos(radius / d2)
+    if arc <= 0.0:
+        return False, straight
+    return True, math.sqrt(d1 * d1 - radius * radius) + math.sqrt(d2 * d2 - radius * radius) + radius * arc
 
 
-def _in_ground(poses, body, xyz) -> np.ndarray:
-    r, p = poses[body]
-    return p + r @ np.asarray(xyz, dtype=float)
-
-
-def wrap_sphere(p1, p2, radius) -> tuple[np.ndarray, np.ndarray]:
-    """Points (N, 3) in the sphere's frame. Returns (wrapped, length): where the segment crosses
-    the sphere (and neither point is inside), the length of the shortest path around it."""
-    d1, d2 = np.linalg.norm(p1, axis=-1), np.linalg.norm(p2, axis=-1)
-    cos12 = np.clip(np.einsum("ij,ij->i", p1, p2) / (d1 * d2), -1.0, 1.0)
-    outside = (d1 > radius) & (d2 > radius)
-    a1 = np.arccos(np.clip(radius / np.maximum(d1, radius), -1.0, 1.0))
-    a2 = np.arccos(np.clip(radius / np.maximum(d2, radius), -1.0, 1.0))
-    arc = np.arccos(cos12) - a1 - a2  # angle of the great-circle arc between the tangent points
-    seg = p2 - p1
-    t = np.clip(-np.einsum("ij,ij->i", p1, seg) / np.maximum(np.einsum("ij,ij->i", seg, seg), 1e-300), 0.0, 1.0)
-    crosses = np.linalg.norm(p1 + t[:, None] * seg, axis=-1) < radius
-    wrapped = outside & crosses & (arc > 0.0)
-    tangents = np.sqrt(np.maximum(d1 ** 2 - radius ** 2, 0.0)) + np.sqrt(np.maximum(d2 ** 2 - radius ** 2, 0.0))
-    return wrapped, np.where(wrapped, tangents + radius * np.maximum(arc, 0.0), np.linalg.norm(seg, axis=-1))
-
-
-def wrap_cylinder(p1, p2, radius, quadrant: str = "all") -> tuple[np.ndarray, np.ndarray]:
-    """Points (N, 3) in the cylinder's frame (axis z). Returns (wrapped, length) as
-    ``wrap_sphere``; ``quadrant`` "x", "-x", "y" or "-y" makes the path pass on that side."""
-    q1, q2 = p1[:, :2], p2[:, :2]
-    d1, d2 = np.linalg.norm(q1, axis=-1), np.linalg.norm(q2, axis=-1)
-    outside = (d1 > radius) & (d2 > radius)
-    seg = q2 - q1
-    t = -np.einsum("ij,ij->i", q1, seg) / np.maximum(np.einsum("ij,ij->i", seg, seg), 1e-300)
-    near = q1 + np.clip(t, 0.0, 1.0)[:, None] * seg
-    crosses = (np.linalg.norm(near, axis=-1) < radius) & (t > 0.0) & (t < 1.0)
-    th1, th2 = np.arctan2(q1[:, 1], q1[:, 0]), np.arctan2(q2[:, 1], q2[:, 0])
-    a1 = np.arccos(np.clip(radius / np.maximum(d1, radius), -1.0, 1.0))
-    a2 = np.arccos(np.clip(radius / np.maximum(d2, radius), -1.0, 1.0))
-    # arcs between the tangent points going counter-clockwise (+) and clockwise (-), in [0, 2 pi)
-    ccw = np.mod((th2 - a2) - (th1 + a1), 2.0 * math.pi)
-    cw = np.mod((th1 - a1) - (th2 + a2), 2.0 * math.pi)
-    if quadrant == "all":
-        wrapped = outside & crosses
-        arc = np.minimum(ccw, cw)
+@jit.inline
+def wrap_cylinder(p1, p2, radius, axis, sign):
+    """Points (3,) in the cylinder's frame (axis z): (wrapped, length). ``axis`` -1: wraps where the
+    segment crosses it; 0 or 1 (x or y, ``sign`` +-1): the path must pass on that side, so it also
+    wraps where it would pass on the other (OpenSim's quadrant rules). The length is the geodesic's:
+    tangent, arc, tangent in the cross-section, one straight line unrolled."""
+    s0, s1, s2 = p2[0] - p1[0], p2[1] - p1[1], p2[2] - p1[2]
+    straight = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
+    d1 = math.sqrt(p1[0] * p1[0] + p1[1] * p1[1])
+    d2 = math.sqrt(p2[0] * p2[0] + p2[1] * p2[1])
+    if d1 <= radius or d2 <= radius:
+        return False, straight
+    ss = s0 * s0 + s1 * s1
+    t = -(p1[0] * s0 + p1[1] * s1) / ss if ss > 0.0 else 0.0
+    tc = min(max(t, 0.0), 1.0)
+    n0, n1 = p1[0] + tc * s0, p1[1] + tc * s1
+    crosses = n0 * n0 + n1 * n1 < radius * radius and 0.0 < t < 1.0
+    th1, th2 = math.atan2(p1[1], p1[0]), math.atan2(p2[1], p2[0])
+    a1, a2 = math.acos(radius / d1), math.acos(radius / d2)
+    two_pi = 2.0 * math.pi
+    ccw = ((th2 - a2) - (th1 + a1)) % two_pi  # the arc going counter-clockwise, in [0, 2 pi)
+    cw = ((th1 - a1) - (th2 + a2)) % two_pi
+    if axis < 0:
+        if not crosses:
+            return False, straight
+        arc = min(ccw, cw)
     else:
-        axis, sign = ("xy".index(quadrant[-1]), -1.0 if quadrant.startswith("-") else 1.0)
-        s1, s2 = np.sign(p1[:, axis]) == sign, np.sign(p2[:, axis]) == sign
-        line = q1 + t[:, None] * seg  # the closest point of the (infinite) line to the axis
-        other_side = np.sign(line[:, axis]) != sign
-        either = s1 | s2
-        wrapped = outside & np.where(either, crosses | ((s1 != s2) & other_side), True)
-        # the arc that passes the constrained side: its midpoint on that side
-        mid_ccw = th1 + a1 + 0.5 * ccw
-        mid_cw = th1 - a1 - 0.5 * cw
-        pick = np.where(axis == 0, np.cos(mid_ccw), np.sin(mid_ccw)) * sign > 0.0
-        alt = np.where(axis == 0, np.cos(mid_cw), np.sin(mid_cw)) * sign > 0.0
-        arc = np.where(pick & alt, np.minimum(ccw, cw), np.where(pick, ccw, cw))
-    planar = np.sqrt(np.maximum(d1 ** 2 - radius ** 2, 0.0)) + np.sqrt(np.maximum(d2 ** 2 - radius ** 2, 0.0)) \
-        + radius * arc
-    length = np.sqrt(planar ** 2 + (p2[:, 2] - p1[:, 2]) ** 2)
-    return wrapped, np.where(wrapped, length, np.linalg.norm(p2 - p1, axis=-1))
+        c1 = p1[axis] * sign > 0.0
+        c2 = p2[axis] * sign > 0.0
+        line = (p1[axis] + t * (s0 if axis == 0 else s1)) * sign > 0.0  # the line's closest point to the axis
+        if (c1 or c2) and not crosses and not (c1 != c2 and not line):
+            return False, straight
+        m_ccw, m_cw = th1 + a1 + 0.5 * ccw, th1 - a1 - 0.5 * cw  # the arcs' midpoints on the constrained side?
+        on_ccw = (math.cos(m_ccw) if axis == 0 else math.sin(m_ccw)) * sign > 0.0
+        on_cw = (math.cos(m_cw) if axis == 0 else math.sin(m_cw)) * sign > 0.0
+        arc = min(ccw, cw) if on_ccw and on_cw else (ccw if on_ccw else cw)
+    planar = math.sqrt(d1 * d1 - radius * radius) + math.sqrt(d2 * d2 - radius * radius) + radius * arc
+    return True, math.sqrt(planar * planar + s2 * s2)
 
 
-def element_length(name: str, poses: dict) -> np.ndarray:
-    """Muscle-tendon length (N,) of one DAS4 element (m)."""
-    geo = geometry()
-    el = geo.elements[name]
-    pts = [_in_ground(poses, p["body"], p["location_m"]) for p in el["points"]]
-    n = pts[0].shape[0]
-    # segment k joins point k and k + 1; a wrap replaces that segment's straight length
-    seg_len = [np.linalg.norm(b - a, axis=-1) for a, b in zip(pts[:-1], pts[1:])]
-    taken = [np.zeros(n, dtype=bool) for _ in seg_len]
-    for wname in el["wraps"]:
-        w = geo.wraps[wname]
-        r_body, p_body = poses[w["body"]]
-        r_w = r_body @ rotation_xyz(w["rotation_xyz_rad"])
-        o_w = p_body + r_body @ np.array(w["translation_m"])
-        done = np.zeros(n, dtype=bool)
-        for k, (a, b) in enumerate(zip(pts[:-1], pts[1:])):
-            la = np.einsum("nji,nj->ni", r_w, a - o_w)
-            lb = np.einsum("nji,nj->ni", r_w, b - o_w)
-            if w["type"] == "WrapSphere":
-                wrapped, length = wrap_sphere(la, lb, w["radius_m"])
-            else:
-                wrapped, length = wrap_cylinder(la, lb, w["radius_m"], w["quadrant"])
-            use = wrapped & ~done & ~taken[k]
-            seg_len[k] = np.where(use, length, seg_len[k])
-            taken[k] |= use
-            done |= use
-    return np.sum(seg_len, axis=0)
+# ---------------------------------------------------------------- the kernel
+@jit.kernel
+def element_lengths_kernel(poses, point_body, point_xyz, element_points, element_wraps, wrap_body, wrap_rot,
+                           wrap_pos, wrap_radius, wrap_kind, wrap_axis, wrap_sign, out) -> None:
+    """Each element's muscle-tendon length (E,) for body poses (6, 3, 4) [R | p] in the thorax."""
+    pts = np.empty((MAX_POINTS, 3))
+    seg = np.empty(MAX_POINTS)
+    taken = np.zeros(MAX_POINTS, dtype=np.bool_)
+    a = np.empty(3)
+    b = np.empty(3)
+    for e in range(element_points.shape[0]):
+        first, end = element_points[e, 0], element_points[e, 1]
+        n = end - first
+        for k in range(n):
+            body = point_body[first + k]
+            for i in range(3):
+                pts[k, i] = poses[body, i, 3] + poses[body, i, 0] * point_xyz[first + k, 0] \
+                    + poses[body, i, 1] * point_xyz[first + k, 1] + poses[body, i, 2] * point_xyz[first + k, 2]
+        for k in range(n - 1):
+            d0, d1, d2 = pts[k + 1, 0] - pts[k, 0], pts[k + 1, 1] - pts[k, 1], pts[k + 1, 2] - pts[k, 2]
+            seg[k] = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            taken[k] = False
+        for slot in range(element_wraps.shape[1]):
+            w = element_wraps[e, slot]
+            if w < 0:
+                continue
+            body = wrap_body[w]
+            # the wrap's frame in the thorax: R = R_body R_w, o = p_body + R_body p_w
+            rw = np.empty((3, 3))
+            ow = np.empty(3)
+            for i in range(3):
+                ow[i] = poses[body, i, 3]
+                for j in range(3):
+                    ow[i] += poses[body, i, j] * wrap_pos[w, j]
+                    acc = 0.0
+                    for m in range(3):
+                        acc += poses[body, i, m] * wrap_rot[w, m, j]
+                    rw[i, j] = acc
+            for k in range(n - 1):
+                if taken[k]:
+                    continue
+                for j in range(3):  # a = R^T (p - o)
+                    a[j] = rw[0, j] * (pts[k, 0] - ow[0]) + rw[1, j] * (pts[k, 1] - ow[1]) + rw[2, j] * (pts[k, 2] - ow[2])
+                    b[j] = rw[0, j] * (pts[k + 1, 0] - ow[0]) + rw[1, j] * (pts[k + 1, 1] - ow[1]) \
+                        + rw[2, j] * (pts[k + 1, 2] - ow[2])
+                if wrap_kind[w] == SPHERE:
+                    wrapped, length = wrap_sphere(a, b, wrap_radius[w])
+                else:
+                    wrapped, length = wrap_cylinder(a, b, wrap_radius[w], wrap_axis[w], wrap_sign[w])
+                if wrapped:
+                    seg[k] = length
+                    taken[k] = True
+                    break
+        total = 0.0
+        for k in range(n - 1):
+            total += seg[k]
+        out[e] = total
 
 
-def device_coordinates(q_rad) -> tuple[dict, np.ndarray]:
-    """DAS4 coordinates for device postures ``q_rad`` (N, >=5), right-arm convention: the elbow
-    and forearm coordinates and the humerus' rotation in the scapula (N, 3, 3)."""
+@jit.kernel
+def moving_poses_kernel(fixed, gh_origin, hu_offset, el_axis, ur_offset, ps_axis, hum_in_scap, el, ps, poses) -> None:
+    """Body poses (6, 3, 4): the fixed girdle, then the humerus turned by ``hum_in_scap`` about
+    the glenohumeral centre, the ulna by ``el`` about the elbow's axis, the radius by ``ps``."""
+    for b in range(3):
+        for i in range(3):
+            for j in range(4):
+                poses[b, i, j] = fixed[b, i, j]
+    turn = np.empty((3, 3))
+    for i in range(3):  # humerus: R = R_scap H
+        for j in range(3):
+            acc = 0.0
+            for m in range(3):
+                acc += fixed[2, i, m] * hum_in_scap[m, j]
+            poses[3, i, j] = acc
+        poses[3, i, 3] = gh_origin[i]
+    _rodrigues(el_axis, el, turn)
+    _child(poses, 3, 4, hu_offset, turn)
+    _rodrigues(ps_axis, ps, turn)
+    _child(poses, 4, 5, ur_offset, turn)
+
+
+@jit.inline
+def _rodrigues(k, angle, out):
+    s, c = math.sin(angle), math.cos(angle)
+    v = 1.0 - c
+    out[0, 0], out[0, 1], out[0, 2] = c + k[0] * k[0] * v, k[0] * k[1] * v - k[2] * s, k[0] * k[2] * v + k[1] * s
+    out[1, 0], out[1, 1], out[1, 2] = k[1] * k[0] * v + k[2] * s, c + k[1] * k[1] * v, k[1] * k[2] * v - k[0] * s
+    out[2, 0], out[2, 1], out[2, 2] = k[2] * k[0] * v - k[1] * s, k[2] * k[1] * v + k[0] * s, c + k[2] * k[2] * v
+
+
+@jit.inline
+def _child(poses, parent, child, offset, turn):
+    for i in range(3):
+        poses[child, i, 3] = poses[parent, i, 3]
+        for m in range(3):
+            poses[child, i, 3] += poses[parent, i, m] * offset[m]
+        for j in range(3):
+            acc = 0.0
+            for m in range(3):
+                acc += poses[parent, i, m] * turn[m, j]
+            poses[child, i, j] = acc
+
+
+@jit.kernel
+def batch_kernel(fixed, gh_origin, hu_offset, el_axis, ur_offset, ps_axis, hum, el, ps, point_body, point_xyz,
+                 element_points, element_wraps, wrap_body, wrap_rot, wrap_pos, wrap_radius, wrap_kind, wrap_axis,
+                 wrap_sign, out) -> None:
+    """Element lengths (N, E) for N postures: humerus rotations in the scapula (N, 3, 3), elbow and
+    forearm angles (N,)."""
+    poses = np.empty((6, 3, 4))
+    for i in range(hum.shape[0]):
+        moving_poses_kernel(fixed, gh_origin, hu_offset, el_axis, ur_offset, ps_axis, hum[i], el[i], ps[i], poses)
+        element_lengths_kernel(poses, point_body, point_xyz, element_points, element_wraps, wrap_body, wrap_rot,
+                               wrap_pos, wrap_radius, wrap_kind, wrap_axis, wrap_sign, out[i])
+
+
+def element_lengths(hum_in_scapula: np.ndarray, el_rad, ps_rad) -> np.ndarray:
+    """(N, E) element lengths (``geometry().elements`` order) for DAS4's glenohumeral rotation
+    (N, 3, 3), elbow flexion EL_x and forearm rotation PS_y (N,)."""
+    g = geometry()
+    hum = np.ascontiguousarray(np.broadcast_to(hum_in_scapula, (len(np.atleast_1d(el_rad)), 3, 3)), dtype=np.float64)
+    n = hum.shape[0]
+    el = np.ascontiguousarray(np.broadcast_to(el_rad, (n,)), dtype=np.float64)
+    ps = np.ascontiguousarray(np.broadcast_to(ps_rad, (n,)), dtype=np.float64)
+    out = np.empty((n, len(g.elements)))
+    batch_kernel(g.fixed_poses, g.gh_origin, g.hu_offset, g.el_axis, g.ur_offset, g.ps_axis, hum, el, ps,
+                 g.point_body, g.point_xyz, g.element_points, g.element_wraps, g.wrap_body, g.wrap_rot, g.wrap_pos,
+                 g.wrap_radius, g.wrap_kind, g.wrap_axis, g.wrap_sign, out)
+    return out
+
+
+def glenohumeral(gh_y, gh_z, gh_yy) -> np.ndarray:
+    """DAS4's GH_y, GH_z, GH_yy as the humerus' rotation in the scapula: Ry Rz Ry (N, 3, 3)."""
+    return axis_rotation([0, 1.0, 0], gh_y) @ axis_rotation([0, 0, 1.0], gh_z) @ axis_rotation([0, 1.0, 0], gh_yy)
+
+
+def device_coordinates(q_rad) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """DAS4's (humerus in the scapula (N, 3, 3), EL_x (N,), PS_y (N,)) for device postures
+    ``q_rad`` (N, >= 5), right-arm convention."""
     q = np.atleast_2d(np.asarray(q_rad, dtype=float))
     n = q.shape[0]
     axes = model.arm("right").axes
     r_dev = np.broadcast_to(np.eye(3), (n, 3, 3))
     for j in range(3):
-        r_dev = r_dev @ _axis_rotation(axes[j], q[:, j])
-    geo = geometry()
-    r_hum = THORAX_TO_DEVICE.T @ r_dev @ THORAX_TO_DEVICE @ geo.humerus0
-    r_scap, _ = body_poses({}, 1)["scapula_r"]
-    coords = {"EL_x": q[:, 3], "PS_y": PS_NEUTRAL_RAD + q[:, 4]}
-    return coords, np.swapaxes(r_scap, -1, -2) @ r_hum
+        r_dev = r_dev @ axis_rotation(axes[j], q[:, j])
+    g = geometry()
+    r_scap = g.fixed_poses[2, :, :3]
+    hum = r_scap.T @ THORAX_TO_DEVICE.T @ r_dev @ THORAX_TO_DEVICE @ r_scap @ g.humerus0
+    return hum, q[:, 3].copy(), PS_NEUTRAL_RAD + q[:, 4]
 
 
 def lengths(q_rad) -> np.ndarray:
     """(N, 7) muscle-tendon lengths of ``MUSCLES`` (m): each the maximal-force-weighted mean of
     its elements' lengths, so that its moment arms are the same mean of theirs."""
-    coords, hum = device_coordinates(q_rad)
-    n = hum.shape[0]
-    poses = body_poses(coords, n, humerus_in_scapula=hum)
-    geo = geometry()
-    out = np.empty((n, len(MUSCLES)))
-    for i, g in enumerate(MUSCLES):
-        out[:, i] = sum(w * element_length(e, poses) for e, w in zip(geo.groups[g], geo.weights[g]))
-    return out
+    return element_lengths(*device_coordinates(q_rad)) @ geometry().weights.T
 
 
 def lengths_and_moment_arms(q_rad) -> tuple[np.ndarray, np.ndarray]:
@@ -254,3 +405,21 @@ def lengths_and_moment_arms(q_rad) -> tuple[np.ndarray, np.ndarray]:
     ls = lengths(np.concatenate(stencil)).reshape(1 + 2 * N_JOINTS, n, len(MUSCLES))
     arms = np.stack([-(ls[1 + 2 * j] - ls[2 + 2 * j]) / (2.0 * STEP_RAD) for j in range(N_JOINTS)], axis=-1)
     return ls[0], arms
+
+
+@jit.warms
+def _warm() -> None:
+    lengths_and_moment_arms(np.zeros((1, 7)))
+
+
+def body_poses(hum_in_scapula: np.ndarray, el_rad, ps_rad) -> np.ndarray:
+    """(N, 6, 3, 4) the ``BODIES``' poses [R | p] in the thorax (``moving_poses_kernel``)."""
+    g = geometry()
+    hum = np.asarray(hum_in_scapula, dtype=np.float64).reshape(-1, 3, 3)
+    n = hum.shape[0]
+    el, ps = np.broadcast_to(el_rad, (n,)), np.broadcast_to(ps_rad, (n,))
+    out = np.empty((n, len(BODIES), 3, 4))
+    for i in range(n):
+        moving_poses_kernel(g.fixed_poses, g.gh_origin, g.hu_offset, g.el_axis, g.ur_offset, g.ps_axis,
+                            np.ascontiguousarray(hum[i]), float(el[i]), float(ps[i]), out[i])
+    return out

@@ -50,23 +50,38 @@ def test_element_lengths_agree_with_opensim_over_the_joint_ranges_wrapping_inclu
     coords = _random_coordinates(m, n, seed=0)
     elements = list(paths.geometry().elements)
     ref = _opensim_lengths(m, s, coords, elements, n)
-    poses = paths.body_poses(coords, n)
-    mine = np.column_stack([paths.element_length(e, poses) for e in elements])
+    mine = _mine(coords)
+    poses = paths.body_poses(paths.glenohumeral(coords["GH_y"], coords["GH_z"], coords["GH_yy"]), coords["EL_x"],
+                             coords["PS_y"])
     err_mm = 1000 * np.abs(mine - ref)
     worst = np.unravel_index(err_mm.argmax(), err_mm.shape)
     assert err_mm.max() < 2.0, f"{elements[worst[1]]}: {err_mm.max():.2f} mm"
     # not vacuous: every wrap object bends some paths at some postures and not at others
-    for wname in paths.geometry().wraps:
-        users = [k for k, e in enumerate(elements) if wname in paths.geometry().elements[e]["wraps"]]
+    raw = paths.geometry().raw
+    for wname in raw["wraps"]:
+        users = [k for k, e in enumerate(elements) if wname in raw["elements"][e]["wraps"]]
         straight = np.column_stack([_straight(elements[k], poses) for k in users])
         bent = mine[:, users] > straight + 1e-6
         assert 0.05 < bent.mean() < 1.0 or wname == "elbow", (wname, bent.mean())
     assert np.mean(np.column_stack([_straight(e, poses) for e in elements]) < mine - 1e-6) > 0.2
 
 
+def _mine(coords: dict) -> np.ndarray:
+    """(N, E) element lengths at DAS4 coordinates."""
+    return paths.element_lengths(paths.glenohumeral(coords["GH_y"], coords["GH_z"], coords["GH_yy"]), coords["EL_x"],
+                                 coords["PS_y"])
+
+
 def _straight(element, poses) -> np.ndarray:
-    pts = [paths._in_ground(poses, p["body"], p["location_m"]) for p in paths.geometry().elements[element]["points"]]
-    return sum(np.linalg.norm(b - a, axis=-1) for a, b in zip(pts[:-1], pts[1:]))
+    """The element's length with no wrapping (its path points joined by straight lines)."""
+    out = 0.0
+    pts = []
+    for p in paths.geometry().raw["elements"][element]["points"]:
+        pose = poses[:, paths.BODIES.index(p["body"])]
+        pts.append(pose[:, :, 3] + pose[:, :, :3] @ np.array(p["location_m"]))
+    for a, b in zip(pts[:-1], pts[1:]):
+        out = out + np.linalg.norm(b - a, axis=-1)
+    return out
 
 
 def test_moment_arms_are_opensims_minus_dl_dq_within_10_percent_or_1_mm(opensim_model):
@@ -82,9 +97,7 @@ def test_moment_arms_are_opensims_minus_dl_dq_within_10_percent_or_1_mm(opensim_
         plus, minus = dict(coords), dict(coords)
         plus[name], minus[name] = coords[name] + H_RAD, coords[name] - H_RAD
         ref[:, :, c] = -(_opensim_lengths(m, s, plus, elements, n) - _opensim_lengths(m, s, minus, elements, n)) / (2 * H_RAD)
-        pp, pm = paths.body_poses(plus, n), paths.body_poses(minus, n)
-        for k, e in enumerate(elements):
-            mine[:, k, c] = -(paths.element_length(e, pp) - paths.element_length(e, pm)) / (2 * H_RAD)
+        mine[:, :, c] = -(_mine(plus) - _mine(minus)) / (2 * H_RAD)
     err = np.abs(mine - ref)
     assert np.all(err <= np.maximum(0.10 * np.abs(ref), 0.001)), f"worst {1000 * err.max():.2f} mm"
     assert np.abs(ref).max() > 0.05  # moment arms up to several cm were compared
@@ -106,46 +119,33 @@ def test_device_postures_give_opensims_lengths(opensim_model):
     arm = model.arm("right")
     n = 60
     q = model.random_configurations(arm, n, rng)
-    coords, hum = paths.device_coordinates(q)
+    hum, el, ps = paths.device_coordinates(q)
     a, b, c = _yzy(hum)
-    rebuilt = paths._axis_rotation([0, 1, 0], a) @ paths._axis_rotation([0, 0, 1], b) @ paths._axis_rotation([0, 1, 0], c)
-    assert np.abs(rebuilt - hum).max() < 1e-12
-    coords = dict(coords, GH_y=a, GH_z=b, GH_yy=c)
+    assert np.abs(paths.glenohumeral(a, b, c) - hum).max() < 1e-12
+    coords = {"GH_y": a, "GH_z": b, "GH_yy": c, "EL_x": el, "PS_y": ps}
     geo = paths.geometry()
-    elements = [e for g in paths.MUSCLES for e in geo.groups[g]]
-    ref = _opensim_lengths(m, s, coords, elements, n)
-    k = 0
-    ref_groups = np.empty((n, len(paths.MUSCLES)))
-    for i, g in enumerate(paths.MUSCLES):
-        w = geo.weights[g]
-        ref_groups[:, i] = ref[:, k:k + len(w)] @ w
-        k += len(w)
-    assert 1000 * np.abs(paths.lengths(q) - ref_groups).max() < 2.0
+    ref = _opensim_lengths(m, s, coords, list(geo.elements), n)
+    assert 1000 * np.abs(paths.lengths(q) - ref @ geo.weights.T).max() < 2.0
 
 
 def test_the_humerus_turns_with_the_devices_upper_arm_and_hangs_at_zero():
     arm = model.arm("right")
     rng = np.random.default_rng(3)
     q = model.random_configurations(arm, 20, rng)
-    _, hum0 = paths.device_coordinates(np.zeros((1, 7)))
-    _, hum = paths.device_coordinates(q)
-    r_scap, p_scap = paths.body_poses({}, 1)["scapula_r"]
+    hum0 = paths.device_coordinates(np.zeros((1, 7)))[0]
+    hum = paths.device_coordinates(q)[0]
+    r_scap = paths.geometry().fixed_poses[2, :, :3]
     to_dev = paths.THORAX_TO_DEVICE
     for i in range(len(q)):
-        turned = to_dev @ r_scap[0] @ hum[i] @ (to_dev @ r_scap[0] @ hum0[0]).T
+        turned = to_dev @ r_scap @ hum[i] @ (to_dev @ r_scap @ hum0[0]).T
         assert np.abs(turned - K.forward(arm, q[i]).links[2][:3, :3]).max() < 1e-12
     # at q = 0: the elbow straight below the shoulder centre, the elbow axis along the device's x
-    poses = paths.body_poses(*_coords_and_hum(np.zeros((1, 7))))
-    shaft = to_dev @ (poses["ulna_r"][1][0] - poses["humerus_r"][1][0])
+    poses = paths.body_poses(*paths.device_coordinates(np.zeros((1, 7))))[0]
+    hum_i, ulna_i = paths.BODIES.index("humerus_r"), paths.BODIES.index("ulna_r")
+    shaft = to_dev @ (poses[ulna_i, :, 3] - poses[hum_i, :, 3])
     assert np.degrees(math.acos(-shaft[2] / np.linalg.norm(shaft))) < 1e-9
-    hu = next(j for j in paths.geometry().chain if j["joint"] == "hu")
-    elbow_axis = to_dev @ poses["humerus_r"][0][0] @ (np.array(hu["axis"]) / np.linalg.norm(hu["axis"]))
+    elbow_axis = to_dev @ poses[hum_i, :, :3] @ paths.geometry().el_axis
     assert elbow_axis[0] > math.cos(math.radians(5))  # the carrying angle keeps it within 5 deg
-
-
-def _coords_and_hum(q):
-    coords, hum = paths.device_coordinates(q)
-    return coords, len(q), hum
 
 
 def test_moment_arms_have_their_anatomical_signs():
