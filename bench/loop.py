@@ -56,7 +56,7 @@ async def run(seconds: float, rate: float, patient: bool, listeners: int, mode: 
     server.add_patient(patient_id="BENCH", side="right", height_m=1.74, mass_kg=75, upper_arm_m=0.3, forearm_m=0.27,
                        device_height_m=0.86)
     server.select_patient("BENCH")
-    server.set_mode(mode)
+    server.set_mode(mode, data=_bench_data(mode))
     sink = []
     for _ in range(listeners):
         server.listeners.append(lambda snap: sink.append(json.dumps(snap, default=str)[:10]))
@@ -74,6 +74,17 @@ async def run(seconds: float, rate: float, patient: bool, listeners: int, mode: 
     setup = dict(setup, loop_stats=server.runner.stats)
     return dict(tick_figures(path, rate), mode=mode, seconds=seconds, expected_ticks=int(seconds * rate),
                 patient=patient, ui_listeners=listeners, loop_process=setup)
+
+
+def _bench_data(mode: str) -> dict | None:
+    """A mode's required array parameters when the bench's patient has no fit: for emg-admittance
+    the DAS4 model's own muscle parameters (a tick costs the same whatever their values)."""
+    if mode != "emg-admittance":
+        return None
+    from controller.emg.fitting import full_params, parameter_box
+    from controller.emg.mode import pack
+
+    return {"emg_model": pack(full_params(parameter_box()[0]), np.full(7, 0.5), 1.0, (0.75, 0.28), np.zeros(4))}
 
 
 async def reaches(server, stop: asyncio.Event, period_s: float = 10.0) -> None:

@@ -21,7 +21,8 @@ Modes here (section 1.5):
 - ``gravity``: gravity compensation only (with some friction compensation).
 - ``hold``: PID hold of the pose the device had when the mode started.
 - the admittance modes of chapter 4 (``controller.admittance.modes``): ``joint-admittance``,
-  ``task-admittance``, ``task-admittance-vg``, ``handle-admittance``.
+  ``task-admittance``, ``task-admittance-vg``, ``handle-admittance``;
+- chapter 6's ``emg-admittance`` (``controller.emg.mode``).
 """
 
 from __future__ import annotations

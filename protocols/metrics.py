@@ -247,6 +247,9 @@ def analyse(rec) -> SessionAnalysis:
     mode_events = [e for e in events if e.get("kind") == "mode"]
     protocol = next((e for e in events if e.get("kind") == "protocol_start"), None)
     unavailable = [e["mode"] for e in events if e.get("kind") == "mode_unavailable"]
+    for e in events:
+        if e.get("kind") == "mode_unavailable":
+            issues.append(f"{e['mode']} was not run: {e.get('reason', 'not built in this version')}")
     edges = np.diff(enable.astype(int))
     presses, releases = list(np.nonzero(edges == 1)[0] + 1), list(np.nonzero(edges == -1)[0] + 1)
     if enable[0]:

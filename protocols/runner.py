@@ -122,7 +122,12 @@ class ProtocolRunner:
                 self.unavailable.append(mode)
                 srv.event("mode_unavailable", mode=mode, reason="not built in this version")
                 continue
-            srv.set_mode(mode)
+            try:
+                srv.set_mode(mode)
+            except InputError as e:  # e.g. the EMG mode without an accepted fit for this patient
+                self.unavailable.append(mode)
+                srv.event("mode_unavailable", mode=mode, reason=str(e))
+                continue
             await srv.run_for(0.5)
             for rep in range(p.repetitions):
                 for index, name in enumerate(p.order(self.rng)):

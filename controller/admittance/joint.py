@@ -33,11 +33,14 @@ def torque_kernel(wrench, jac, sensor_index, p, out) -> None:
 
 
 @jit.kernel
-def step_kernel(p, dt, wrench, jac, sensor_index, q, qd, lo, hi, s, q_des, qd_des) -> None:
+def step_kernel(p, dt, wrench, jac, sensor_index, extra, q, qd, lo, hi, s, q_des, qd_des) -> None:
     """One tick (eq. 4.31): z' = k_i Gamma per joint, its lead over q decayed and saturated at
     p[P_MAXE], z inside the joint limits; q_des = z + k_p Gamma - k_d qd, inside the limits;
-    qd_des its low-passed rate. ``q_des`` also receives Gamma before it is overwritten."""
+    qd_des its low-passed rate. Gamma is the sensors' torque plus ``extra`` (7,), a torque from
+    elsewhere (the EMG mode's prediction, eq. 6.12); ``q_des`` receives Gamma before it is overwritten."""
     torque_kernel(wrench, jac, sensor_index, p, q_des)
+    for j in range(7):
+        q_des[j] += extra[j]
     a = filter_fraction(dt)
     keep = 1.0 - p[P_DECAY] * dt
     for j in range(7):

@@ -64,6 +64,7 @@ class _State:
         self.q_des, self.qd_des = np.zeros(7), np.zeros(7)
         self.released_s = 0.0  # since the brakes last released (the soft start)
         self.p_soft = params.copy()  # the parameters with the gains ramped during the soft start
+        self.extra = np.zeros(7)  # a torque added to the sensors' in joint space (the EMG mode's prediction)
 
 
 def _idle(est) -> bool:
@@ -242,8 +243,8 @@ def _task_step(st: _State, est, p: dict, data: dict, cmd: ModeCommand):
         T.step_kernel(_soft_start(st, est, _TASK_GAINS), est.dt_s, est.wrench_world, fs.frames, est.sensor_index, est.tool_index, fs.links, fs.axes,
                       est.q, est.qd, est.swivel_rad, st.target, phi_eq, ik.w, ik.pts, ik.tool0_inv, ik.branch,
                       ik.lengths, ik.wrist_in_tool, st.lo, st.hi, st.s, st.work, st.q_des, st.qd_des)
-        J.step_kernel(_soft_start(jt, est, _JOINT_GAINS), est.dt_s, est.wrench_world, fs.jac, est.sensor_index, est.q,
-                      est.qd, st.lo, st.hi, jt.s,
+        J.step_kernel(_soft_start(jt, est, _JOINT_GAINS), est.dt_s, est.wrench_world, fs.jac, est.sensor_index,
+                      jt.extra, est.q, est.qd, st.lo, st.hi, jt.s,
                       jt.q_des, jt.qd_des)
         T.blend_kernel(st.share, st.q_des, st.qd_des, jt.q_des, jt.qd_des, st.q_out, st.qd_out)
         cmd.hold_at(st.q_out, st.qd_out)
@@ -281,7 +282,7 @@ def _joint_step(st: _State, est, p: dict, data: dict, cmd: ModeCommand):
         _hold(est, cmd)
     else:
         J.step_kernel(_soft_start(st, est, _JOINT_GAINS), est.dt_s, est.wrench_world, est.frames.jac, est.sensor_index,
-                      est.q, est.qd, st.lo, st.hi,
+                      st.extra, est.q, est.qd, st.lo, st.hi,
                       st.s, st.q_des, st.qd_des)
         cmd.hold_at(st.q_des, st.qd_des)
     support(cmd, p)
@@ -351,6 +352,12 @@ register(Mode("swivel-admittance", "Task-space admittance with swivel support",
 register(Mode("handle-admittance", "Handle admittance (1 sensor, baseline)",
               "A mass-damper at the handle only, as a single-sensor admittance controller does; the elbow is left "
               "free. For comparison with the four-sensor modes.", _HANDLE + SUPPORT, _handle_init, _handle_step))
+
+
+# joint-space admittance's pieces, for a mode built on it (the EMG mode, controller/emg/mode.py,
+# registered from here: it needs these, and any import order must give the whole registry)
+JOINT_PARAMS, joint_init, joint_step = _JOINT, _joint_init, _joint_step
+from controller.emg import mode as _emg  # noqa: E402,F401
 
 
 @jit.warms

@@ -143,13 +143,19 @@ FLAT_RMS_V = 1e-6  # below the amplifier's noise: nothing connected, or a dead c
 SATURATED_FRACTION = 0.01  # samples at the rails
 MAINS_FRACTION = 0.5  # of the 20-450 Hz power within 1 Hz of the mains and its harmonics
 DRIFT_FRACTION = 0.8  # of the whole power below 20 Hz: movement artefact, an electrode lifting
+HUM_RATIO = 5.0  # a channel's hum this many times the channels' median: its electrode is off (impedance) ...
+HUM_SHARE = 0.2  # ... if the hum is also this much of its EMG band (a strong muscle's own 60 Hz is not hum)
 
 
 def check_channels(raw_v: np.ndarray, rate_hz: float, names=None, full_scale_v: float | None = None,
-                   notch_hz: float = NOTCH_HZ) -> list[dict]:
-    """Per channel: {"channel", "ok", "problems": [in words], "rms_v", "mains_fraction",
+                   notch_hz: float = NOTCH_HZ, resting: bool = False) -> list[dict]:
+    """Per channel: {"channel", "ok", "problems": [in words], "rms_v", "mains_fraction", "hum_ratio",
     "drift_fraction", "saturated_fraction"}. ``full_scale_v``: the amplifier's rails (else the
-    channel's own largest magnitude stands for them, counted only if it repeats)."""
+    channel's own largest magnitude stands for them, counted only if it repeats). The hum counts
+    two ways: most of a channel's EMG band (with the muscles working), and, with three channels or
+    more, a channel's hum ``HUM_RATIO`` times the channels' median and ``HUM_SHARE`` of its band
+    (its electrode's impedance: hum pickup grows with it, section 6.1.1's 10 kOhm). ``resting``: the EMG of a patient at rest,
+    where a quiet channel is mostly the amplifier's noise and the hum, so only the second counts."""
     raw = _raw(raw_v)
     rate_hz = validate.scalar(rate_hz, "rate_hz", 2 * 3 * NOTCH_HZ, 1e6, " Hz")
     mains = _notch(notch_hz)
@@ -161,6 +167,11 @@ def check_channels(raw_v: np.ndarray, rate_hz: float, names=None, full_scale_v: 
     hum = np.zeros_like(f, dtype=bool)
     for h in range(1, 8):
         hum |= np.abs(f - h * mains) <= 1.0
+    # the hum's amplitude: the mains line's phasor (a muscle's broadband EMG adds little to it)
+    phasor = np.exp(-2j * np.pi * mains * np.arange(len(raw)) / rate_hz)
+    hum_amp = 2.0 * np.abs(phasor @ (raw - raw.mean(axis=0))) / len(raw)
+    live = np.sqrt(np.mean((raw - raw.mean(axis=0)) ** 2, axis=0)) >= FLAT_RMS_V
+    median_hum = float(np.median(hum_amp[live])) if live.sum() >= 3 else 0.0
     out = []
     for k, name in enumerate(names):
         x = raw[:, k] - raw[:, k].mean()
@@ -171,6 +182,7 @@ def check_channels(raw_v: np.ndarray, rate_hz: float, names=None, full_scale_v: 
         at_rails = float(np.mean(np.abs(raw[:, k]) >= 0.999 * rails)) if rails > 0 else 0.0
         r = {"channel": name, "rms_v": rms,
              "mains_fraction": float(p[band & hum].sum() / inband) if inband > 0 else 0.0,
+             "hum_ratio": float(hum_amp[k] / median_hum) if median_hum > 0 else 1.0,
              "drift_fraction": float(p[f < HIGH_PASS_HZ].sum() / total) if total > 0 else 0.0,
              "saturated_fraction": at_rails}
         problems = []
@@ -179,9 +191,12 @@ def check_channels(raw_v: np.ndarray, rate_hz: float, names=None, full_scale_v: 
         else:
             if at_rails > SATURATED_FRACTION:
                 problems.append(f"saturated ({100 * at_rails:.1f} % of samples at {rails:.3g} V): lower the gain")
-            if r["mains_fraction"] > MAINS_FRACTION:
+            if r["mains_fraction"] > MAINS_FRACTION and not resting:
                 problems.append(f"mostly mains hum ({100 * r['mains_fraction']:.0f} % of the EMG band at "
                                 f"{mains:g} Hz and harmonics): the electrode is off or its skin contact poor")
+            elif r["hum_ratio"] > HUM_RATIO and r["mains_fraction"] > HUM_SHARE:
+                problems.append(f"mains hum {r['hum_ratio']:.0f} times the other channels' ({mains:g} Hz and "
+                                "harmonics): the electrode is off or its skin contact poor")
             if r["drift_fraction"] > DRIFT_FRACTION:
                 problems.append(f"mostly drift ({100 * r['drift_fraction']:.0f} % of the power below "
                                 f"{HIGH_PASS_HZ:g} Hz): movement artefact or an electrode lifting")

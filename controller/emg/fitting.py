@@ -75,6 +75,7 @@ class TrainingData:
     dt_s: float
     mvc_v: np.ndarray  # the MVC each channel was normalised by
     limb_moments_kg_m: np.ndarray | None = None  # (2,) known (``limb_moments``) or None: fitted
+    shape_a: float = 1.0  # the activations' nonlinear gain (section 6.1.1 step 6)
 
     def known_torques(self, rows) -> np.ndarray:
         """Gamma plus, where the limb's moments are known, the torque that holds the limb up."""
@@ -165,7 +166,7 @@ def from_recording(rec, arm: model.Arm, mvc_v=None, shape_a: float = 1.0, notch_
     return TrainingData(t_s=t[idx], q_rad=q, activation=act, envelope_v=env[emg_idx], tau_sensor_nm=tau, gravity=limb_gravity_regressor(arm, q),
                         lengths_m=lengths, moment_arms_m=arms[:, :, :N_MODEL_JOINTS], trial=trial_arr,
                         repetition=np.array([reps[k] for k in trial_arr]), restart=np.concatenate(restart),
-                        dt_s=step * float(np.median(np.diff(t))), mvc_v=np.asarray(mvc),
+                        dt_s=step * float(np.median(np.diff(t))), mvc_v=np.asarray(mvc), shape_a=float(shape_a),
                         limb_moments_kg_m=None if limb_moments_kg_m is None else
                         np.array([validate.scalar(v, "limb_moments_kg_m", 0.0, 5.0, " kg m") for v in limb_moments_kg_m]))
 

@@ -407,9 +407,6 @@ def lengths_and_moment_arms(q_rad) -> tuple[np.ndarray, np.ndarray]:
     return ls[0], arms
 
 
-@jit.warms
-def _warm() -> None:
-    lengths_and_moment_arms(np.zeros((1, 7)))
 
 
 def body_poses(hum_in_scapula: np.ndarray, el_rad, ps_rad) -> np.ndarray:
@@ -423,3 +420,55 @@ def body_poses(hum_in_scapula: np.ndarray, el_rad, ps_rad) -> np.ndarray:
         moving_poses_kernel(g.fixed_poses, g.gh_origin, g.hu_offset, g.el_axis, g.ur_offset, g.ps_axis,
                             np.ascontiguousarray(hum[i]), float(el[i]), float(ps[i]), out[i])
     return out
+
+
+# ---------------------------------------------------------------- one posture, in the loop
+def posture_constants() -> tuple:
+    """The arrays ``group_lengths_kernel`` takes after the posture, in order (computed once)."""
+    g = geometry()
+    r_scap = g.fixed_poses[2, :, :3]
+    m1 = np.ascontiguousarray(r_scap.T @ THORAX_TO_DEVICE.T)
+    m2 = np.ascontiguousarray(THORAX_TO_DEVICE @ r_scap @ g.humerus0)
+    axes = np.ascontiguousarray(model.arm("right").axes[:3])
+    return (m1, m2, axes, g.fixed_poses, g.gh_origin, g.hu_offset, g.el_axis, g.ur_offset, g.ps_axis, g.point_body,
+            g.point_xyz, g.element_points, g.element_wraps, g.wrap_body, g.wrap_rot, g.wrap_pos, g.wrap_radius,
+            g.wrap_kind, g.wrap_axis, g.wrap_sign, g.weights, np.empty((6, 3, 4)), np.empty(len(g.elements)),
+            np.empty((3, 3)), np.empty((3, 3)))
+
+
+@jit.kernel
+def group_lengths_kernel(q, m1, m2, axes, fixed, gh_origin, hu_offset, el_axis, ur_offset, ps_axis, point_body,
+                         point_xyz, element_points, element_wraps, wrap_body, wrap_rot, wrap_pos, wrap_radius, wrap_kind,
+                         wrap_axis, wrap_sign, weights, poses, elements, turn, hum, out) -> None:
+    """``lengths`` for one device posture q (>= 5,) into out (7,): the humerus M1 R_device(q) M2
+    (``device_coordinates``), the poses, the elements, their weighted means."""
+    for i in range(3):
+        for j in range(3):
+            hum[i, j] = m1[i, j]
+    for k in range(3):  # hum <- hum Rod(axis_k, q_k)
+        _rodrigues(axes[k], q[k], turn)
+        for i in range(3):
+            r0, r1, r2 = hum[i, 0], hum[i, 1], hum[i, 2]
+            for j in range(3):
+                poses[0, 0, j] = r0 * turn[0, j] + r1 * turn[1, j] + r2 * turn[2, j]
+            for j in range(3):
+                hum[i, j] = poses[0, 0, j]
+    for i in range(3):
+        r0, r1, r2 = hum[i, 0], hum[i, 1], hum[i, 2]
+        for j in range(3):
+            turn[i, j] = r0 * m2[0, j] + r1 * m2[1, j] + r2 * m2[2, j]
+    moving_poses_kernel(fixed, gh_origin, hu_offset, el_axis, ur_offset, ps_axis, turn, q[3], PS_NEUTRAL_RAD + q[4],
+                        poses)
+    element_lengths_kernel(poses, point_body, point_xyz, element_points, element_wraps, wrap_body, wrap_rot, wrap_pos,
+                           wrap_radius, wrap_kind, wrap_axis, wrap_sign, elements)
+    for m in range(weights.shape[0]):
+        acc = 0.0
+        for e in range(weights.shape[1]):
+            acc += weights[m, e] * elements[e]
+        out[m] = acc
+
+
+@jit.warms
+def _warm() -> None:
+    lengths_and_moment_arms(np.zeros((1, 7)))
+    group_lengths_kernel(np.zeros(7), *posture_constants(), np.zeros(len(MUSCLES)))

@@ -161,7 +161,7 @@ def _cmd_protocol_run(args) -> int:
         lines.append(f"  {mode:18s} {m['complete']}/{m['trials']} complete; time {t.get('mean') or 0:.2f} "
                      f"+- {t.get('ci95') or 0:.2f} s; force {f.get('mean') or 0:.1f} +- {f.get('ci95') or 0:.1f} N")
     for mode in summary["unavailable_modes"]:
-        lines.append(f"  {mode:18s} unavailable (not built in this version)")
+        lines.append(f"  {mode:18s} unavailable (see the note)")
     for issue in summary["issues"]:
         lines.append(f"  note: {issue}")
     print("\n".join(lines))
@@ -178,7 +178,7 @@ def _cmd_emg_fit(args) -> int:
             print(json.dumps({"evaluations": evaluations, "cost": cost}), flush=True)
 
     out = fit_emg(args.data, patient=args.patient, session_id=args.session, method=args.method, seed=args.seed,
-                  max_evaluations=args.evaluations, device=args.device, progress=progress)
+                  max_evaluations=args.evaluations, device=args.device, progress=progress, accept=args.accept)
     r2 = ", ".join(f"{v:.3f}" for v in out["r2_held_out"])
     text = (f"patient {out['patient_id']}: EMG fit version {out['version']} ({out['method']}, seed {out['seed']}) from "
             f"session {out['session']}: {out['evaluations']} evaluations in {out['wall_s']:.1f} s; held-out R^2 "
@@ -186,6 +186,7 @@ def _cmd_emg_fit(args) -> int:
     if "ceiling" in out:
         text += "\n  the patient's own muscles from the same EMG (ceiling): " + ", ".join(
             f"{v:.3f}" for v in out["ceiling"]["r2_held_out"])
+    text += "; accepted" if out["accepted"] else "; not accepted (exo-clinic emg fit ... --accept)"
     if not out["valid"]:
         text += "\n  warning: a muscle's parameters fail the validity check (section 6.2.2 step 6)"
     _print(out, args.json, text)
@@ -357,6 +358,7 @@ def build_parser() -> argparse.ArgumentParser:
     ef.add_argument("--seed", type=int, default=0)
     ef.add_argument("--evaluations", type=int, help="the cost evaluations allowed (default per method)")
     ef.add_argument("--progress", action="store_true", help="print the best cost as the fit goes (JSON lines)")
+    ef.add_argument("--accept", action="store_true", help="make it the fit the emg-admittance mode uses")
     ef.add_argument("--json", action="store_true")
     ef.set_defaults(func=_cmd_emg_fit)
     ec = emg_sub.add_parser("check", help="check a session's EMG channels (flat, saturated, mains hum, drift)")

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -35,6 +36,7 @@ from server.realtime.safety import FAULT_BIT
 from server.storage.store import Store
 
 UI_PERIOD_S = 1.0 / 30.0
+EMG_CHECK_S = 3.0  # the raw EMG kept for the electrode check before a mode that uses it
 
 
 @dataclass(frozen=True)
@@ -140,7 +142,9 @@ class ClinicServer:
         self._last_batch = time.monotonic()
         self.loop_error: str | None = None
         self.started = False
-        self.health = {"ticks": 0, "overruns": 0}  # ticks seen and ticks started a period or more late
+        self.health = {"ticks": 0, "overruns": 0}
+        self._emg_recent: deque = deque()  # the last EMG_CHECK_S of raw EMG blocks
+        self._emg_samples = 0  # ticks seen and ticks started a period or more late
         self.sim_speed: float | None = None  # set by ``drive``
         self.loop_choice = None  # server.app.loop_choice.LoopChoice: which loop `serve` chose and why
         self.protocol = None  # the protocol runner started in the open session (protocols.runner)
@@ -240,6 +244,7 @@ class ClinicServer:
     def _consume(self, rows: np.ndarray, emg: list, events: list, status: dict | None = None) -> None:
         if self.recorder is not None:
             self.recorder.write(rows, emg, events)
+        self._keep_emg(emg)
         if len(rows):
             self.latest = rows[-1]
             self.health["ticks"] += len(rows)
@@ -252,6 +257,31 @@ class ClinicServer:
         if events:
             self.events = (self.events + events)[-200:]
         self._notify(force=bool(events))
+
+    def _keep_emg(self, emg: list) -> None:
+        for _, block in emg:
+            if len(block):
+                self._emg_recent.append(np.asarray(block, dtype=float))
+                self._emg_samples += len(block)
+        keep = int(EMG_CHECK_S * self.emg_rate_hz())
+        while self._emg_recent and self._emg_samples - len(self._emg_recent[0]) >= keep:
+            self._emg_samples -= len(self._emg_recent.popleft())
+
+    def emg_rate_hz(self) -> float:
+        """The EMG's rate: its samples per tick (one block per tick) at the loop's rate."""
+        return (len(self._emg_recent[-1]) if self._emg_recent else 2) * self.config.rate_hz
+
+    def check_emg(self) -> list[dict]:
+        """Section 6.1.1's electrode check on the last ``EMG_CHECK_S`` of raw EMG, channels named."""
+        from controller.emg.activation import check_channels
+        from server.sim.config import MUSCLES
+
+        if self._emg_samples < int(0.5 * EMG_CHECK_S * self.emg_rate_hz()):
+            raise InputError("EMG", f"has {self._emg_samples} samples in the last {EMG_CHECK_S:g} s",
+                             "the EMG amplifier connected and streaming")
+        raw = np.concatenate(list(self._emg_recent))
+        names = list(MUSCLES) if raw.shape[1] == len(MUSCLES) else None
+        return check_channels(raw, self.emg_rate_hz(), names, resting=True)  # (a patient may be at rest)
 
     def _notify(self, force: bool = False) -> None:
         now = time.monotonic()
@@ -416,7 +446,13 @@ class ClinicServer:
         parameters (``data``) travel with the command, by default from the patient's fits."""
         mode = M.get(name)
         checked = mode.check_params(params)
-        self.runner.send(SetMode(name, checked, self.mode_data(mode, data)))
+        mode_data = self.mode_data(mode, data)
+        if any(d.source.startswith("emg.") for d in mode.data):  # a mode driven by the EMG: its electrodes first
+            bad = [c for c in self.check_emg() if not c["ok"]]
+            if bad:
+                raise InputError("EMG", "; ".join(f"channel {c['channel']}: {', '.join(c['problems'])}" for c in bad),
+                                 f"every electrode passing the check before {name} starts")
+        self.runner.send(SetMode(name, checked, mode_data))
         return checked
 
     def estop(self, source: str = "ui") -> None:

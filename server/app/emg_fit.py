@@ -95,8 +95,11 @@ def training_data(data_dir: str | Path, session_id: int):
 
 
 def fit_emg(data_dir: str | Path, patient: str | None = None, session_id: int | None = None, method: str = "cma",
-            seed: int = 0, max_evaluations: int | None = None, device: str = "mock", progress=None) -> dict:
-    """Fit one patient's muscle model; returns the command's JSON (see the module docstring)."""
+            seed: int = 0, max_evaluations: int | None = None, device: str = "mock", progress=None,
+            accept: bool = False) -> dict:
+    """Fit one patient's muscle model; returns the command's JSON (see the module docstring).
+    ``accept``: make it the fit the emg-admittance mode uses (its ``packed`` vector)."""
+    from controller.emg.mode import pack
     from server.storage.store import Store
 
     if session_id is None:
@@ -110,10 +113,14 @@ def fit_emg(data_dir: str | Path, patient: str | None = None, session_id: int | 
     if truth is not None:
         out["ceiling"] = ceiling(data, truth)
     out.update(patient_id=patient_id, session=int(session_id), score=round(score, 4), samples=int(len(data.t_s)),
-               mvc_v=[round(float(v), 6) for v in data.mvc_v])
+               mvc_v=[float(v) for v in data.mvc_v], accepted=bool(accept))
+    packed = pack(result.params, data.mvc_v, data.shape_a, result.linear[:2], result.linear[2:]).tolist()
     store = Store(Path(data_dir) / "clinic.db")
     try:
-        out["version"] = store.add_fit(patient_id, "emg", dict(out), score, source_session=int(session_id))
+        out["version"] = store.add_fit(patient_id, "emg", dict(out, packed=packed), score,
+                                       source_session=int(session_id))
+        if accept:
+            store.accept_fit(patient_id, "emg", out["version"])
     finally:
         store.close()
     return out

@@ -24,7 +24,7 @@ changes, faults, commands) for the recorder and the UI.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -75,6 +75,7 @@ class LoopConfig:
     limits: SafetyLimits = SafetyLimits()
     transition_s: float = 0.3  # cross-fade on mode and gain changes
     initial_mode: str = "manual"
+    initial_data: dict = field(default_factory=dict)  # the initial mode's array parameters (``Mode.data``)
     auto_tare: bool = True  # tare the sensors from the still device at each enable press (controller.estimate)
 
 
@@ -135,7 +136,7 @@ class LoopCore:
         self.mode_names = list(M.REGISTRY)  # the row's mode index -> name (recorded with every session)
         initial = M.get(self.config.initial_mode)
         self.mode = initial
-        self.params, self.data = initial.check_params({}), {}
+        self.params, self.data = initial.check_params({}), initial.check_data(self.config.initial_data)
         for ch in self.channels:
             ch.current = _ModeRun(initial, self.params, self.data)
         self.mode_number = self._index(initial.name)

@@ -136,3 +136,17 @@ def test_bad_input_is_refused_naming_the_field(call, field):
     with pytest.raises(InputError) as e:
         call()
     assert e.value.field == field
+
+
+def test_at_rest_only_the_channel_whose_hum_stands_out_is_refused():
+    """A resting patient's channels are the amplifier's noise and some hum, so "mostly hum" says
+    nothing; an electrode half off picks up many times the others' hum (its impedance)."""
+    rng = np.random.default_rng(3)
+    t = np.arange(int(3 * FS)) / FS
+    noise = 5e-3 * rng.standard_normal((len(t), 5))
+    hum = np.sin(2 * np.pi * 60 * t + rng.uniform(0, 6, (5, 1))).T * np.array([6e-3, 8e-3, 5e-3, 7e-3, 0.15])
+    checks = A.check_channels(noise + hum, FS, ["a", "b", "c", "d", "off"], resting=True)
+    assert [c["ok"] for c in checks] == [True] * 4 + [False]
+    assert "times the other channels'" in checks[-1]["problems"][0] and checks[-1]["hum_ratio"] > 15
+    # not at rest, every channel here is mostly hum: refused
+    assert not any(c["ok"] for c in A.check_channels(noise + hum, FS))

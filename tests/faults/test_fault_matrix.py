@@ -19,6 +19,16 @@ from server.sim import MockDevice, Move
 
 SL = TICK_LAYOUT.slices
 MODES = tuple(M.REGISTRY)
+
+
+def _data(mode: str) -> dict:
+    """A mode's required array parameters: the EMG mode's a plausible muscle model (DAS4's own)."""
+    if mode != "emg-admittance":
+        return {}
+    from controller.emg.fitting import full_params, parameter_box
+    from controller.emg.mode import pack
+
+    return {"emg_model": pack(full_params(parameter_box()[0]), np.full(7, 0.5), 1.0, (0.75, 0.28), np.zeros(4))}
 MOMENTS = ("rest", "mid-reach", "mode-switch")
 
 
@@ -78,13 +88,14 @@ def _runner(mode: str, moment: str):
     clock = SimClock()
     dev = MockDevice(patient="p01_mild", clock=clock)  # (its arm at rest where the patient's is: straps slack)
     dev.enable_override = True  # the enable button held: the device under power
-    runner = SimRunner(LoopCore(dev.arm, LoopConfig(initial_mode=mode)), dev, clock)
+    runner = SimRunner(LoopCore(dev.arm, LoopConfig(initial_mode=mode, initial_data=_data(mode))), dev, clock)
     runner.run(0.3)
     if moment != "rest":  # the patient reaching for chapter 4's target 3
         dev.perform([Move(spec.peg_target(3, dev.cfg.device_height_m, dev.cfg.side, 0.05)), Move(None)])
         runner.run(1.4)
     if moment == "mode-switch":
-        runner.send(SetMode(MODES[(MODES.index(mode) + 1) % len(MODES)]))
+        following = MODES[(MODES.index(mode) + 1) % len(MODES)]
+        runner.send(SetMode(following, {}, _data(following)))
     runner.drain()
     return runner, dev
 

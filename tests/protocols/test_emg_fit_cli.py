@@ -7,9 +7,13 @@ import json
 import subprocess
 import sys
 
+from pathlib import Path
+
 import numpy as np
 
 from server.storage.store import Store
+
+ROOT = Path(__file__).resolve().parents[2]
 
 EVALUATIONS = 1500  # a short fit (the bench runs the default 6,000: docs/emg.md)
 
@@ -22,7 +26,7 @@ def _cli(*args, data):
 def test_a_mock_patient_is_fitted_from_its_training_recording_and_stored(tmp_path):
     data = tmp_path / "d"
     r = _cli("emg", "fit", "--device", "mock", "--patient", "p01_mild", "--method", "cma", "--seed", "0",
-             "--evaluations", str(EVALUATIONS), "--json", data=data)
+             "--evaluations", str(EVALUATIONS), "--accept", "--json", data=data)
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout.strip().splitlines()[-1])
     assert out["method"] == "cma" and out["evaluations"] >= EVALUATIONS and out["valid"]
@@ -39,6 +43,7 @@ def test_a_mock_patient_is_fitted_from_its_training_recording_and_stored(tmp_pat
     finally:
         store.close()
     assert [f["version"] for f in fits] == [out["version"]] and fits[0]["source_session"] == out["session"]
+    assert fits[0]["accepted"] and len(fits[0]["params"]["packed"]) == 84
     assert set(fits[0]["params"]["params"]) == {"biceps", "triceps", "pect_sternal", "pect_clavicular",
                                                 "delt_clavicular", "delt_acromial", "delt_scapular"}
     # the same session's electrodes pass the check, each channel named
@@ -49,3 +54,28 @@ def test_a_mock_patient_is_fitted_from_its_training_recording_and_stored(tmp_pat
     # a session that is not there is the user's error, said plainly
     r = _cli("emg", "fit", "--session", "99", data=data)
     assert r.returncode == 2 and "session" in r.stderr and "Traceback" not in r.stderr
+
+
+def _short_reach(tmp_path, repetitions=1):
+    spec = (ROOT / "protocols" / "builtin" / "emg-reach.toml").read_text()
+    path = tmp_path / "emg-reach-short.toml"
+    path.write_text(spec.replace("repetitions = 25", f"repetitions = {repetitions}").replace(
+        'name = "emg-reach"', 'name = "emg-reach-short"'))
+    return path
+
+
+def test_the_emg_mode_runs_the_reaches_with_an_accepted_fit_and_is_refused_without(tmp_path):
+    data = tmp_path / "d"
+    r = _cli("protocol", "run", str(_short_reach(tmp_path)), "--patient", "p01_mild", "--json", data=data)
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout.strip().splitlines()[-1])
+    assert s["unavailable_modes"] == ["emg-admittance"] and list(s["modes"]) == ["joint-admittance"]
+    assert any("emg-admittance was not run" in i and "no accepted 'emg' fit" in i for i in s["issues"]), s["issues"]
+    r = _cli("emg", "fit", "--patient", "p01_mild", "--evaluations", "300", "--accept", data=data)
+    assert r.returncode == 0, r.stderr
+    r = _cli("protocol", "run", str(_short_reach(tmp_path)), "--patient", "p01_mild", "--json", data=data)
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout.strip().splitlines()[-1])
+    assert s["unavailable_modes"] == [] and set(s["modes"]) == {"joint-admittance", "emg-admittance"}
+    for mode, m in s["modes"].items():
+        assert m["trials"] == 3 and m["complete"] == 3, (mode, s["issues"])

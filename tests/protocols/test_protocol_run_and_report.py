@@ -17,13 +17,13 @@ from protocols.spec import load
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-# Two of chapter 4's targets, one repetition, two built modes and one not built yet (chapter 6's).
+# Two of chapter 4's targets, one repetition, two built modes and one not built yet (issue 18's).
 SMALL = """
 name = "peg-small"
 title = "Peg in hole, two targets"
 kind = "peg"
 repetitions = 1
-modes = ["manual", "gravity", "emg-admittance"]
+modes = ["manual", "gravity", "mirror"]
 rest_between_s = 0.5
 instructions = ["Press and hold the button, put the peg in the hole, come back, release."]
 [targets.3]
@@ -58,14 +58,14 @@ def test_the_run_reports_per_mode_means_and_unavailable_modes(run):
     s = run["summary"]
     assert s["protocol"] == "peg-small" and s["seed"] == 11
     assert list(s["modes"]) == ["manual", "gravity"]
-    assert s["unavailable_modes"] == ["emg-admittance"]
+    assert s["unavailable_modes"] == ["mirror"]
     for mode, m in s["modes"].items():
         assert m["trials"] == 2 and m["complete"] == 2, (mode, s["issues"])
         t = m["metrics"]["duration_s"]
         assert t["n"] == 2 and 2.0 < t["mean"] < 20.0 and t["ci95"] > 0
         assert m["metrics"]["path_tip_m"]["mean"] > 0.3  # out to the plate and back
         assert m["metrics"]["inserted"]["n"] == 2  # every peg trial says whether the peg went in
-    assert "emg-admittance" in run["stdout"] and "unavailable" in run["stdout"]
+    assert "mirror" in run["stdout"] and "unavailable" in run["stdout"]
     assert s["comparisons"]["duration_s"]["anova"]["mode"]["df"] == 1
 
 
@@ -138,7 +138,7 @@ def test_the_report_renders_in_chromium_with_every_plot_and_table(run, written, 
     assert len(trials) == run["summary"]["trials"]
     clocks = [t.split("\t")[0] for t in trials]
     assert all(re.fullmatch(r"\d+:\d\d", c) for c in clocks) and clocks == sorted(clocks, key=lambda c: int(c.replace(":", "")))
-    assert "emg-admittance" in page.inner_text("body")
+    assert "mirror" in page.inner_text("body")
     items = page.locator("#insertions li").all_inner_texts()  # each peg trial: in, or why not
     assert len(items) == run["summary"]["trials"] and all(("in after" in i) or ("not in:" in i) for i in items)
     assert all(i.startswith("at ") for i in items)
@@ -169,7 +169,7 @@ def test_the_pdf_has_every_page_and_the_csv_the_tables(run, written, tmp_path):
     text = subprocess.run(["pdftotext", str(pdf), "-"], capture_output=True, text=True).stdout
     s = run["summary"]
     t = s["modes"]["manual"]["metrics"]["duration_s"]
-    assert R._fmt(t["mean"]) in text and "emg-admittance" in text
+    assert R._fmt(t["mean"]) in text and "mirror" in text
     # the first page is the HTML page's top, typeset: its title and paragraph, every trial by its time,
     # and no word beyond the page's margins (pdftotext's word boxes, in points)
     first = subprocess.run(["pdftotext", "-f", "1", "-l", "1", "-bbox", str(pdf), "-"], capture_output=True,
