@@ -30,7 +30,9 @@ def check_recording(rec, names=None) -> list[dict]:
     """Section 6.1.1's electrode check on a recording's EMG (``activation.check_channels``)."""
     if len(rec.emg) == 0:
         raise InputError("recording", "has no EMG", "a session recorded with the EMG amplifier connected")
-    return A.check_channels(rec.emg, emg_rate_hz(rec), names=names)
+    # as before the mode starts (ClinicServer.check_emg): a muscle quiet through the recording is
+    # mostly noise and hum on a good electrode, so a channel fails on hum that stands out of the others'
+    return A.check_channels(rec.emg, emg_rate_hz(rec), names=names, resting=True)
 
 
 def check_session(data_dir: str | Path, session_id: int) -> list[dict]:
