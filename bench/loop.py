@@ -81,10 +81,9 @@ def _bench_data(mode: str) -> dict | None:
     the DAS4 model's own muscle parameters (a tick costs the same whatever their values)."""
     if mode != "emg-admittance":
         return None
-    from controller.emg.fitting import full_params, parameter_box
-    from controller.emg.mode import pack
+    from controller.emg.mode import default_model
 
-    return {"emg_model": pack(full_params(parameter_box()[0]), np.full(7, 0.5), 1.0, (0.75, 0.28), np.zeros(4))}
+    return {"emg_model": default_model()}
 
 
 async def reaches(server, stop: asyncio.Event, period_s: float = 10.0) -> None:

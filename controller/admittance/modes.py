@@ -354,16 +354,8 @@ register(Mode("handle-admittance", "Handle admittance (1 sensor, baseline)",
               "free. For comparison with the four-sensor modes.", _HANDLE + SUPPORT, _handle_init, _handle_step))
 
 
-# joint-space admittance's pieces, for a mode built on it (the EMG mode, controller/emg/mode.py,
-# registered from here: it needs these, and any import order must give the whole registry)
-JOINT_PARAMS, joint_init, joint_step = _JOINT, _joint_init, _joint_step
-from controller.emg import mode as _emg  # noqa: E402,F401
-
-
-@jit.warms
-def _warm() -> None:
-    """Compile (or load) the admittance kernels before any loop ticks: each mode's first tick and
-    one of its law."""
+def warm_estimate():
+    """An estimate of a moving, enabled right arm: what the modes' warm-ups step once."""
     from controller.decoupling import Decoupler
     from controller.estimate import Estimate
     from controller.gravity import table_parameters
@@ -375,6 +367,20 @@ def _warm() -> None:
                                velocity_motor_radps=np.zeros(7), enable=True, brakes_engaged=False,
                                wrenches_in_sensor=np.ones((4, 6)), emg_v=np.zeros((2, 7))), 0.001)
     est.pressed = False
+    return est
+
+
+# joint-space admittance's pieces, for a mode built on it (the EMG mode, controller/emg/mode.py,
+# registered from here: it needs these, and any import order must give the whole registry)
+JOINT_PARAMS, joint_init, joint_step = _JOINT, _joint_init, _joint_step
+from controller.emg import mode as _emg  # noqa: E402,F401
+
+
+@jit.warms
+def _warm() -> None:
+    """Compile (or load) the admittance kernels before any loop ticks: each mode's first tick and
+    one of its law."""
+    est = warm_estimate()
     for name in ("joint-admittance", "task-admittance", "task-admittance-vg", "swivel-admittance", "handle-admittance"):
         mode = get(name)
         p = mode.check_params({})

@@ -149,27 +149,24 @@ register(Mode("emg-admittance", "EMG + joint admittance",
               "closes the loop.", _EMG + JOINT_PARAMS + SUPPORT, _init, _step, data=(_MODEL,)))
 
 
+def default_model() -> np.ndarray:
+    """A plausible packed model when a patient has none (benchmarks, the fault matrix, warm-up):
+    DAS4's own muscle parameters, MVC 0.5 V, Winter's limb of a 75 kg adult, no offsets."""
+    from controller.emg.fitting import full_params, parameter_box
+
+    return pack(full_params(parameter_box()[0]), np.full(N_MUSCLES, 0.5), 1.0, (0.75, 0.28), np.zeros(4))
+
+
 @jit.warms
 def _warm() -> None:
     """Compile (or load) the mode's kernels: one full muscle update."""
-    from types import SimpleNamespace
-
-    from controller.decoupling import Decoupler
-    from controller.emg.fitting import parameter_box, full_params
-    from controller.estimate import Estimate
-    from controller.gravity import table_parameters
-    from controller.model import arm
+    from controller.admittance.modes import warm_estimate
     from controller.modes import get
 
-    a = arm("right")
-    est = Estimate(a, table_parameters(a), Decoupler(a).position_inv)
-    est.update(SimpleNamespace(t_s=0.0, angle_motor_rad=np.radians([10.0, 20.0, 0.0, 40.0, 0.0, 0.0, 0.0]),
-                               velocity_motor_radps=np.zeros(7), enable=True, brakes_engaged=False,
-                               wrenches_in_sensor=np.ones((4, 6)), emg_v=np.zeros((2, 7))), 0.001)
-    est.pressed = False
+    est = warm_estimate()
     mode = get("emg-admittance")
     p = mode.check_params({})
-    data = mode.check_data({"emg_model": pack(full_params(parameter_box()[0]), np.ones(7), 1.0, (0.7, 0.3), np.zeros(4))})
+    data = mode.check_data({"emg_model": default_model()})
     st = mode.init(est, p, data)
     for _ in range(STAGES):
         st = mode.step(st, est, p, data, ModeCommand())

@@ -25,10 +25,9 @@ def _data(mode: str) -> dict:
     """A mode's required array parameters: the EMG mode's a plausible muscle model (DAS4's own)."""
     if mode != "emg-admittance":
         return {}
-    from controller.emg.fitting import full_params, parameter_box
-    from controller.emg.mode import pack
+    from controller.emg.mode import default_model
 
-    return {"emg_model": pack(full_params(parameter_box()[0]), np.full(7, 0.5), 1.0, (0.75, 0.28), np.zeros(4))}
+    return {"emg_model": default_model()}
 MOMENTS = ("rest", "mid-reach", "mode-switch")
 
 

@@ -7,15 +7,13 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 
-from controller.emg.fitting import full_params, parameter_box
-from controller.emg.mode import pack
+from controller.emg.mode import default_model
 from controller.errors import InputError
 from server.sim.config import PATIENTS_DIR
 
-MODEL = {"emg_model": pack(full_params(parameter_box()[0]), np.full(7, 0.5), 1.0, (0.75, 0.28), np.zeros(4))}
+MODEL = {"emg_model": default_model()}
 
 
 def _patient_with_triceps_off(tmp_path) -> Path:
