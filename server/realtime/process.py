@@ -80,7 +80,7 @@ class _PipeOut:
             self.backlog.popleft()
 
 
-def loop_main(spec: dict, cmd_conn, out_conn, heartbeat, stop_event) -> None:
+def loop_main(spec: dict, cmd_conn, out_conn, heartbeat, stop_flag) -> None:
     """Entry point of the loop process."""
     import signal
 
@@ -152,7 +152,7 @@ def loop_main(spec: dict, cmd_conn, out_conn, heartbeat, stop_event) -> None:
 
         os_before = cpu_accounting.snapshot(setup.get("cpu"))
         stats = run_realtime(core, device, clock, poll, publish, lambda: time.monotonic() - heartbeat.value,
-                             stop_event.is_set)
+                             lambda: stop_flag.value != 0)
         # where the time the loop did not get went (guest tasks, interrupts, the hypervisor)
         stats["os"] = cpu_accounting.delta(os_before, cpu_accounting.snapshot(setup.get("cpu")))
         device.close()
@@ -173,8 +173,10 @@ class ProcessRunner:
         cmd_recv, self.cmd_send = ctx.Pipe(duplex=False)
         self.out_recv, out_send = ctx.Pipe(duplex=False)
         self.heartbeat = ctx.Value("d", time.monotonic(), lock=False)
-        self.stop_event = ctx.Event()
-        self.proc = ctx.Process(target=loop_main, args=(spec, cmd_recv, out_send, self.heartbeat, self.stop_event),
+        # a plain byte, as the heartbeat: an Event's lock, taken by the server's set() while the
+        # loop polls it, would make the loop wait on the server (a futex sleep inside a tick)
+        self.stop_flag = ctx.Value("b", 0, lock=False)
+        self.proc = ctx.Process(target=loop_main, args=(spec, cmd_recv, out_send, self.heartbeat, self.stop_flag),
                                 name="exo-loop", daemon=False)
         self.proc.start()
         self.info: dict = {}
@@ -237,7 +239,7 @@ class ProcessRunner:
             self.send(Stop())
         except (BrokenPipeError, OSError):
             pass
-        self.stop_event.set()
+        self.stop_flag.value = 1
         batches = []
         deadline = time.monotonic() + timeout_s
         while self.proc.is_alive() and time.monotonic() < deadline:

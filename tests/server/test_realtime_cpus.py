@@ -77,4 +77,5 @@ def test_the_loops_wall_time_is_accounted_for(realtime_server):
     # /proc/stat counts in 10 ms ticks (three of its fields are summed); the two snapshots
     # bracket run_realtime within a few file reads
     assert abs(accounted - wall_ms) <= 35.0 + 0.02 * wall_ms, (wall_ms, os_)
-    assert os_["thread_voluntary_ctxt_switches"] == 0  # it spins: it never gave up its CPU
+    # it spins and shares no lock with the server: it never gave up its CPU
+    assert os_["thread_voluntary_ctxt_switches"] == 0, os_
