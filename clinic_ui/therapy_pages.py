@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import html
+import time
 from pathlib import Path
 
 import numpy as np
@@ -123,8 +124,7 @@ def protocol_page(ui, c: Client, g) -> None:
 def fits_page(ui, c: Client, g) -> None:
     g.add_markdown("**Swivel (chapter 5)**: the elbow posture this patient takes along a reach, fitted from a "
                    "session of recorded reaches (the enable button held) and scored on reaches it was not "
-                   "fitted on; an accepted fit guides the elbow in swivel-supported admittance. "
-                   "**EMG parameters** (chapter 6) are not fitted in this version.")
+                   "fitted on; an accepted fit guides the elbow in swivel-supported admittance.")
     calibrate = g.add_button("Calibrate the swivel from the last ended session")
     c.handles["fit_bar"] = bar = g.add_progress_bar(0.0, visible=False)
     c.handles["fit_result_md"] = result = g.add_markdown("")
@@ -176,12 +176,128 @@ def fits_page(ui, c: Client, g) -> None:
         fits = ui._call(ui.server.store.fits, pid)
         c.handles["fits_md"].content = "\n".join(
             (f"- swivel v{f['version']}: held-out error {np.degrees(f['score']):.2f} deg" if f["kind"] == "mouth"
+             else f"- EMG v{f['version']}: held-out R\u00b2 {f['score']:.2f} (mean of joints 1, 2, 4)" if f["kind"] == "emg"
              else f"- {f['kind']} v{f['version']}: score {f['score']:.4g}")
             + (" (accepted)" if f["accepted"] else "") for f in fits) or "no fits stored for this patient"
 
     ui._on(c, calibrate, "fit_swivel", do_calibrate)
     ui._on(c, accept, "accept_fit", do_accept)
     ui._on(c, refresh, "list_fits", do_list, view_only=True)
+    emg_fits(ui, c, g, patient_id, lambda: do_list(None))
+
+
+EMG_TRAINING = "emg-training"
+EMG_PLOT_COLOURS = ("#1f77b4", "#2ca02c", "#d62728")  # joints 1, 2, 4: measured solid, model dashed
+PROGRESS_EVERY_S = 0.2  # the cost plot's update rate while a fit runs
+
+
+def emg_fits(ui, c: Client, g, patient_id, listed) -> None:
+    """The EMG model's fit (section 6.2.2) on the Fits page: from the patient's last ended session
+    of the EMG training protocol, in a child process (``fit_emg_in_child``) with a progress bar
+    and the best cost as it goes; then the held-out repetition's torque, measured against the
+    model's, and the therapist accepts or rejects the fit."""
+    from controller.emg.fitting import DEFAULT_EVALUATIONS
+
+    g.add_markdown("**EMG model (chapter 6)**: the seven muscles' parameters for this patient, fitted from an "
+                   "ended session of the *EMG training* protocol (Protocol page) and scored on its last "
+                   "repetition, which the fit does not see; an accepted fit drives EMG + admittance.")
+    c.handles["emg_evals"] = evals = g.add_text("EMG fit evaluations", str(DEFAULT_EVALUATIONS["cma"]))
+    run = g.add_button("Fit the EMG model from the last training session")
+    c.handles["emg_bar"] = bar = g.add_progress_bar(0.0, visible=False)
+    c.handles["emg_cost"] = cost = g.add_uplot(
+        data=(np.array([0.0, 1.0]), np.array([1.0, 1.0])), series=({"label": "evaluations"},
+                                                                 {"label": "best cost", "stroke": "#c0392b", "width": 2}),
+        title="EMG fit: best cost", scales={"x": {"time": False}, "y": {"distr": 3}}, aspect=2.0, visible=False)
+    c.handles["emg_result_md"] = result = g.add_markdown("")
+    series = [{"label": "time with the pedal held (s)"}]
+    for joint, colour in zip((1, 2, 4), EMG_PLOT_COLOURS):
+        series += [{"label": f"joint {joint} measured (N m)", "stroke": colour, "width": 2},
+                   {"label": f"joint {joint} model (N m)", "stroke": colour, "width": 1, "dash": [6, 4]}]
+    c.handles["emg_held_out"] = held = g.add_uplot(
+        data=tuple(np.zeros(2) for _ in series), series=tuple(series), title="held-out repetition: joint torque",
+        scales={"x": {"time": False}}, aspect=1.5, visible=False)
+    accept = g.add_button("Accept this EMG fit", visible=False)
+    reject = g.add_button("Reject this EMG fit", color="orange", visible=False)
+    last: dict = {}
+
+    def training_session(pid: str) -> int:
+        ended = [s for s in ui._call(ui.server.store.sessions, pid)
+                 if s.get("ended_s") and EMG_TRAINING in (s.get("summary") or {}).get("protocols", [])]
+        if not ended:
+            raise InputError("training session", f"{pid} has no ended session of the {EMG_TRAINING} protocol",
+                             "run EMG training on the Protocol page, then end the session")
+        return int(ended[-1]["id"])
+
+    def do_fit(event):
+        from server.app.headless import fit_emg_in_child
+
+        budget = forms.parse_int(evals.value, "EMG fit evaluations", 100, 60_000)
+        pid = patient_id()
+        sid = training_session(pid)
+        accept.visible = reject.visible = held.visible = False
+        last.clear()
+        bar.visible, bar.animated, bar.value = True, True, 0.0
+        cost.visible = True
+        xs, ys, shown = [], [], [0.0]
+        result.content = f"fitting the EMG model of {html.escape(pid)} from session {sid} ..."
+
+        def progress(n, best):
+            xs.append(float(n))
+            ys.append(float(best))
+            now = time.monotonic()
+            if now - shown[0] >= PROGRESS_EVERY_S:
+                shown[0] = now
+                bar.value = min(100.0, 100.0 * n / budget)
+                cost.data = (np.array(xs), np.array(ys))
+
+        try:
+            out = fit_emg_in_child(ui.server.config.data_dir, sid, budget, progress)
+        finally:
+            bar.animated = False
+        bar.value = 100.0
+        if xs:
+            cost.data = (np.array(xs), np.array(ys))
+        last.update(out)
+        r2 = out["r2_held_out"]
+        text = (f"**EMG fit v{out['version']}** of {html.escape(pid)} from session {sid}: {out['evaluations']:,} "
+                f"evaluations in {out['wall_s']:.0f} s; held-out R\u00b2 joint 1 **{r2[0]:.2f}**, joint 2 "
+                f"**{r2[1]:.2f}**, joint 4 **{r2[3]:.2f}**")
+        if out.get("ceiling"):
+            ceil = out["ceiling"]["r2_held_out"]
+            text += f" (the virtual patient's own muscles: {ceil[0]:.2f}, {ceil[1]:.2f}, {ceil[3]:.2f})"
+        if not out.get("valid", True):
+            text += ". **Warning**: a muscle's parameters fail the validity check (section 6.2.2 step 6)"
+        result.content = text + "; not accepted yet."
+        h = out["held_out"]
+        cols = [np.array(h["t_s"])]
+        for measured, modelled in zip(h["measured_nm"], h["model_nm"]):
+            cols += [np.array(measured), np.array(modelled)]
+        held.data = tuple(cols)
+        held.visible = accept.visible = reject.visible = True
+        listed()
+
+    def do_accept(event):
+        if not last:
+            raise InputError("EMG fit", "is not fitted yet", "fit first")
+        ui._call(ui.server.store.accept_fit, last["patient_id"], "emg", last["version"])
+        accept.visible = reject.visible = False
+        result.content += " **Accepted**: EMG + admittance uses it."
+        ui._say(c, f"EMG fit v{last['version']} of {html.escape(last['patient_id'])} accepted")
+        listed()
+
+    def do_reject(event):
+        if not last:
+            raise InputError("EMG fit", "is not fitted yet", "fit first")
+        accept.visible = reject.visible = False
+        kept = ui._call(ui.server.store.accepted_fit, last["patient_id"], "emg")
+        result.content += (" **Rejected** (kept in the store, not used): EMG + admittance "
+                           + (f"keeps fit v{kept['version']}." if kept else "stays unavailable until a fit is accepted."))
+        ui._say(c, f"EMG fit v{last['version']} of {html.escape(last['patient_id'])} rejected")
+        last.clear()
+
+    ui._on(c, run, "fit_emg", do_fit)
+    ui._on(c, accept, "accept_emg_fit", do_accept)
+    ui._on(c, reject, "reject_emg_fit", do_reject)
 
 # ---------------------------------------------------------------- reports
 def reports_page(ui, c: Client, g) -> None:

@@ -16,6 +16,7 @@ import asyncio
 import numpy as np
 
 from controller import modes as M
+from controller.emg.activation import CHECK_WINDOW_S
 from controller.errors import InputError
 from protocols.spec import Protocol
 from controller.trial import Move
@@ -116,30 +117,32 @@ class ProtocolRunner:
         mock = srv.config.device == "mock"
         if mock and p.kind == "peg" and p.plates:  # the target plates of section 4.2, which the mock's tip meets
             srv.device_call("place_plates", [self.hole(t.name) for t in p.targets])
+        if any(m in M.REGISTRY and any(d.source.startswith("emg.") for d in M.get(m).data) for m in p.modes):
+            # the electrode check before an EMG mode reads the last seconds of EMG: a rest before the first trial
+            await srv.run_for(CHECK_WINDOW_S)
         status = "complete"
-        for mode in p.modes:
-            if mode not in M.REGISTRY:
-                self.unavailable.append(mode)
-                srv.event("mode_unavailable", mode=mode, reason="not built in this version")
+        current = None
+        for mode, rep, index, name in p.schedule(self.rng):
+            if mode in self.unavailable:
                 continue
-            try:
-                srv.set_mode(mode)
-            except InputError as e:  # e.g. the EMG mode without an accepted fit for this patient
-                self.unavailable.append(mode)
-                srv.event("mode_unavailable", mode=mode, reason=str(e))
-                continue
-            await srv.run_for(0.5)
-            for rep in range(p.repetitions):
-                for index, name in enumerate(p.order(self.rng)):
-                    if not await self._gate():
-                        status = "aborted"
-                        break
-                    await self._trial(mode, rep, index, name, mock)
-                    await srv.run_for(p.rest_between_s)
-                if status == "aborted":
-                    break
-            if status == "aborted":
+            if mode != current:  # a mode the server cannot run is reported, never faked
+                reason = "not built in this version" if mode not in M.REGISTRY else None
+                if reason is None:
+                    try:
+                        srv.set_mode(mode)
+                    except InputError as e:  # e.g. the EMG mode without an accepted fit for this patient
+                        reason = str(e)
+                if reason is not None:
+                    self.unavailable.append(mode)
+                    srv.event("mode_unavailable", mode=mode, reason=reason)
+                    continue
+                current = mode
+                await srv.run_for(0.5)
+            if not await self._gate():
+                status = "aborted"
                 break
+            await self._trial(mode, rep, index, name, mock)
+            await srv.run_for(p.rest_between_s)
         self.state = status if status == "aborted" else "done"
         srv.event("protocol_end", protocol=p.name, status=status, trials=self.done_trials,
                   unavailable=self.unavailable)

@@ -6,7 +6,9 @@ and pass its path). Every value is checked on load; errors name the field and th
 Keys: name, title, kind ("peg": approach, insert, withdraw; "touch": reach and come back),
 repetitions, modes (treatment modes to compare, in order), rest_between_s, instructions (list of
 lines shown to the patient), randomise (default true: each repetition visits every target once
-in an order drawn from the recorded seed), sequence (optional fixed order of target names),
+in an order drawn from the recorded seed), interleave_modes (default false: each mode's trials in a
+block, in the order of ``modes``; true: every repetition runs each mode x target condition once, in
+an order drawn from the seed, as chapter 6's experiment), sequence (optional fixed order of target names),
 insert_depth_m, standoff_m, and [targets.NAME] tables with position_floor_m (x right, y forward
 from the shoulder, z up from the floor), hole_yaw_deg and roll_deg (see protocols/targets.py).
 """
@@ -55,6 +57,7 @@ class Protocol:
     insert_depth_m: float = 0.02
     standoff_m: float = 0.04
     plates: bool = False  # the mock places the target plates (contact) where the holes are
+    interleave_modes: bool = False
     source: str = ""
 
     def target(self, name: str) -> Target:
@@ -70,13 +73,27 @@ class Protocol:
             names = [names[i] for i in rng.permutation(len(names))]
         return names
 
+    def schedule(self, rng: np.random.Generator) -> list[tuple[str, int, int, str]]:
+        """Every trial as (mode, repetition, index in the repetition, target), in running order:
+        modes in blocks, or with ``interleave_modes`` the conditions shuffled within each repetition."""
+        if not self.interleave_modes:
+            return [(mode, rep, i, name) for mode in self.modes for rep in range(self.repetitions)
+                    for i, name in enumerate(self.order(rng))]
+        out = []
+        for rep in range(self.repetitions):
+            conditions = [(mode, name) for mode in self.modes for name in self.order(rng)]
+            if self.randomise:
+                conditions = [conditions[i] for i in rng.permutation(len(conditions))]
+            out += [(mode, rep, i, name) for i, (mode, name) in enumerate(conditions)]
+        return out
+
     def trials(self) -> int:
         return self.repetitions * len(self.modes) * (len(self.sequence) or len(self.targets))
 
 
 def parse(doc: dict, source: str = "") -> Protocol:
     known = {"name", "title", "kind", "repetitions", "modes", "rest_between_s", "instructions", "targets",
-             "randomise", "sequence", "insert_depth_m", "standoff_m", "plates"}
+             "randomise", "sequence", "insert_depth_m", "standoff_m", "plates", "interleave_modes"}
     for k in doc:
         if k not in known:
             raise InputError(k, "is not a protocol key", ", ".join(sorted(known)))
@@ -116,7 +133,8 @@ def parse(doc: dict, source: str = "") -> Protocol:
         instructions=tuple(instructions), targets=tuple(tlist), randomise=_boolean(doc.get("randomise", True), "randomise"),
         sequence=seq, insert_depth_m=validate.scalar(doc.get("insert_depth_m", 0.02), "insert_depth_m", 0, 0.05, " m"),
         standoff_m=validate.scalar(doc.get("standoff_m", 0.04), "standoff_m", 0.0, 0.2, " m"),
-        plates=_boolean(doc.get("plates", False), "plates"), source=source)
+        plates=_boolean(doc.get("plates", False), "plates"),
+        interleave_modes=_boolean(doc.get("interleave_modes", False), "interleave_modes"), source=source)
 
 
 def _boolean(value, name: str) -> bool:

@@ -28,6 +28,7 @@ NOTCH_HZ = 60.0
 MAINS_HZ = (50.0, 60.0)
 NOTCH_Q = 30.0
 LOW_PASS_HZ = 5.0
+CHECK_WINDOW_S = 3.0  # the raw EMG the electrode check reads before a mode that uses the EMG starts
 
 
 def _notch(notch_hz: float) -> float:

@@ -335,12 +335,20 @@ class FitResult:
     linear: np.ndarray | None = None  # gravity moments (2, kg m) and joint offsets (4, N m)
     r2_train: np.ndarray | None = None
     r2_held_out: np.ndarray | None = None
+    # R^2 of what the mode adds (the model less the limb's weight and the offsets) against the
+    # sensors' torque Gamma alone, held out: the same residual over Gamma's variance, not the
+    # whole torque's (in which the limb's weight dominates)
+    r2_interaction_held_out: np.ndarray | None = None
     valid: bool = True
+    # the held-out rows: time with the pedal held (s, the trials back to back), the torque the muscles must explain and the
+    # model's (N m, joints 1-4), which the Fits page plots
+    held_out: dict | None = None
 
     def summary(self) -> dict:
         return {"method": self.method, "seed": self.seed, "cost": self.cost, "evaluations": self.evaluations,
                 "wall_s": round(self.wall_s, 2), "valid": self.valid,
                 "r2_train": _rounded(self.r2_train), "r2_held_out": _rounded(self.r2_held_out),
+                "r2_interaction_held_out": _rounded(self.r2_interaction_held_out),
                 "gravity_moments_kg_m": _rounded(self.linear[:2]), "offsets_nm": _rounded(self.linear[2:]),
                 "params": {g: dict(zip(hill.PARAMS + ("v_max_mps",), map(float, p)))
                            for g, p in zip(paths.MUSCLES, self.params)}}
@@ -457,4 +465,10 @@ def score_torques(result, data, train, held, tau_train, tau_held):
     result.linear = np.concatenate([data.limb_moments_kg_m, z]) if known else z
     result.r2_train = r2_per_joint(tau_train, data.known_torques(train), design_train, z)
     result.r2_held_out = r2_per_joint(tau_held, data.known_torques(held), design_held, z)
+    gamma = data.tau_sensor_nm[held]
+    intent = tau_held - (data.known_torques(held) - gamma) - design_held @ z
+    result.r2_interaction_held_out = 1.0 - np.sum((intent - gamma) ** 2, axis=0) / np.sum(
+        (gamma - gamma.mean(axis=0)) ** 2, axis=0)
+    result.held_out = {"t_s": np.arange(int(np.count_nonzero(held))) * data.dt_s, "measured_nm": data.known_torques(held) + design_held @ z,
+                       "model_nm": tau_held, "trial": data.trial[held]}
     return result

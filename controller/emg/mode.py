@@ -9,7 +9,9 @@ muscles do beyond holding up the patient's own arm (the fit's limb moments and o
 patient's intent; eq. 6.12's admittance (theta = k_p tau + k_i int tau + k_d theta', the joint
 admittance of eq. 4.31) moves the device by the sensors' torque plus ``emg_gain`` times that
 intent, on the joints the fit scores (1, 2 and 4: ``fitting.JOINT_WEIGHTS``). If the prediction
-is wrong, the patient's push on the sensors corrects it: admittance closes the loop.
+is wrong, the patient's push on the sensors corrects it: admittance closes the loop. Each joint
+gets the prediction in proportion to the fit's held-out evidence that it predicts the patient's
+push there (``trust``: beyond the dissertation, which applied it everywhere).
 
 Rate: the muscle model runs at ``1 / STAGES`` of the loop rate (91 Hz at 1 kHz): the moment arms
 are central differences over 11 postures (``paths.STEP_RAD``), one posture's lengths per tick (10 us,
@@ -31,20 +33,31 @@ from controller.modes import SUPPORT, DataParam, Mode, ModeCommand, Param, regis
 N_MUSCLES = len(paths.MUSCLES)
 STAGES = 1 + 2 * paths.N_JOINTS  # the stencil's postures, one per tick
 MODE_BISECTIONS = 20  # L_CE to (bracket) / 2^20: below 0.01 um
-# the packed model: Hill parameters (7 x 10), MVC (7), the gain's A, limb moments (2), joint offsets (4)
-P_HILL, P_MVC, P_SHAPE, P_LIMB, P_OFFSET = 0, 70, 77, 78, 80
-N_PACKED = 84
+# the packed model: Hill parameters (7 x 10), MVC (7), the gain's A, limb moments (2), joint
+# offsets (4), and the trust per joint 1-4 (``trust``)
+P_HILL, P_MVC, P_SHAPE, P_LIMB, P_OFFSET, P_TRUST = 0, 70, 77, 78, 80, 84
+N_PACKED = 88
 INTENT_JOINTS = (0, 1, 3)
 
 
-def pack(params: np.ndarray, mvc_v, shape_a: float, limb_moments_kg_m, offsets_nm) -> np.ndarray:
-    """The fit as the mode's data vector (``N_PACKED``)."""
+def trust(r2_interaction_held_out) -> np.ndarray:
+    """How much of the prediction each joint gets: its held-out R^2 against the sensors' torque
+    (``FitResult.r2_interaction_held_out``), clipped to [0, 1]. Where the muscles' prediction of
+    the patient's push is no better than a constant (R^2 <= 0) it would only be a disturbance for
+    the admittance loop to correct, so that joint runs as joint admittance."""
+    r2 = np.nan_to_num(np.asarray(r2_interaction_held_out, dtype=float), nan=0.0)
+    return np.clip(r2, 0.0, 1.0)
+
+
+def pack(params: np.ndarray, mvc_v, shape_a: float, limb_moments_kg_m, offsets_nm, trust_=(1.0,) * 4) -> np.ndarray:
+    """The fit as the mode's data vector (``N_PACKED``); ``trust_`` per joint 1-4 (``trust``)."""
     out = np.zeros(N_PACKED)
     out[P_HILL:P_MVC] = np.asarray(params, dtype=float).reshape(-1)
     out[P_MVC:P_SHAPE] = mvc_v
     out[P_SHAPE] = shape_a
     out[P_LIMB:P_OFFSET] = limb_moments_kg_m
-    out[P_OFFSET:] = offsets_nm
+    out[P_OFFSET:P_TRUST] = offsets_nm
+    out[P_TRUST:] = trust_
     return out
 
 
@@ -61,7 +74,8 @@ class _EmgState:
         self.hill = np.ascontiguousarray(m[P_HILL:P_MVC].reshape(N_MUSCLES, 10))
         self.inv_mvc = 1.0 / m[P_MVC:P_SHAPE]
         self.shape_a = float(m[P_SHAPE])
-        self.linear = np.ascontiguousarray(m[P_LIMB:])  # limb moments (2), offsets (4)
+        self.linear = np.ascontiguousarray(m[P_LIMB:P_TRUST])  # limb moments (2), offsets (4)
+        self.trust = np.clip(m[P_TRUST:], 0.0, 1.0)
         self.consts = paths.posture_constants()
         self.stencil = np.zeros((STAGES, N_MUSCLES))
         self.q0 = np.zeros(7)
@@ -93,7 +107,7 @@ def _step(st: _EmgState, est, p: dict, data: dict, cmd: ModeCommand):
             st.stage, st.fresh = 0, False
     g = p["emg_gain"]
     for j in INTENT_JOINTS:
-        st.joint.extra[j] = g * st.intent[j]
+        st.joint.extra[j] = g * st.trust[j] * st.intent[j]
     joint_step(st.joint, est, p, data, cmd)
     return st
 

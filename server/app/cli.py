@@ -46,10 +46,17 @@ def _cmd_fit_swivel(args) -> int:
 
 
 def _cmd_experiment(args) -> int:
-    from protocols import swivel_mocap
+    if args.name == "swivel-mocap":
+        from protocols import swivel_mocap as ex
 
-    result = swivel_mocap.run()
-    print(json.dumps(result) if args.json else swivel_mocap.table(result))
+        result = ex.run()
+    else:
+        from protocols import emg_experiment as ex
+
+        patients = tuple(args.patients.split(",")) if args.patients else ex.PATIENTS
+        result = ex.run(patients, repetitions=args.repetitions, seed=args.seed, evaluations=args.evaluations,
+                        data_dir=args.out)
+    print(json.dumps(result) if args.json else ex.table(result))
     return EXIT_OK
 
 
@@ -367,8 +374,14 @@ def build_parser() -> argparse.ArgumentParser:
     ec.set_defaults(func=_cmd_emg_check)
 
     ex = sub.add_parser("experiment", help="reproduce one of the dissertation's experiments (headless)")
-    ex.add_argument("name", choices=["swivel-mocap"],
-                    help="swivel-mocap: chapter 5's swivel estimation on the real recordings (table 5.1)")
+    ex.add_argument("name", choices=["swivel-mocap", "emg-reach"],
+                    help="swivel-mocap: chapter 5's swivel estimation on the real recordings (table 5.1); "
+                         "emg-reach: chapter 6's experiment on the mock's patients (tables 6.2-6.5)")
+    ex.add_argument("--patients", help="emg-reach: virtual patients, comma-separated (default all five)")
+    ex.add_argument("--repetitions", type=int, default=25, help="emg-reach: repetitions (default 25, as in 6.2.3)")
+    ex.add_argument("--evaluations", type=int, help="emg-reach: the good fit's evaluations (default CMA-ES's)")
+    ex.add_argument("--seed", type=int, default=0)
+    ex.add_argument("--out", help="emg-reach: keep each patient's store and recordings in OUT/PATIENT")
     ex.add_argument("--json", action="store_true")
     ex.set_defaults(func=_cmd_experiment)
 

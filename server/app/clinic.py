@@ -25,6 +25,7 @@ import numpy as np
 
 from controller import model
 from controller import modes as M
+from controller.emg.activation import CHECK_WINDOW_S
 from controller.errors import InputError
 from server.storage import recording
 from server.devices.clock import SimClock
@@ -36,7 +37,7 @@ from server.realtime.safety import FAULT_BIT
 from server.storage.store import Store
 
 UI_PERIOD_S = 1.0 / 30.0
-EMG_CHECK_S = 3.0  # the raw EMG kept for the electrode check before a mode that uses it
+EMG_CHECK_S = CHECK_WINDOW_S  # the raw EMG kept for the electrode check before a mode that uses it
 
 
 @dataclass(frozen=True)
@@ -399,6 +400,7 @@ class ClinicServer:
         self.recorder = recording.Recorder(path, self.arm, session, extra, emg_channels=emg_names,
                                            record=self._record_info())
         self.patient_id = patient.id
+        self._session_protocols = []  # the protocols run in it, in the store's summary (the Fits page finds training)
         self.recorder.event(self._t(), "session_start", session_id=self.session_id, patient_id=patient.id)
         return self.session_id
 
@@ -407,13 +409,16 @@ class ClinicServer:
             return
         self.recorder.event(self._t(), "session_end", session_id=self.session_id)
         self.recorder.finish()
-        self.store.close_session(self.session_id, status, {"ticks": self.recorder.ticks})
+        self.store.close_session(self.session_id, status, {"ticks": self.recorder.ticks,
+                                                           "protocols": self._session_protocols})
         self.recorder = None
         self.session_id = None
 
     def event(self, kind: str, **data) -> None:
         """Record an event (protocol runners: trials, instructions)."""
         ev = {"t_s": self._t(), "kind": kind, **data}
+        if kind == "protocol_start" and self.recorder is not None:
+            self._session_protocols.append(data.get("protocol"))
         if self.recorder is not None:
             self.recorder.write(np.zeros((0, self.layout.size)), [], [ev])
         self.events = (self.events + [ev])[-200:]

@@ -101,7 +101,7 @@ def fit_emg(data_dir: str | Path, patient: str | None = None, session_id: int | 
             accept: bool = False) -> dict:
     """Fit one patient's muscle model; returns the command's JSON (see the module docstring).
     ``accept``: make it the fit the emg-admittance mode uses (its ``packed`` vector)."""
-    from controller.emg.mode import pack
+    from controller.emg.mode import pack, trust
     from server.storage.store import Store
 
     if session_id is None:
@@ -115,8 +115,9 @@ def fit_emg(data_dir: str | Path, patient: str | None = None, session_id: int | 
     if truth is not None:
         out["ceiling"] = ceiling(data, truth)
     out.update(patient_id=patient_id, session=int(session_id), score=round(score, 4), samples=int(len(data.t_s)),
-               mvc_v=[float(v) for v in data.mvc_v], accepted=bool(accept))
-    packed = pack(result.params, data.mvc_v, data.shape_a, result.linear[:2], result.linear[2:]).tolist()
+               mvc_v=[float(v) for v in data.mvc_v], accepted=bool(accept), held_out=held_out_curves(result))
+    out["trust"] = [round(float(v), 4) for v in trust(result.r2_interaction_held_out)]
+    packed = pack(result.params, data.mvc_v, data.shape_a, result.linear[:2], result.linear[2:], out["trust"]).tolist()
     store = Store(Path(data_dir) / "clinic.db")
     try:
         out["version"] = store.add_fit(patient_id, "emg", dict(out, packed=packed), score,
@@ -126,6 +127,17 @@ def fit_emg(data_dir: str | Path, patient: str | None = None, session_id: int | 
     finally:
         store.close()
     return out
+
+
+def held_out_curves(result: fitting.FitResult, points: int = 400) -> dict:
+    """The held-out repetition's torques on the scored joints (what the Fits page plots): at most
+    ``points`` samples, in N m to 0.01."""
+    h = result.held_out
+    step = max(1, -(-len(h["t_s"]) // points))
+    cols = list(SCORED_JOINTS)
+    return {"joints": [j + 1 for j in cols], "t_s": np.round(h["t_s"][::step], 3).tolist(),
+            "measured_nm": np.round(h["measured_nm"][::step][:, cols], 2).T.tolist(),
+            "model_nm": np.round(h["model_nm"][::step][:, cols], 2).T.tolist()}
 
 
 def ceiling(data: fitting.TrainingData, truth: dict) -> dict:
@@ -142,4 +154,5 @@ def ceiling(data: fitting.TrainingData, truth: dict) -> dict:
     tau = ceiling_torques(cfg, data.q_rad, qd, data.envelope_v)
     r = fitting.FitResult("ceiling", 0, np.zeros((0, 10)), 0.0, 0, 0.0)
     fitting.score_torques(r, data, train, held, tau[train], tau[held])
-    return {"r2_train": fitting._rounded(r.r2_train), "r2_held_out": fitting._rounded(r.r2_held_out)}
+    return {"r2_train": fitting._rounded(r.r2_train), "r2_held_out": fitting._rounded(r.r2_held_out),
+            "r2_interaction_held_out": fitting._rounded(r.r2_interaction_held_out)}

@@ -8,15 +8,19 @@ report shows.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
 import sys
+import tempfile
+import threading
 import time
 from pathlib import Path
 
 import numpy as np
 
+from controller import validate
 from controller.errors import ExoError, InputError
 from protocols import metrics, report
 from protocols.runner import ProtocolRunner
@@ -26,10 +30,14 @@ from server.sim import config as patient_config
 from server.storage import reading
 
 
-async def run_protocol(name: str, patient: str, seed: int, data_dir: str | Path, device: str = "mock") -> dict:
+async def run_protocol(name: str, patient: str, seed: int, data_dir: str | Path, device: str = "mock",
+                       repetitions: int | None = None) -> dict:
+    """``repetitions``: fewer (or more) than the protocol's own (the experiments' short versions)."""
     if device != "mock":
         raise InputError("--device", f"is {device!r}", "'mock' (a headless run needs the simulated patient)")
     protocol = load_protocol(name)
+    if repetitions is not None:
+        protocol = dataclasses.replace(protocol, repetitions=validate.integer(repetitions, "repetitions", 1, 100))
     cfg = patient_config.load(patient)
     t0 = time.perf_counter()
     server = ClinicServer(ServerConfig(realtime=False, data_dir=Path(data_dir), device_options={"patient": cfg.source}))
@@ -143,6 +151,48 @@ def fit_swivel_in_child(data_dir: str | Path, session_id: int, timeout_s: float 
     """``fit_swivel`` in a child process (`exo-clinic fit swivel SESSION`), for the UI: reading
     the recording and the fit hold the GIL for seconds (see ``write_report_in_child``)."""
     return _cli_in_child(data_dir, ["fit", "swivel", str(int(session_id))], "the swivel calibration", timeout_s)
+
+
+def fit_emg_in_child(data_dir: str | Path, session_id: int, evaluations: int, progress=None,
+                     timeout_s: float = 900.0) -> dict:
+    """``exo-clinic emg fit --session S --progress`` in a child process, for the Fits page:
+    ``progress(evaluations, best_cost)`` for each line it prints as it goes; returns its JSON, or
+    raises ``ExoError`` with its error line. The child runs where the server's threads may (on
+    hardware, off the loop's CPU: a child inherits the affinity of the thread that starts it)."""
+    cmd = [sys.executable, "-m", "server.app.cli", "--data", str(data_dir), "emg", "fit", "--session",
+           str(int(session_id)), "--evaluations", str(int(evaluations)), "--progress", "--json"]
+    root = str(Path(__file__).resolve().parent.parent)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")])))
+    last, timed_out = None, threading.Event()
+    with tempfile.TemporaryFile("w+") as err:
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True, env=env)
+        timer = threading.Timer(timeout_s, lambda: (timed_out.set(), proc.kill()))  # a silent hang ends too
+        timer.start()
+        try:
+            for line in proc.stdout:
+                try:
+                    msg = json.loads(line)
+                except ValueError:
+                    continue
+                if isinstance(msg, dict) and set(msg) == {"evaluations", "cost"}:
+                    if progress is not None:
+                        progress(int(msg["evaluations"]), float(msg["cost"]))
+                elif isinstance(msg, dict):
+                    last = msg
+            proc.wait()
+        finally:
+            timer.cancel()
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        if timed_out.is_set():
+            raise ExoError(f"the EMG fit did not finish in {timeout_s:.0f} s (the training session is kept; "
+                           f"try `exo-clinic emg fit --session {int(session_id)}` from a shell)")
+        if proc.returncode != 0 or last is None:
+            err.seek(0)
+            lines = [ln for ln in err.read().strip().splitlines() if ln.strip()]
+            raise ExoError(f"the EMG fit failed: {lines[-1] if lines else f'exit code {proc.returncode}'}")
+    return last
 
 
 def _cli_in_child(data_dir: str | Path, args: list, what: str, timeout_s: float) -> dict:

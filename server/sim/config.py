@@ -58,6 +58,7 @@ class PatientConfig:
     swivel_deg: float  # the constant habit's swivel, or an offset added to the other habits' rule
     reach_speed: float  # 1 = a healthy self-paced reach
     reaction_s: float
+    comfortable_force_n: float  # beyond this strap force the patient slows its reach (0: it never does)
     emd_s: float
     activation_tau_s: float
     muscles: tuple
@@ -98,10 +99,12 @@ def _section(doc: dict, name: str) -> dict:
     return s
 
 
+DEFAULT_COMFORTABLE_FORCE_N = 0.0  # server.sim.patient's pace: by default a patient keeps its plan
+
 SECTION_KEYS = {  # a key a table does not know is refused (a misspelt one was silently ignored)
     "anthropometry": ("height_m", "mass_kg", "upper_arm_m", "forearm_m", "misalignment_mm", "device_height_m"),
     "strength": ("joint_scale",),
-    "habit": ("mouth_m", "swivel", "swivel_deg", "reach_speed", "reaction_s"),
+    "habit": ("mouth_m", "swivel", "swivel_deg", "reach_speed", "reaction_s", "comfortable_force_n"),
     "emg": ("rate_hz", "emd_s", "activation_tau_s", "hum_v", "baseline_v"),
     "straps": ("stiffness_n_per_m", "damping_ns_per_m", "rot_stiffness_nm_per_rad", "rot_damping_nms_per_rad",
                "grip_stiffness_n_per_m", "grip_rot_stiffness_nm_per_rad"),
@@ -167,6 +170,8 @@ def parse(doc: dict, source: str = "") -> PatientConfig:
         swivel_deg=validate.scalar(hb.get("swivel_deg", 0.0), "habit.swivel_deg", -180.0, 180.0, " deg"),
         reach_speed=_get(hb, "reach_speed", "habit", 0.3, 2.0),
         reaction_s=_get(hb, "reaction_s", "habit", 0.05, 2.0, " s"),
+        comfortable_force_n=validate.scalar(hb.get("comfortable_force_n", DEFAULT_COMFORTABLE_FORCE_N),
+                                            "habit.comfortable_force_n", 0.0, 500.0, " N"),
         emd_s=_get(emg, "emd_s", "emg", 0.05, 0.1, " s"),
         activation_tau_s=_get(emg, "activation_tau_s", "emg", 0.005, 0.1, " s"),
         muscles=tuple(muscles),

@@ -14,7 +14,8 @@ system with delays and limited strength, and muscles that produce its shoulder a
   or the elbow as low as it goes, by patient), kept in the swivel interval its range of motion
   allows (section 5.4.1).
   The patient presses the enable switch (after its reaction time) before it moves and releases
-  it after it is back at rest.
+  it after it is back at rest. Its pace follows its effort: where the force it feels at the straps
+  exceeds a comfortable force the plan's clock slows (a device it must push harder gives a slower reach).
 - Control (every 10 ms, for the moment one electromechanical delay ahead): inverse dynamics of
   its own arm along the plan, PD feedback on the state predicted one delay ahead, and a leaky
   integral of the tracking error (how it comes to carry a steady load such as the device's
@@ -81,6 +82,14 @@ SWIVEL_OFFSET_RAD = math.radians(4.0)
 # device catches up faster than it planned.
 PEAK_JOINT_SPEED_RADPS = 2.0
 GIVE_UP_AFTER_S = 0.3  # the device braked mid-trial for this long: the patient lets go
+# Pace: a person moves as fast as a comfortable effort allows. Where the force it feels at the
+# straps (the three straps' force, summed, low-passed over PACE_TAU_S) exceeds its
+# ``comfortable_force_n``, its plan's clock slows in proportion (at twice that force, half
+# speed), down to MIN_PACE. So a device that makes the patient push harder makes the reach slower,
+# and one that helps it faster, up to its own plan. (0: the plan never waits, as before
+# 2026-12-23: the reference runs.)
+MIN_PACE = 0.25
+PACE_TAU_S = 0.1
 
 
 def minimum_jerk(s: float) -> tuple[float, float, float]:
@@ -171,6 +180,10 @@ class VirtualPatient:
         self.script_end_s = -1.0
         self.press_at_s = math.inf
         self.release_at_s = math.inf
+        self.plan_delay_s = 0.0  # how far the plan's clock is behind the wall's (the pace, above)
+        self.pace = 1.0
+        self.felt_force_n = 0.0  # the straps' force now (the mock sets it each step when the pace is on)
+        self._felt_lp_n = 0.0
         self.hold_q = REST_Q_RAD.copy()
         self.next_control_s = 0.0
         self.seen_tool_m: np.ndarray | None = None  # where the patient sees the device's peg
@@ -207,6 +220,7 @@ class VirtualPatient:
         Returns the planned end time (s)."""
         t = now_s + self.cfg.reaction_s
         self.press_at_s = t
+        self.plan_delay_s, self.pace = 0.0, 1.0
         t += 0.25  # from pressing the switch to starting to move
         self.segments = []
         q_from = np.array(q_now, dtype=float)
@@ -244,7 +258,7 @@ class VirtualPatient:
         it stops pushing, lets go of the switch after its reaction time and relaxes."""
         self.segments = []
         self.press_at_s = math.inf
-        self.release_at_s = t + self.cfg.reaction_s
+        self.release_at_s = t - self.plan_delay_s + self.cfg.reaction_s  # on the plan's clock
         self.script_end_s = self.release_at_s
         self.error_integral[:] = 0.0
 
@@ -312,17 +326,25 @@ class VirtualPatient:
         """Every 10 ms: decide excitations and torques for the moment t + EMD."""
         if t >= self.press_at_s:
             self.enable, self.press_at_s = True, math.inf
-        if t >= self.release_at_s:
+        tp = t - self.plan_delay_s  # the plan's clock
+        if tp >= self.release_at_s:
             self.enable, self.release_at_s = False, math.inf
             self.segments = []
-        if t > self.script_end_s and self.segments:
+        if tp > self.script_end_s and self.segments:
             self.segments = []
         d, h = self.cfg.emd_s, CONTROL_PERIOD_S
         if self.segments:
-            self._correct_aim(t, q, qd)
-            seg = self._segment_at(t + d)
-            self._begin(seg, q + qd * d)
-            q0, q1, q2 = (self._plan(t + d + k * h, seg) for k in (-1, 0, 1))
+            self._correct_aim(tp, q, qd)
+            seg = self._segment_at(tp + d)
+            q_ahead = q + qd * d
+            self._begin(seg, q_ahead)
+            # sampled at the plan's pace, so the planned velocity is the one the plan now moves at
+            q0, q1, q2 = (self._plan(tp + d + k * h * self.pace, seg) for k in (-1, 0, 1))
+            comfortable = self.cfg.comfortable_force_n
+            if comfortable > 0:
+                self._felt_lp_n += (self.felt_force_n - self._felt_lp_n) * min(1.0, h / PACE_TAU_S)
+                self.pace = max(MIN_PACE, min(1.0, comfortable / max(self._felt_lp_n, 1e-9)))
+                self.plan_delay_s += h * (1.0 - self.pace)
             self.hold_q = q1
         else:  # idle: the patient relaxes into the device and keeps its arm where it is
             self.hold_q = q.copy()

@@ -9,7 +9,7 @@ from controller import model
 from controller import modes as M
 from controller.emg import fitting as FT
 from controller.emg import hill, paths
-from controller.emg.mode import INTENT_JOINTS, STAGES, pack
+from controller.emg.mode import INTENT_JOINTS, STAGES, pack, trust
 from controller.emg.predictor import joint_torques
 from controller.errors import InputError
 
@@ -62,6 +62,14 @@ def test_the_staged_muscle_model_equals_the_batch_one():
     assert np.abs(want).max() > 0.5  # the muscles pulled
     g = p["emg_gain"]
     assert np.allclose(st.joint.extra[list(INTENT_JOINTS)], g * want[list(INTENT_JOINTS)]) and st.joint.extra[2] == 0.0
+    # a joint gets the prediction in proportion to the fit's held-out R^2 against the sensors' torque
+    weights = trust([-0.9, 0.25, -10.0, 0.7])
+    assert weights.tolist() == [0.0, 0.25, 0.0, 0.7]
+    data = mode.check_data({"emg_model": pack(params, mvc, 1.0, limb, offsets, weights)})
+    st = mode.init(est, p, data)
+    for _ in range(STAGES):
+        st = mode.step(st, est, p, data, M.ModeCommand())
+    assert np.allclose(st.joint.extra[:4], g * weights * np.where([1, 1, 0, 1], want, 0.0), atol=1e-6)
 
 
 def test_without_an_accepted_fit_the_mode_is_refused_by_name():

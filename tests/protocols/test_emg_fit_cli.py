@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from controller.emg.mode import N_PACKED
 from server.storage.store import Store
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -43,7 +44,7 @@ def test_a_mock_patient_is_fitted_from_its_training_recording_and_stored(tmp_pat
     finally:
         store.close()
     assert [f["version"] for f in fits] == [out["version"]] and fits[0]["source_session"] == out["session"]
-    assert fits[0]["accepted"] and len(fits[0]["params"]["packed"]) == 84
+    assert fits[0]["accepted"] and len(fits[0]["params"]["packed"]) == N_PACKED
     assert set(fits[0]["params"]["params"]) == {"biceps", "triceps", "pect_sternal", "pect_clavicular",
                                                 "delt_clavicular", "delt_acromial", "delt_scapular"}
     # the same session's electrodes pass the check, each channel named

@@ -348,6 +348,75 @@ def test_a_short_peg_in_hole_protocol_runs_to_the_end_and_its_report_opens(brows
     wait_status(page, "Mode manual |")
 
 
+def test_the_emg_model_is_fitted_on_the_fits_page_with_its_progress_and_accepted(clinic, artifacts_dir):
+    """Issue 16, item 3: the training protocol run and its session ended from the UI; on the Fits
+    page the fit shows its progress and cost as it runs, then the held-out repetition's torques
+    and scores; the therapist accepts it and EMG + admittance starts with it."""
+    page = clinic["pages"]["anna"]
+    page.get_by_role("tab", name="Patient").click()
+    choose(page, "Patient", "P-UI-1")
+    click(page, "Start session with this patient")
+    session = int(page.get_by_text(re.compile(r"session \d+ started for P-UI-1")).inner_text().split()[1])
+    page.get_by_role("tab", name="Fits").click()
+    click(page, "Fit the EMG model from the last training session")  # no training session yet: refused, named
+    refused(page, r"training session: P-UI-1 has no ended session of the emg-training protocol")
+    page.get_by_role("tab", name="Protocol").click()
+    choose(page, "Protocol", "emg-training")
+    page.wait_for_timeout(300)
+    click(page, "Start protocol")
+    page.get_by_text(re.compile(rf"emg-training \(session {session}, patient P-UI-1\): done; trial 9 of 9")).wait_for(
+        timeout=300000)
+    page.get_by_role("tab", name="Patient").click()
+    click(page, "End session")
+    click(page, "Yes, end the session")
+    page.get_by_text(f"session {session} ended; its recording is stored").wait_for(timeout=10000)
+    page.get_by_role("tab", name="Fits").click()
+    field(page, "EMG fit evaluations").fill("600")
+    page.wait_for_timeout(300)
+    click(page, "Fit the EMG model from the last training session")
+    page.get_by_text(re.compile(rf"fitting the EMG model of P-UI-1 from session {session}")).wait_for(timeout=10000)
+    bar = page.get_by_role("progressbar").last  # (the swivel's, above, may be shown too)
+    bar.wait_for(timeout=60000)  # the bar, then the cost plot as the fit's lines arrive
+    page.get_by_text("EMG fit: best cost").wait_for(timeout=60000)
+    result = page.get_by_text(re.compile(rf"EMG fit v\d+ of P-UI-1 from session {session}: 6\d\d evaluations in "
+                                         r"\d+ s; held-out R\u00b2 joint 1 -?[\d.]+, joint 2 -?[\d.]+, joint 4 -?[\d.]+"))
+    wait_or_explain(result, 180000, page, clinic)
+    assert float(bar.get_attribute("aria-valuenow")) == 100.0
+    title = page.get_by_text("held-out repetition: joint torque")
+    title.wait_for(timeout=10000)
+    assert page.locator(".uplot").count() >= 2  # the cost and the held-out torques, drawn
+    title.scroll_into_view_if_needed()
+    shot(page, artifacts_dir, "fits-emg")
+    click(page, "Accept this EMG fit")
+    page.get_by_text(re.compile(r"EMG v\d+: held-out R\u00b2 -?[\d.]+ \(mean of joints 1, 2, 4\) \(accepted\)")).wait_for(
+        timeout=10000)
+    from server.storage.store import Store
+    from controller.emg.mode import N_PACKED
+
+    st = Store(clinic["data"] / "clinic.db")
+    try:
+        fit = st.accepted_fit("P-UI-1", "emg")
+    finally:
+        st.close()
+    assert fit is not None and len(fit["params"]["packed"]) == N_PACKED and fit["source_session"] == session
+    page.get_by_role("tab", name="Patient").click()  # EMG + admittance now starts for this patient
+    click(page, "Start session with this patient")
+    page.get_by_text(re.compile(r"session \d+ started for P-UI-1")).wait_for(timeout=10000)
+    page.get_by_role("tab", name="Mode").click()
+    choose(page, "Treatment mode", "emg-admittance")
+    page.wait_for_timeout(300)
+    click(page, "Apply mode")
+    wait_status(page, "Mode emg-admittance |")
+    choose(page, "Treatment mode", "manual")
+    page.wait_for_timeout(300)
+    click(page, "Apply mode")
+    wait_status(page, "Mode manual |")
+    page.get_by_role("tab", name="Patient").click()
+    click(page, "End session")
+    click(page, "Yes, end the session")
+    page.get_by_text(re.compile(r"session \d+ ended; its recording is stored")).wait_for(timeout=10000)
+
+
 def test_a_second_client_may_watch_but_not_control(browser, clinic, artifacts_dir):
     """Item 5: a watcher sees every control disabled, who controls, and may ask for control; a
     patient added from the CLI reaches every signed-in client's list."""
