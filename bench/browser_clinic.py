@@ -74,6 +74,8 @@ def sign_in(page, user: str, password: str) -> None:
     page.wait_for_timeout(300)  # the text inputs reach the server
     click(page, "Sign in")
     page.get_by_text(f"signed in as {user}").wait_for()
+    # the 3D view arrives at sign-in; its first software-rendered frame holds the page for seconds
+    page.evaluate("() => new Promise(done => requestAnimationFrame(() => requestAnimationFrame(done)))")
 
 
 def open_session(page, patient_id: str, protocol: str) -> None:

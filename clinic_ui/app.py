@@ -122,7 +122,7 @@ class ClinicUI:
         self.viser.gui.configure_theme(control_width="large", show_share_button=False)
         from clinic_ui.scene import ArmScene
 
-        self.scene = ArmScene(self.viser, self.server.arm)
+        self.scene = ArmScene(self.server.arm)
         self.viser.on_client_connect(self._on_connect)
         self.viser.on_client_disconnect(self._on_disconnect)
 
@@ -276,11 +276,13 @@ class ClinicUI:
         client = c.handles["client"]
         client.gui.configure_theme(control_width="large", show_share_button=False, show_logo=False)
         c.handles["patient_screen"] = client.gui.add_html(words.patient_screen_html(None, None, False, None, False))
+        self.scene.attach(client)  # the patient sees its arm and the targets
         client.camera.position = (1.3, -1.1, 0.5)
         client.camera.look_at = (0.0, 0.35, -0.35)
 
     def _on_disconnect(self, client) -> None:
         self.throttle.forget(client.client_id)
+        self.scene.detach(client.client_id)
         was_controller = self.access.disconnect(client.client_id)
         if was_controller:
             try:
@@ -358,6 +360,7 @@ class ClinicUI:
             self._call(self.server.event, "sign_in", user=name, role=role, controls=controls)
             self._clear_pages(c)
             self._build_pages(c)
+            self.scene.attach(c.handles["client"])  # the arm in 3D: signed-in pages only
             self._say(c, f"signed in as {html.escape(name)} ({role}); "
                          + ("you control the device" if controls else
                             f"watching: {html.escape(self.access.controller_name() or '')} controls the device"))
@@ -404,6 +407,7 @@ class ClinicUI:
             self.access.sign_out(event.client_id)
             if was:
                 self._call(self.server.client_lost)
+            self.scene.detach(c.client_id)
             self._clear_pages(c)
             self._build_sign_in(c)
             self._say(c, "signed out")
@@ -528,12 +532,19 @@ class ClinicUI:
                 + (f" &nbsp;|&nbsp; **Loop** real time, {health['rate_hz']:.0f} Hz, {overruns} overruns"
                    if snap.get("realtime") else
                    " &nbsp;|&nbsp; **Simulated time** " + (f"x{snap['sim_speed']:g}" if snap.get("sim_speed") else
-                                                               "as fast as possible") + f", {health['rate_hz']:.0f} ticks/s")
-                + f" &nbsp;|&nbsp; **Patient** {snap.get('patient_id') or '-'} (session {snap.get('session_id') or '-'})")
+                                                               "as fast as possible") + f", {health['rate_hz']:.0f} ticks/s"))
+        # a page that has not signed in sees the device, never who is in it (nor a recording's path, named by patient)
+        public = line
+        line += f" &nbsp;|&nbsp; **Patient** {snap.get('patient_id') or '-'} (session {snap.get('session_id') or '-'})"
         if snap.get("loop_choice"):
-            line += f"\n\n<small>Loop chosen at start: {html.escape(snap['loop_choice'])}</small>"
+            more = f"\n\n<small>Loop chosen at start: {html.escape(snap['loop_choice'])}</small>"
+            line, public = line + more, public + more
         if snap.get("loop_error"):
-            line += f"\n\n**Loop stopped:** {html.escape(str(snap['loop_error']))}"
+            more = f"\n\n**Loop stopped:** {html.escape(str(snap['loop_error']))}"
+            line, public = line + more, public + more
+        if snap.get("recording_error"):
+            line += f"\n\n**Recording failed:** {html.escape(str(snap['recording_error']))}"
+            public += "\n\n**Recording failed**: the device is stopped (sign in for the details)"
         banner = words.banner_html(status, snap.get("loop_error"), overruns)
         if banner:
             self._estop_pending_until = 0.0
@@ -568,7 +579,7 @@ class ClinicUI:
                 _set(h["patient_screen"], "content", screen)
                 continue
             if "status" in h:
-                _set(h["status"], "content", line)
+                _set(h["status"], "content", line if c.signed_in else public)
             if "banner" in h and h["banner"].content != banner:
                 h["banner"].content = banner
             if c.signed_in:

@@ -1,4 +1,4 @@
-"""The live 3D view shared by every client: the device from its exported URDF moving with the
+"""The live 3D view on every signed-in page and the patient's screen (never a signed-out page): the device from its exported URDF moving with the
 joint angles, force arrows at the four sensors, the elbow's swivel circle with the swivel the
 patient's accepted fit predicts, and the current protocol's targets. Updated from snapshots (never the loop's objects) by the UI's updater."""
 
@@ -7,6 +7,7 @@ from __future__ import annotations
 import io
 import math
 import time
+import warnings
 
 import numpy as np
 
@@ -23,19 +24,16 @@ SHOWN_ARROW_M = 5e-3  # nor a force arrow's tip moving less than this (1.25 N: a
 SENSOR_COLORS = np.array([[230, 80, 60], [240, 160, 40], [60, 140, 230], [120, 60, 200]], dtype=np.uint8)
 
 
-class ArmScene:
-    def __init__(self, viser_server, arm):
-        import yourdfpy
+class _View:
+    """One page's copy of the scene (``target``: its viser client)."""
+
+    def __init__(self, target, urdf_model, n_targets_shown: list):
         from viser.extras import ViserUrdf
 
-        self.arm = arm
-        s = viser_server.scene
-        s.add_grid("/floor", width=2.0, height=2.0, position=(0.0, 0.3, -0.9))
-        urdf = yourdfpy.URDF.load(io.StringIO(urdf_text(arm)))
-        self.urdf = ViserUrdf(viser_server, urdf, root_node_name="/arm")
-        self.names = self.urdf.get_actuated_joint_names()
-        self.order = [self.names.index(f"joint{k + 1}") for k in range(7)] if all(
-            f"joint{k + 1}" in self.names for k in range(7)) else list(range(7))
+        s = target.scene
+        self.target = target
+        self.grid = s.add_grid("/floor", width=2.0, height=2.0, position=(0.0, 0.3, -0.9))
+        self.urdf = ViserUrdf(target, urdf_model, root_node_name="/arm")
         zeros = np.zeros((4, 2, 3), dtype=np.float32)
         self.forces = s.add_line_segments("/forces", points=zeros, colors=SENSOR_COLORS[:, None, :].repeat(2, 1),
                                           thickness=0.008)
@@ -43,12 +41,66 @@ class ArmScene:
                                           colors=(40, 170, 90), thickness=0.004)
         # the swivel the patient's accepted fit predicts for this wrist, on the elbow's circle
         self.predicted = s.add_icosphere("/swivel_predicted", radius=0.015, color=(235, 140, 30), visible=False)
-        self.predictor = None
-        self.server = viser_server
         self.targets: list = []
+        self.show_targets(n_targets_shown)
+
+    def show_targets(self, positions_m: list) -> None:
+        for h in self.targets:
+            h.remove()
+        self.targets = [self.target.scene.add_icosphere(f"/targets/t{i}", radius=0.02, color=(200, 40, 40),
+                                                        position=tuple(float(x) for x in p))
+                        for i, p in enumerate(positions_m)]
+
+    def remove(self) -> None:
+        for h in [self.grid, self.forces, self.circle, self.predicted] + self.targets:
+            h.remove()
+        with warnings.catch_warnings():  # ViserUrdf removes each child after its parent took it along
+            warnings.simplefilter("ignore", UserWarning)
+            self.urdf.remove()
+
+
+class ArmScene:
+    """The 3D view, drawn only on the pages ``attach``ed (signed-in therapists, the patient's
+    screen): a page that has not signed in does not see the patient's arm. One computation per
+    update, sent to every attached page."""
+
+    def __init__(self, arm):
+        import yourdfpy
+
+        self.arm = arm
+        self.urdf_model = yourdfpy.URDF.load(io.StringIO(urdf_text(arm)))
+        names = list(self.urdf_model.actuated_joint_names)
+        self.names = names
+        self.order = [names.index(f"joint{k + 1}") for k in range(7)] if all(
+            f"joint{k + 1}" in names for k in range(7)) else list(range(7))
+        self.views: dict = {}  # client id -> _View
+        self.predictor = None
+        self.target_positions: list = []
+        self._reset_shown()
+
+    def _reset_shown(self) -> None:
         self.shown_q = np.full(7, np.inf)
         self.shown_t = -np.inf
         self.shown_arrows = np.full((4, 2, 3), np.inf)
+
+    def attach(self, client, key=None) -> "_View":
+        """Draw the scene on this page (a client handle, or anything with a viser ``scene``, under
+        ``key``: its client id by default); its next update shows everything."""
+        key = client.client_id if key is None else key
+        if key not in self.views:
+            view = _View(client, self.urdf_model, self.target_positions)
+            view.predicted.visible = self.predictor is not None
+            self.views[key] = view
+            self._reset_shown()
+        return self.views[key]
+
+    def detach(self, client_id: int) -> None:
+        view = self.views.pop(client_id, None)
+        if view is not None:
+            try:
+                view.remove()
+            except Exception:  # a page that has gone takes its scene with it
+                pass
 
     def update(self, q_rad, wrench_sensor, now_s: float | None = None) -> None:
         """Show the arm at ``q_rad`` with its sensors' wrenches, unless the last update was less than
@@ -70,25 +122,33 @@ class ArmScene:
             pts[k, 1] = pose[:3, 3] + NEWTONS_TO_M * f_world
         # only what a viewer would see change is sent: every message is a re-render of every page
         # (software-rendered here: an arm at rest kept each page's main thread busy, the E-STOP late)
+        views = list(self.views.values())
         if np.max(np.abs(pts - self.shown_arrows)) > SHOWN_ARROW_M:
             self.shown_arrows = pts
-            self.forces.points = pts.astype(np.float32)
+            for view in views:
+                view.forces.points = pts.astype(np.float32)
         if np.max(np.abs(q - self.shown_q)) <= SHOWN_Q_RAD:
             return
         self.shown_q = q.copy()
         cfg = np.zeros(len(self.names))
         for k, i in enumerate(self.order):
             cfg[i] = q[k]
-        self.urdf.update_cfg(cfg)
+        for view in views:
+            view.urdf.update_cfg(cfg)
         try:
             c = K.elbow_circle(self.arm, fk.wrist)
             center, u, v, r = (np.array(c.center_m), np.array(c.u), np.array(c.v), c.radius_m)
             a = np.linspace(0.0, 2 * math.pi, CIRCLE_SEGMENTS + 1)
             ring = center + r * (np.cos(a)[:, None] * u + np.sin(a)[:, None] * v)
-            self.circle.points = np.stack([ring[:-1], ring[1:]], axis=1).astype(np.float32)
+            ring_points = np.stack([ring[:-1], ring[1:]], axis=1).astype(np.float32)
+            elbow = None
             if self.predictor is not None:
                 phi = float(self.predictor.predict(self.arm.shoulder_m, fk.wrist, self.arm.axes[0])[0])
-                self.predicted.position = tuple(float(x) for x in c.elbow(phi))
+                elbow = tuple(float(x) for x in c.elbow(phi))
+            for view in views:
+                view.circle.points = ring_points
+                if elbow is not None:
+                    view.predicted.position = elbow
         except ExoError:  # a straight elbow has no circle
             pass
 
@@ -96,12 +156,11 @@ class ArmScene:
         """Draw the swivel ``predictor`` (``controller.swivel.Predictor``, the patient's accepted
         fit) gives for the current wrist as a marker on the elbow's circle; None hides it."""
         self.predictor = predictor
-        self.predicted.visible = predictor is not None
+        for view in list(self.views.values()):
+            view.predicted.visible = predictor is not None
         self.shown_q = np.full(7, np.inf)  # drawn at the next update
 
     def show_targets(self, positions_m: list) -> None:
-        for h in self.targets:
-            h.remove()
-        self.targets = [self.server.scene.add_icosphere(f"/targets/t{i}", radius=0.02, color=(200, 40, 40),
-                                                        position=tuple(float(x) for x in p))
-                        for i, p in enumerate(positions_m)]
+        self.target_positions = [np.asarray(p, dtype=float) for p in positions_m]
+        for view in list(self.views.values()):
+            view.show_targets(self.target_positions)

@@ -138,7 +138,7 @@ class ProtocolRunner:
                     continue
                 current = mode
                 await srv.run_for(0.5)
-            if not await self._gate():
+            if not await self._gate() or self._session_lost():
                 status = "aborted"
                 break
             await self._trial(mode, rep, index, name, mock)
@@ -183,6 +183,13 @@ class ProtocolRunner:
                 codes = srv.snapshot().get("faults") or []
                 self.pause(f"paused after a fault in trial {self.done_trials} ({', '.join(codes)}): reset the faults "
                            "on the Device page, then Resume")
+
+    def _session_lost(self) -> bool:
+        """Its session ended under it (its recording failed): nothing more is run unrecorded."""
+        lost = self.session_id is not None and getattr(self.server, "session_id", None) != self.session_id
+        if lost:
+            self.pause_reason = f"session {self.session_id} ended while the protocol ran: it was aborted"
+        return lost
 
     async def _clear_faults(self) -> None:
         srv = self.server

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controller import model
+from controller import model, validate
 from controller.errors import ExoError, InputError
 
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE, EXIT_SAFETY = 0, 1, 2, 3
@@ -179,6 +179,9 @@ def _cmd_protocol_run(args) -> int:
 
 def _cmd_emg_fit(args) -> int:
     from server.app.emg_fit import fit_emg
+
+    if args.nice:
+        os.nice(validate.integer(args.nice, "--nice", 0, 19))  # this process only
 
     def progress(evaluations, cost):
         if args.progress:
@@ -366,6 +369,7 @@ def build_parser() -> argparse.ArgumentParser:
     ef.add_argument("--evaluations", type=int, help="the cost evaluations allowed (default per method)")
     ef.add_argument("--progress", action="store_true", help="print the best cost as the fit goes (JSON lines)")
     ef.add_argument("--accept", action="store_true", help="make it the fit the emg-admittance mode uses")
+    ef.add_argument("--nice", type=int, default=0, help="lower this fit's CPU priority by 0-19 (the UI's fits: 10)")
     ef.add_argument("--json", action="store_true")
     ef.set_defaults(func=_cmd_emg_fit)
     ec = emg_sub.add_parser("check", help="check a session's EMG channels (flat, saturated, mains hum, drift)")

@@ -26,7 +26,7 @@ import numpy as np
 from controller import model
 from controller import modes as M
 from controller.emg.activation import CHECK_WINDOW_S
-from controller.errors import InputError
+from controller.errors import ExoError, InputError
 from server.storage import recording
 from server.devices.clock import SimClock
 from controller.records import TICK_LAYOUT, TickLayout
@@ -142,6 +142,7 @@ class ClinicServer:
         self._last_ui = 0.0
         self._last_batch = time.monotonic()
         self.loop_error: str | None = None
+        self.recording_error: str | None = None  # the last session's recording failed (``_recording_failed``)
         self.started = False
         self.health = {"ticks": 0, "overruns": 0}
         self._emg_recent: deque = deque()  # the last EMG_CHECK_S of raw EMG blocks
@@ -242,9 +243,35 @@ class ClinicServer:
             self.runner.beat()
             await asyncio.sleep(0.05)
 
+    def _record(self, rows: np.ndarray, emg: list, events: list) -> None:
+        """Into the session's recording. A write that fails (a full disk, a lost drive) ends the
+        recording there and stops the device: a therapy that is not recorded does not go on."""
+        try:
+            self.recorder.write(rows, emg, events)
+        except OSError as e:
+            self._recording_failed(e)
+
+    def _recording_failed(self, e: OSError) -> None:
+        rec, sid = self.recorder, self.session_id
+        rec.abandon()
+        self.recorder, self.session_id = None, None
+        self.recording_error = (f"the recording of session {sid} failed ({e.strerror or e}): the device is stopped; "
+                                f"what was recorded is kept in {rec.path} (exo-clinic recording recover); free disk "
+                                "space, then start a new session")
+        print(self.recording_error, flush=True)
+        self.estop("recording")
+        try:  # the store may be on the same full disk: then its session stays 'open', as after a crash
+            self.store.close_session(sid, "recording_failed", {"ticks": rec.ticks, "protocols": self._session_protocols,
+                                                               "error": str(e)})
+        except Exception as store_error:  # (sqlite3 raises its own errors for a full disk)
+            print(f"the store could not mark session {sid}: {store_error}", flush=True)
+        self.events = (self.events + [{"t_s": self._t(), "kind": "recording_failed", "session_id": sid,
+                                       "message": self.recording_error}])[-200:]
+        self._notify(force=True)
+
     def _consume(self, rows: np.ndarray, emg: list, events: list, status: dict | None = None) -> None:
         if self.recorder is not None:
-            self.recorder.write(rows, emg, events)
+            self._record(rows, emg, events)
         self._keep_emg(emg)
         if len(rows):
             self.latest = rows[-1]
@@ -397,18 +424,30 @@ class ClinicServer:
         if self.patient_truth is not None:
             extra["patient_truth"] = self.patient_truth
         emg_names = tuple(m["name"] for m in self.patient_truth["muscles"]) if self.patient_truth else ()
-        self.recorder = recording.Recorder(path, self.arm, session, extra, emg_channels=emg_names,
-                                           record=self._record_info())
+        try:
+            self.recorder = recording.Recorder(path, self.arm, session, extra, emg_channels=emg_names,
+                                               record=self._record_info())
+        except OSError as e:  # a full disk or a folder that cannot be written: no session without its recording
+            self.store.close_session(self.session_id, "recording_failed", {"error": str(e)})
+            self.session_id = None
+            raise ExoError(f"the session's recording cannot be written in {folder} ({e.strerror or e}); "
+                           "free disk space or fix the folder's permissions, then start the session again") from None
         self.patient_id = patient.id
+        self.recording_error = None
         self._session_protocols = []  # the protocols run in it, in the store's summary (the Fits page finds training)
-        self.recorder.event(self._t(), "session_start", session_id=self.session_id, patient_id=patient.id)
+        self._record(np.zeros((0, self.layout.size)), [], [{"t_s": self._t(), "kind": "session_start",
+                                                            "session_id": self.session_id, "patient_id": patient.id}])
         return self.session_id
 
     def end_session(self, status: str = "closed") -> None:
         if self.recorder is None:
             return
-        self.recorder.event(self._t(), "session_end", session_id=self.session_id)
-        self.recorder.finish()
+        try:
+            self.recorder.event(self._t(), "session_end", session_id=self.session_id)
+            self.recorder.finish()
+        except OSError as e:
+            self._recording_failed(e)
+            return
         self.store.close_session(self.session_id, status, {"ticks": self.recorder.ticks,
                                                            "protocols": self._session_protocols})
         self.recorder = None
@@ -420,7 +459,7 @@ class ClinicServer:
         if kind == "protocol_start" and self.recorder is not None:
             self._session_protocols.append(data.get("protocol"))
         if self.recorder is not None:
-            self.recorder.write(np.zeros((0, self.layout.size)), [], [ev])
+            self._record(np.zeros((0, self.layout.size)), [], [ev])
         self.events = (self.events + [ev])[-200:]
         self._notify(force=True)
 
@@ -481,6 +520,7 @@ class ClinicServer:
         snap = decode_row(self.latest, self.layout) if self.latest is not None else {}
         snap.update({"status": self.status, "session_id": self.session_id, "patient_id": self.patient_id,
                      "events": self.events[-20:], "loop_error": self.loop_error,
+                     "recording_error": self.recording_error,
                      "realtime": self.config.realtime, "sim_speed": self.sim_speed,
                      "loop_choice": self.loop_choice.describe() if self.loop_choice else None})
         return snap

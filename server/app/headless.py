@@ -53,8 +53,11 @@ async def run_protocol(name: str, patient: str, seed: int, data_dir: str | Path,
         runner = ProtocolRunner(server, protocol, seed, cfg.device_height_m, cfg.side, auto_reset=True)
         result = await runner.run()
         server.end_session()
+        failed = server.recording_error
     finally:
         await server.stop()
+    if failed:  # the device was stopped; what was recorded is on disk, cut short
+        raise ExoError(failed)
     analysis = metrics.analyse(reading.read(path))
     summary = report.summarise(analysis)
     summary["run"] = dict(result, wall_s=time.perf_counter() - t0, session_id=session_id, recording=str(path))
@@ -153,6 +156,9 @@ def fit_swivel_in_child(data_dir: str | Path, session_id: int, timeout_s: float 
     return _cli_in_child(data_dir, ["fit", "swivel", str(int(session_id))], "the swivel calibration", timeout_s)
 
 
+FIT_NICE = 10  # the fit's child yields the CPU to the server and the UI (never to the loop: not its CPU)
+
+
 def fit_emg_in_child(data_dir: str | Path, session_id: int, evaluations: int, progress=None,
                      timeout_s: float = 900.0) -> dict:
     """``exo-clinic emg fit --session S --progress`` in a child process, for the Fits page:
@@ -160,7 +166,8 @@ def fit_emg_in_child(data_dir: str | Path, session_id: int, evaluations: int, pr
     raises ``ExoError`` with its error line. The child runs where the server's threads may (on
     hardware, off the loop's CPU: a child inherits the affinity of the thread that starts it)."""
     cmd = [sys.executable, "-m", "server.app.cli", "--data", str(data_dir), "emg", "fit", "--session",
-           str(int(session_id)), "--evaluations", str(int(evaluations)), "--progress", "--json"]
+           str(int(session_id)), "--evaluations", str(int(evaluations)), "--progress", "--nice", str(FIT_NICE),
+           "--json"]
     root = str(Path(__file__).resolve().parent.parent)
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")])))
     last, timed_out = None, threading.Event()

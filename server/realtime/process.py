@@ -80,6 +80,23 @@ class _PipeOut:
             self.backlog.popleft()
 
 
+class _StopWhen:
+    """The loop's ``should_stop``: the server asked (its shared byte), or the server is gone (a
+    SIGKILL: no one will ask). Its heartbeat stopped, so the device is already in its safe state
+    (the server watchdog, 0.5 s); the parent is looked at every ``PARENT_EVERY`` ticks (a syscall)."""
+
+    PARENT_EVERY = 100
+
+    def __init__(self, stop_flag):
+        self.stop_flag, self.parent, self.n = stop_flag, os.getppid(), 0
+
+    def __call__(self) -> bool:
+        if self.stop_flag.value != 0:
+            return True
+        self.n += 1
+        return self.n % self.PARENT_EVERY == 0 and os.getppid() != self.parent
+
+
 def loop_main(spec: dict, cmd_conn, out_conn, heartbeat, stop_flag) -> None:
     """Entry point of the loop process."""
     import signal
@@ -88,6 +105,7 @@ def loop_main(spec: dict, cmd_conn, out_conn, heartbeat, stop_flag) -> None:
     # putting the device in its safe state), not the keyboard.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     out_q = _PipeOut(out_conn)
+    device = None
     try:
         from controller import model
         from server.devices.clock import WallClock
@@ -152,15 +170,25 @@ def loop_main(spec: dict, cmd_conn, out_conn, heartbeat, stop_flag) -> None:
 
         os_before = cpu_accounting.snapshot(setup.get("cpu"))
         stats = run_realtime(core, device, clock, poll, publish, lambda: time.monotonic() - heartbeat.value,
-                             lambda: stop_flag.value != 0)
+                             _StopWhen(stop_flag))
         # where the time the loop did not get went (guest tasks, interrupts, the hypervisor)
         stats["os"] = cpu_accounting.delta(os_before, cpu_accounting.snapshot(setup.get("cpu")))
         device.close()
         out_q.put(("stopped", dict(stats, dropped_batches=out_q.dropped)))
         out_q.flush(block=True)
     except Exception as e:  # report, never hang: the server shows it and the device is closed
-        out_q.put(("error", f"{type(e).__name__}: {e}", traceback.format_exc()))
-        out_q.flush(block=True)
+        if device is not None:  # the safe state first (a write to a server that is gone fails with EPIPE)
+            try:
+                device.set_brakes(True)
+                device.write(np.zeros(7))
+                device.close()
+            except Exception:
+                pass
+        try:
+            out_q.put(("error", f"{type(e).__name__}: {e}", traceback.format_exc()))
+            out_q.flush(block=True)
+        except OSError:  # no server to tell
+            pass
 
 
 class ProcessRunner:

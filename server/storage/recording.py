@@ -146,6 +146,15 @@ class Recorder:
     def flush(self) -> None:
         self.writer.flush()
 
+    def abandon(self) -> None:
+        """After a failed write (a full disk): close without writing more. What reached the disk
+        stays, a file cut short that ``exo-clinic recording recover`` rebuilds."""
+        self.finished = True
+        try:
+            self.file.close()  # (its unwritten buffer fails again; the descriptor is closed anyway)
+        except OSError:
+            pass
+
     def finish(self) -> None:
         if not self.finished:
             self.writer.finish()

@@ -102,6 +102,13 @@ def sign_in(page, user):
     page.wait_for_timeout(200)  # the text inputs reach the server
     click(page, "Sign in")
     page.get_by_text(f"signed in as {user}").wait_for(timeout=15000)
+    settle(page)
+
+
+def settle(page):
+    """Until the page has drawn a frame: the 3D view arrives at sign-in, and its first render in
+    software WebGL (this VM, CI) holds the page's main thread for seconds."""
+    page.evaluate("() => new Promise(done => requestAnimationFrame(() => requestAnimationFrame(done)))")
 
 
 def wait_or_explain(locator, timeout_ms, page, clinic):
@@ -488,13 +495,15 @@ def test_forged_button_events_from_an_unauthenticated_client_are_ignored(clinic)
     assert apply_id and take_id
     ws, seen = _raw_client(clinic)
     assert b"E-STOP" in seen and b"Sign in" in seen and b"Apply mode" not in seen and b"Treatment mode" not in seen
+    # nor the patient's arm in 3D, its forces or its targets (the signed-in pages' scenes are their own)
+    assert not any(node in seen for node in (b"/arm", b"/forces", b"/swivel_circle", b"/targets")), seen[:2000]
     for uuid in (apply_id, take_id):
         ws.send(msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": uuid, "updates": {"value": True}}))
     # and the share tunnel, which viser would open for any client
     ws.send(msgspec.msgpack.encode({"type": "ShareUrlRequest"}))
     after = _drain(ws, 2.0)
     ws.close()
-    assert b"ShareUrlUpdated" not in after
+    assert b"ShareUrlUpdated" not in after and b"/forces" not in after and b"/arm" not in after
     log = (clinic["data"] / "serve.log").read_text()
     assert "refused a client's request for a public share tunnel" in log  # our refusal ran, not viser's
     assert "Mode manual |" in status(anna)  # (anna still controls: below she resets the e-stop and sets a mode)
@@ -507,6 +516,9 @@ def test_estop_from_a_signed_out_client_stops_the_device_for_everyone(browser, c
         wait_status(clinic["pages"][name], "Faults estop")
         assert "Brakes on" in status(clinic["pages"][name])
     shot(page, artifacts_dir, "estop")
+    # a page that has not signed in sees the device's state, never who is in it
+    assert "Patient" not in status(page) and "P-UI-1" not in page.locator("body").inner_text()
+    assert "Patient P-UI-1" in status(clinic["pages"]["anna"])
     anna = clinic["pages"]["anna"]
     for name in ("guest", "anna", "ben"):  # the banner, full width, with its cause in words
         banner = clinic["pages"][name].locator(".exo-safety-banner")

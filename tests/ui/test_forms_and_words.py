@@ -79,26 +79,27 @@ def test_the_live_arm_sends_only_what_a_viewer_would_see_change():
 
     server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
     try:
-        scene = ArmScene(server, model.arm("right"))
+        scene = ArmScene(model.arm("right"))
+        view = scene.attach(server, key=0)
         q = np.radians([10.0, 20.0, 5.0, 60.0, 0.0, 10.0, 0.0])
         w = np.zeros(24)
         w[2] = 20.0  # the upper arm's strap carrying 20 N
         clock = iter(np.arange(1000) * 0.1)  # one update per 1 / SCENE_HZ
         scene.update(q, w, next(clock))
-        arrows, circle = scene.forces.points.copy(), scene.circle.points.copy()
+        arrows, circle = view.forces.points.copy(), view.circle.points.copy()
         rng = np.random.default_rng(1)
         for _ in range(50):
             scene.update(q + rng.normal(0.0, 1e-4, 7), w + rng.normal(0.0, 0.2, 24), next(clock))
-        assert np.array_equal(scene.forces.points, arrows) and np.array_equal(scene.circle.points, circle)
+        assert np.array_equal(view.forces.points, arrows) and np.array_equal(view.circle.points, circle)
         bent = q + np.radians([0, 0, 0, 3.0, 0, 0, 0])
         t = 5.0  # the last update's time
         scene.update(bent, w, t + 0.05)  # too soon after the last: not sent
-        assert np.array_equal(scene.circle.points, circle)
+        assert np.array_equal(view.circle.points, circle)
         scene.update(bent, w, t + 0.1)  # the elbow bends 3 deg
-        assert not np.array_equal(scene.circle.points, circle)
+        assert not np.array_equal(view.circle.points, circle)
         w[2] = 25.0  # 5 N more at the strap: 2 cm more arrow
         scene.update(q, w, t + 0.2)
-        moved = np.linalg.norm(scene.forces.points - arrows, axis=-1)  # (sensor, base/tip)
+        moved = np.linalg.norm(view.forces.points - arrows, axis=-1)  # (sensor, base/tip)
         assert moved[0, 1] == pytest.approx(5.0 * 0.004, rel=1e-5) and np.max(np.delete(moved.ravel(), 1)) < 1e-6
     finally:
         server.stop()
@@ -144,18 +145,56 @@ def test_the_live_arm_draws_the_accepted_swivel_fit_on_the_elbow_circle():
                                "score_rad": 0.1, "poses": 100})
     server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
     try:
-        scene = ArmScene(server, arm)
-        assert not scene.predicted.visible
+        scene = ArmScene(arm)
+        view = scene.attach(server, key=0)
+        assert not view.predicted.visible
         scene.show_prediction(fit)
         q = np.radians([20.0, 30.0, 10.0, 70.0, 0.0, 0.0, 0.0])
         scene.update(q, np.zeros(24), 0.0)
         fk = K.forward(arm, q)
-        marker = np.array(scene.predicted.position)
-        assert scene.predicted.visible
+        marker = np.array(view.predicted.position)
+        assert view.predicted.visible
         assert K.swivel_from_points(arm, marker, fk.wrist) == pytest.approx(0.4, abs=1e-6)
         c = K.elbow_circle(arm, fk.wrist)
         assert np.linalg.norm(marker - np.array(c.center_m)) == pytest.approx(c.radius_m, abs=1e-6)
         scene.show_prediction(None)
-        assert not scene.predicted.visible
+        assert not view.predicted.visible
     finally:
         server.stop()
+
+
+def test_the_3d_view_is_drawn_only_on_attached_pages_and_a_late_page_gets_its_state():
+    """Item 4: the scene is per page (a page that has not signed in gets none); a page attached
+    after the targets and a fit were shown gets them, and its first update draws the arm."""
+    import numpy as np
+    import viser
+
+    from clinic_ui.scene import ArmScene
+    from controller import model
+    from controller.swivel import Predictor
+    from tests.ui.pages import free_port
+
+    fit = Predictor.from_dict({"kind": "constant", "mouth_m": None, "offset_rad": 0.4, "coef": [0, 0, 0, 0],
+                               "scale_m": 1.0, "box": [[-9, -9, -9], [9, 9, 9]], "vertical": None,
+                               "score_rad": 0.1, "poses": 100})
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    other = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)  # a second page's scene
+    try:
+        scene = ArmScene(model.arm("right"))
+        q = np.radians([20.0, 30.0, 10.0, 70.0, 0.0, 0.0, 0.0])
+        scene.show_targets([[0.3, 0.4, -0.1], [0.1, 0.5, 0.0]])
+        scene.show_prediction(fit)
+        scene.update(q, np.zeros(24), 0.0)  # nobody attached: nothing drawn, nothing fails
+        first = scene.attach(server, key=1)
+        assert len(first.targets) == 2 and first.predicted.visible
+        scene.update(q, np.zeros(24), 0.1)  # unchanged since the last update, yet drawn for the new page
+        assert np.any(first.circle.points != 0.0)
+        second = scene.attach(other, key=2)
+        scene.update(q, np.zeros(24), 0.2)
+        assert np.array_equal(second.circle.points, first.circle.points)
+        scene.detach(1)
+        assert list(scene.views) == [2]
+        scene.detach(1)  # twice: nothing
+    finally:
+        server.stop()
+        other.stop()
