@@ -7,7 +7,8 @@ A new session (a new recording) every ``--session-minutes``, as a clinic's day h
 one JSON object: the loop's whole-life overruns and its time accounting (where the time it did not
 get went: server.realtime.cpu_accounting), the faults latched (from the recordings), the resident
 memory of the server, the loop and the mock's processes every 15 s and its growth after the first
-minute, each recording's size and whether it reads back complete, and the trials' ends.
+minute, each recording's size and whether it reads back complete, the trials' ends, and how long
+the mock's process waited for a CPU (what its stale-feedback faults come from).
 Target (issue 17): 0 faults the accounting does not explain, memory growth under 5 % after the
 first minute, every recording valid.
 """
@@ -42,6 +43,16 @@ def rss_mb(pid: int | None) -> float | None:
         with open(f"/proc/{pid}/status") as f:
             return next(int(ln.split()[1]) for ln in f if ln.startswith("VmRSS:")) / 1024.0
     except (FileNotFoundError, StopIteration, TypeError):
+        return None
+
+
+def schedstat_ms(pid: int | None) -> dict | None:
+    """A process's main thread from the kernel's schedstat: time run and time waited for a CPU (ms)."""
+    try:
+        with open(f"/proc/{pid}/schedstat") as f:
+            run_ns, delay_ns, _ = (int(x) for x in f.read().split())
+        return {"run_ms": run_ns / 1e6, "run_delay_ms": delay_ns / 1e6}
+    except (FileNotFoundError, TypeError, ValueError):
         return None
 
 
@@ -85,6 +96,7 @@ async def soak(minutes: float, protocol: str, session_minutes: float) -> dict:
                                stdout=subprocess.PIPE, stderr=open(os.path.join(data, "browser.log"), "w"), text=True,
                                env=dict(os.environ, PYTHONPATH=ROOT))
     memory, recordings, runs, faults_seen = [], [], 0, 0
+    mock_before = schedstat_ms(mock_pid)  # the simulated device shares the other CPU with the server and the browser
     p = load_protocol(protocol)
     t0 = time.monotonic()
     end_at = t0 + 60 * minutes
@@ -111,6 +123,7 @@ async def soak(minutes: float, protocol: str, session_minutes: float) -> dict:
                 faults_seen += runner.faults_seen
             server.end_session()
     finally:
+        mock_after = schedstat_ms(mock_pid)
         sampler.cancel()
         browser.kill()
         browser.wait()
@@ -129,6 +142,8 @@ async def soak(minutes: float, protocol: str, session_minutes: float) -> dict:
             "faults_during_trials": faults_seen, "faults": sorted({c for r in checked for c in r["faults"]}),
             "loop": {k: stats.get(k) for k in ("ticks", "wall_s", "overruns", "overrun_late_ms", "slow_publish",
                                                "dropped_batches")} | {"os": stats.get("os")},
+            "mock_process": None if not (mock_before and mock_after) else
+            {k: round(mock_after[k] - mock_before[k], 1) for k in mock_before},
             "memory_growth_after_1_min_pct": {k: growth(k) for k in ("server_mb", "loop_mb", "mock_mb")},
             "memory": memory, "recordings": checked,
             "every_recording_complete": all(r["complete"] for r in checked)}
