@@ -184,7 +184,12 @@ class LoopCore:
                 for ch in self.channels:
                     ch.supervisor.trip("estop", self.t_s, f"emergency stop pressed ({cmd.source})")
             elif isinstance(cmd, Reset):
+                had = any(ch.supervisor.state.faults for ch in self.channels)
                 left = sorted({c for ch in self.channels for c in ch.supervisor.reset(self.t_s)})
+                if had and not left:  # recovered: the mode starts afresh from where the arm is now,
+                    for ch in self.channels:  # never toward a target it took before or during the fault
+                        ch.current.started, ch.previous = False, None
+                        ch.current.integral[:] = 0.0
                 self._event("reset", remaining=left)
             elif isinstance(cmd, Tare):
                 self._tare_pending = True

@@ -57,6 +57,24 @@ def _nothing(r, d):
     pass
 
 
+def _past_limit(j: int):
+    """Joint j (0-based) and the patient's with it put past the joint's upper limit and its margin
+    (a slipped encoder, a collision); ``clear`` puts them back where they were."""
+    saved = {}
+
+    def cause(r, d):
+        from server.realtime.safety import SafetyLimits
+
+        saved["q"] = d.world.q[[j, 7 + j]].copy()
+        d.world.q[j] = d.world.q[7 + j] = d.arm.joint_limits_rad[j][1] + SafetyLimits().position_margin_rad + 0.02
+
+    def clear(r, d):
+        d.world.q[j], d.world.q[7 + j] = saved["q"]
+        d.world.v[:] = 0.0
+
+    return cause, clear
+
+
 def _overruns(r, d):
     core = r.core
     for _ in range(core.config.limits.overrun_burst + 1):
@@ -79,6 +97,8 @@ FAULTS = [
     Fault("tip sensor saturated", "sensor_saturated", _injected("saturated_wrench", 3), _clear),
     Fault("feedback stale", "stale_feedback", _injected("stale"), _clear, ticks=3 + 2),
     Fault("elbow runaway", "joint_velocity", _velocity, _nothing),
+    Fault("elbow past its limit", "joint_position", *_past_limit(3)),
+    Fault("wrist past its limit", "joint_position", *_past_limit(6)),
     Fault("burst of overruns", "loop_overrun", _overruns, _nothing, ticks=1),
 ]
 
@@ -124,14 +144,15 @@ def test_each_fault_in_each_mode_and_moment_is_safe_latched_recorded_and_recover
     assert _safe(runner.latest)  # latched
     _, _, events = runner.drain()
     assert any(e["kind"] == "fault" and e["code"] == fault.code and e["message"] for e in events)
-    if fault.clear is _clear:  # a reset while the cause is present clears nothing
+    if fault.clear is not _nothing:  # a reset while the cause is present clears nothing
         runner.send(Reset())
         runner.run(0.05)
         assert _safe(runner.latest) and int(runner.latest[SL["faults"]]) & FAULT_BIT[fault.code]
     fault.clear(runner, dev)
     if fault.code == "joint_velocity":
         dev.world.v[:] = 0.0
-    runner.run(0.05)
+    # a joint put back by a jump leaves the velocity estimate high while its filter settles
+    runner.run(0.5 if fault.code == "joint_position" else 0.05)
     runner.send(Reset())
     runner.run(0.2)
     assert int(runner.latest[SL["faults"]]) == 0, "a deliberate reset after the cause is gone recovers"
@@ -139,5 +160,5 @@ def test_each_fault_in_each_mode_and_moment_is_safe_latched_recorded_and_recover
 
 
 def test_the_matrix_covers_every_mode_and_every_moment():
-    assert len({f.name for f in FAULTS}) >= 15
+    assert len({f.name for f in FAULTS}) >= 17
     assert {m for _, m, _ in CASES} == set(MODES) and {w for _, _, w in CASES} == set(MOMENTS)
