@@ -165,11 +165,8 @@ def fit_emg_in_child(data_dir: str | Path, session_id: int, evaluations: int, pr
     ``progress(evaluations, best_cost)`` for each line it prints as it goes; returns its JSON, or
     raises ``ExoError`` with its error line. The child runs where the server's threads may (on
     hardware, off the loop's CPU: a child inherits the affinity of the thread that starts it)."""
-    cmd = [sys.executable, "-m", "server.app.cli", "--data", str(data_dir), "emg", "fit", "--session",
-           str(int(session_id)), "--evaluations", str(int(evaluations)), "--progress", "--nice", str(FIT_NICE),
-           "--json"]
-    root = str(Path(__file__).resolve().parent.parent)
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")])))
+    cmd, env = _child_command(data_dir, ["emg", "fit", "--session", str(int(session_id)), "--evaluations",
+                                         str(int(evaluations)), "--progress", "--nice", str(FIT_NICE)])
     last, timed_out = None, threading.Event()
     with tempfile.TemporaryFile("w+") as err:
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True, env=env)
@@ -202,12 +199,18 @@ def fit_emg_in_child(data_dir: str | Path, session_id: int, evaluations: int, pr
     return last
 
 
+def _child_command(data_dir: str | Path, args: list) -> tuple[list, dict]:
+    """``exo-clinic --data DATA ARGS --json`` as a child's command line and environment (this
+    checkout on its path, installed or not)."""
+    cmd = [sys.executable, "-m", "server.app.cli", "--data", str(data_dir)] + list(args) + ["--json"]
+    root = str(Path(__file__).resolve().parent.parent)
+    return cmd, dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")])))
+
+
 def _cli_in_child(data_dir: str | Path, args: list, what: str, timeout_s: float) -> dict:
     """``exo-clinic --data DATA ARGS --json`` in a child process: its JSON, or ``ExoError`` with
     the command's own error line."""
-    cmd = [sys.executable, "-m", "server.app.cli", "--data", str(data_dir)] + list(args) + ["--json"]
-    root = str(Path(__file__).resolve().parent.parent)  # this checkout, installed or not
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")])))
+    cmd, env = _child_command(data_dir, args)
     try:
         r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, env=env)
     except subprocess.TimeoutExpired:

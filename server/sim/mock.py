@@ -199,7 +199,8 @@ class MockDevice:
         self._stepped = True
         if self.patient is not None:
             self.patient.seen_tool_m = self._out.pose("tool")[:3, 3].copy()
-            if self.patient.cfg.comfortable_force_n > 0:  # what paces its reach
+            # what paces its reach, read at its next control step (every 10 ms), so set only then
+            if self.patient.cfg.comfortable_force_n > 0 and self.t + DT_S >= self.patient.next_control_s:
                 sw = self._out.strap_wrench
                 self.patient.felt_force_n = float(np.sqrt(sw[:, 0] ** 2 + sw[:, 1] ** 2 + sw[:, 2] ** 2).sum())
         self.t += DT_S
