@@ -11,6 +11,11 @@ switch held about 8 s of each 10), so a mode's active path is measured. Prints o
 pipeline), device I/O p50/p99, and what the loop process got from the OS (CPU, scheduling).
 Targets on a 2-core machine (the tick issue): compute p50 <= 50 us and p99 <= 150 us.
 
+A two-arm mode (``--mode mirror``) runs on the two-arm mock in this process, in simulated time
+(the loop's process drives one arm so far): the leader reaches for a target and back every 10 s;
+the figures are the core's own compute per tick for both arms (the same perf_counter span the
+real-time loop records) and the device I/O (the two mock arms' physics, in-process).
+
 ``--isolate-loop-cpu`` keeps every thread of this benchmark's own process tree off the loop's
 CPU (bench/isolation.py); other programs are left alone (a clinic computer dedicates the CPU at
 boot: docs/server.md).
@@ -103,6 +108,42 @@ async def reaches(server, stop: asyncio.Event, period_s: float = 10.0) -> None:
             pass
 
 
+def run_bilateral(seconds: float, mode: str) -> dict:
+    """A two-arm mode on the two-arm mock, in-process on simulated time (module docstring)."""
+    from controller.trial import Move
+    from protocols.spec import load as load_protocol
+    from server.realtime.loop import LoopConfig, LoopCore, SetMode
+    from server.realtime.runners import SimRunner
+    from server.sim.bilateral import BilateralMock
+
+    dev = BilateralMock("p01_mild")
+    core = LoopCore(dev.arms, LoopConfig(affected_side=dev.affected_side, shoulder_width_m=dev.shoulder_width_m))
+    runner = SimRunner(core, dev, dev.clock)
+    runner.send(SetMode(mode))
+    targets = [t for t in load_protocol("peg-in-hole").targets if t.name in ("1", "2", "3", "4")]
+    t0, chunks, events, i = time.perf_counter(), [], [], 0
+    while dev.clock.now() < seconds - 0.01:
+        pose = targets[i % len(targets)].pose(0.86, dev.unaffected_side)
+        dev.perform([Move(pose, dwell_s=0.3), Move(None)])
+        runner.run(min(10.0, seconds - dev.clock.now()))
+        rows, _, ev = runner.drain()
+        chunks.append(rows)
+        events += ev
+        i += 1
+    wall = time.perf_counter() - t0
+    rows = np.vstack(chunks)
+    sl = core.layout.slices
+    compute, io = rows[:, sl["compute_s"]], rows[:, sl["io_s"]]
+    moving = (rows[:, sl["right.brakes"]] == 0) & (rows[:, sl["left.brakes"]] == 0)
+    return {"arms": 2, "runner": "in-process, simulated time", "ticks": int(len(rows)),
+            "ticks_both_arms_moving": int(moving.sum()), "sim_over_wall": round(seconds / wall, 2),
+            "compute_p50_us": float(np.percentile(compute, 50) * 1e6),
+            "compute_p99_us": float(np.percentile(compute, 99) * 1e6),
+            "compute_moving_p99_us": float(np.percentile(compute[moving], 99) * 1e6) if moving.any() else None,
+            "device_io_p50_us": float(np.percentile(io, 50) * 1e6),
+            "faults": sorted({e["code"] for e in events if e.get("kind") == "fault"})}
+
+
 def tick_figures(path, rate: float) -> dict:
     """The loop's figures from a session's recording."""
     d = reading.read(path)
@@ -143,7 +184,10 @@ def main() -> None:
     out = {"modes": {}}
     with guard:
         for m in modes:
-            out["modes"][m] = asyncio.run(run(a.seconds, a.rate, not a.no_patient, a.ui_listeners, m))
+            if M.get(m).bilateral:
+                out["modes"][m] = run_bilateral(a.seconds, m)
+            else:
+                out["modes"][m] = asyncio.run(run(a.seconds, a.rate, not a.no_patient, a.ui_listeners, m))
     out["own_threads_moved_off_loop_cpu"] = sorted(guard.moved) if a.isolate_loop_cpu else []
     print(json.dumps(out) if a.json else json.dumps(out, indent=1))
 

@@ -20,6 +20,7 @@ CAUSE = {
     "server_watchdog": "the clinic server stopped answering the hardware loop",
     "angle_nan": "a joint angle reading is invalid",
     "client_lost": "the therapist's browser in control went away",
+    "arms_too_close": "the two arms came too close to each other",
     "loop_stalled": "the hardware loop stopped ticking and was ended",
     "loop_dead": "the hardware loop process stopped",
 }

@@ -157,6 +157,11 @@ class Estimate:
         self.brakes = True
         self.emg = emg_activation.Envelope(emg_rate_hz, emg_channels)
         self._result = np.zeros(2)
+        # on a two-arm device (set by the loop's core): the other arm's estimate of the same tick,
+        # whether this is the patient's affected arm, and this arm's shoulder in the trunk frame
+        self.peer: Estimate | None = None
+        self.affected = True
+        self.shoulder_in_trunk_m = np.zeros(3)
 
     @property
     def elbow(self) -> np.ndarray:

@@ -28,7 +28,7 @@ _WARMED: set = set()  # modules warmed (or being warmed) in this process
 # The modules that hold kernels, imported by ``warm_up`` (a process may not have imported them yet).
 KERNEL_MODULES = ("controller.frames", "controller.ik", "controller.gravity", "controller.joint_control", "controller.swivel",
                   "controller.estimate", "controller.emg.activation", "controller.admittance.modes", "controller.emg.hill",
-                  "controller.emg.paths", "controller.emg.mode")
+                  "controller.emg.paths", "controller.emg.mode", "controller.mirror", "controller.mirror_mode")
 
 
 KERNELS: list = []  # every compiled kernel (their dispatchers), for the no-compile-after-warm-up test

@@ -22,7 +22,8 @@ Modes here (section 1.5):
 - ``hold``: PID hold of the pose the device had when the mode started.
 - the admittance modes of chapter 4 (``controller.admittance.modes``): ``joint-admittance``,
   ``task-admittance``, ``task-admittance-vg``, ``handle-admittance``;
-- chapter 6's ``emg-admittance`` (``controller.emg.mode``).
+- chapter 6's ``emg-admittance`` (``controller.emg.mode``);
+- ``mirror`` (``controller.mirror_mode``): mirror therapy on a two-arm device.
 """
 
 from __future__ import annotations
@@ -125,6 +126,7 @@ class Mode:
     init: Callable[..., Any]
     step: Callable[..., Any]
     data: tuple = ()  # of DataParam
+    bilateral: bool = False  # needs both arms (the mirror mode): a one-arm device refuses it
 
     def defaults(self) -> dict:
         return {p.name: p.default for p in self.params}
@@ -233,3 +235,4 @@ register(Mode("hold", "Hold pose",
                      display_scale=100.0, display_unit="%"),), _hold_init, _hold_step))
 
 from controller.admittance import modes as _admittance  # noqa: E402,F401  (registers chapter 4's modes)
+from controller import mirror_mode as _mirror  # noqa: E402,F401  (registers the mirror mode)

@@ -42,6 +42,8 @@ class TickLayout:
         fields = list(TICK_COMMON_FIELDS)
         for side in sides:
             fields += [(arm_field(name, side, n), width) for name, width in ARM_FIELDS]
+        if n > 1:
+            fields.append(("arm_distance_m", 1))  # the smallest distance between the arms' links
         return cls(fields, sides)
 
     def arm(self, index: int) -> dict:

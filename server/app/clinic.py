@@ -465,7 +465,9 @@ class ClinicServer:
 
     # ------------------------------------------------------------------ facade: control
     def modes(self) -> list[dict]:
-        return [m.describe() for m in M.REGISTRY.values()]
+        """The modes this device can run (a two-arm mode only on a two-arm device)."""
+        arms = len(self.layout.sides)
+        return [m.describe() for m in M.REGISTRY.values() if arms > 1 or not m.bilateral]
 
     def _record_info(self) -> dict:
         if isinstance(self.runner, SimRunner):  # in-process: modes registered since the start count too
@@ -489,6 +491,8 @@ class ClinicServer:
         """Switch treatment mode (bumpless); returns the checked parameters. A mode's array
         parameters (``data``) travel with the command, by default from the patient's fits."""
         mode = M.get(name)
+        if mode.bilateral and len(self.layout.sides) < 2:
+            raise InputError("mode", f"is {name!r}, which needs both arms", "a mode for one arm on this one-arm device")
         checked = mode.check_params(params)
         mode_data = self.mode_data(mode, data)
         if any(d.source.startswith("emg.") for d in mode.data):  # a mode driven by the EMG: its electrodes first

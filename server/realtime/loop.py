@@ -14,7 +14,9 @@ over buffers allocated once:
 5. command out: joint to motor torques through the cable coupling, and the tick's record row.
 
 The decoupler, gravity model, supervisor, estimate and the mode's state are per arm
-(``ArmChannel``); a two-arm device is two channels and a wider row (``controller.records``).
+(``ArmChannel``); a two-arm device is two channels and a wider row (``controller.records``):
+each arm's estimate sees the other's (the mirror mode), and the arms' links are kept apart
+(``arms_too_close`` on both below ``SafetyLimits.arm_distance_m``).
 The estimator's state survives mode and gain changes. The core knows no clock and no I/O.
 
 Each tick yields one record row (``LoopCore.layout``), the raw EMG block, and events (mode
@@ -34,6 +36,7 @@ from controller.decoupling import Decoupler
 from controller.errors import ExoError, InputError
 from controller.estimate import Estimate
 from controller.gravity import GravityModel
+from controller.mirror import arms_distance_kernel, shoulder_in_trunk_m
 from controller.joint_control import FrictionModel, PidGains, gain_table, joint_torque_kernel
 from controller.model import Arm
 from controller.records import TICK_LAYOUT, TickLayout
@@ -65,6 +68,7 @@ def motor_torque_kernel(torque_inv, tau_joint, tau_joint_out, tau_motor_out) -> 
 
 
 _NO_Q_DES = np.zeros(0)
+RESET_DISTANCE_STEP_M = 0.01
 
 
 @dataclass(frozen=True)
@@ -77,6 +81,10 @@ class LoopConfig:
     initial_mode: str = "manual"
     initial_data: dict = field(default_factory=dict)  # the initial mode's array parameters (``Mode.data``)
     auto_tare: bool = True  # tare the sensors from the still device at each enable press (controller.estimate)
+    # two arms: the patient's affected (treated) arm, which the mirror mode moves, and the
+    # distance between the device's shoulder centres (the trunk frame of controller.mirror)
+    affected_side: str | None = None
+    shoulder_width_m: float = 0.40
 
 
 class _ModeRun:
@@ -131,10 +139,13 @@ class LoopCore:
         gravities = gravity if isinstance(gravity, (tuple, list)) else (gravity,) * len(arms)
         self.channels = [ArmChannel(a, self.config, g or GravityModel(a), self.row, self.layout.arm(i), i)
                          for i, (a, g) in enumerate(zip(arms, gravities))]
+        if len(arms) > 1:
+            self._pair_arms()
         self._table = gain_table(self.config.gains, self.config.friction)
         self._eps = float(self.config.friction.eps_radps)
         self.mode_names = list(M.REGISTRY)  # the row's mode index -> name (recorded with every session)
         initial = M.get(self.config.initial_mode)
+        self._check_arms(initial)
         self.mode = initial
         self.params, self.data = initial.check_params({}), initial.check_data(self.config.initial_data)
         for ch in self.channels:
@@ -149,6 +160,30 @@ class LoopCore:
         self._common = slice(sl["t_s"], sl["mode"] + 1)  # t_s, period_s, lateness_s, mode: together
         self._i_common = sl["t_s"]
         self._i_compute = sl["compute_s"]
+
+    def _pair_arms(self) -> None:
+        """Two arms: each estimate sees the other's (the mirror mode), its role and its shoulder."""
+        c = self.config
+        if c.affected_side is not None and c.affected_side not in self.layout.sides:
+            raise InputError("affected_side", f"is {c.affected_side!r}", " or ".join(self.layout.sides))
+        if not 0.2 <= c.shoulder_width_m <= 0.7:
+            raise InputError("shoulder_width_m", f"is {c.shoulder_width_m!r}", "0.2 .. 0.7 m")
+        a, b = self.channels[0], self.channels[1]
+        a.est.peer, b.est.peer = b.est, a.est
+        for ch in self.channels:
+            ch.est.affected = ch.arm.side == c.affected_side
+            ch.est.shoulder_in_trunk_m[:] = shoulder_in_trunk_m(ch.arm.side, c.shoulder_width_m)
+        self._i_distance = self.layout.slices["arm_distance_m"]
+        self._distance_limit = float(c.limits.arm_distance_m)
+        self._distance_now = float("inf")
+
+    def _check_arms(self, mode: M.Mode) -> None:
+        if mode.bilateral and len(self.channels) < 2:
+            raise InputError("mode", f"is {mode.name!r}, which needs both arms", "a mode for one arm on this one-arm "
+                             "device")
+        if mode.bilateral and self.config.affected_side is None:
+            raise InputError("affected_side", "is not set", "the patient's affected arm (right or left) for "
+                             f"{mode.name!r}")
 
     @property
     def supervisor(self) -> Supervisor:
@@ -171,6 +206,7 @@ class LoopCore:
         try:
             if isinstance(cmd, SetMode):
                 mode = M.get(cmd.name)
+                self._check_arms(mode)
                 params = mode.check_params(cmd.params)
                 data = mode.check_data(cmd.data)
                 self.mode, self.params, self.data = mode, params, data
@@ -185,6 +221,7 @@ class LoopCore:
                     ch.supervisor.trip("estop", self.t_s, f"emergency stop pressed ({cmd.source})")
             elif isinstance(cmd, Reset):
                 had = any(ch.supervisor.state.faults for ch in self.channels)
+                self._reset_distance()
                 left = sorted({c for ch in self.channels for c in ch.supervisor.reset(self.t_s)})
                 if had and not left:  # recovered: the mode starts afresh from where the arm is now,
                     for ch in self.channels:  # never toward a target it took before or during the fault
@@ -248,6 +285,7 @@ class LoopCore:
             ch.est.update(s, dt)
             if ch.est.tared:
                 self._auto_tare_event(ch)
+        self._arms_apart(samples[0].t_s)
         any_fault = False
         for ch, s in zip(self.channels, samples):  # 2-4. mode, joint control, safety
             tau = self._run(ch.current, ch.est, ch.q_des)
@@ -262,11 +300,32 @@ class LoopCore:
                 ch.brakes = True
             if sup.events:
                 self._fault_events(ch, False)
-            motor_torque_kernel(ch.torque_inv, sup.tau, ch.tau_joint, ch.tau_motor)
-            row[ch.scalars] = (s.seq, ch.est.enable, ch.brakes, sup.fault_bits, ch.est.swivel_rad)
-        row[self._common] = (self.t_s, period_s, lateness_s, self.mode_number)
+            finish_kernel(ch.torque_inv, sup.tau, ch.tau_joint, ch.tau_motor, row, ch.i_scalars, self._i_common, s.seq,
+                          ch.est.enable, ch.brakes, sup.fault_bits, ch.est.swivel_rad, self.t_s, period_s, lateness_s,
+                          self.mode_number)
         row[self._i_compute] = time.perf_counter() - t0
         return [ch.tau_motor for ch in self.channels], [ch.brakes for ch in self.channels], row
+
+    def _arms_apart(self, t_s: float) -> None:
+        """The two arms' links no closer than the safety limit, each tick: else both fault. After a
+        reset with the arms too close they may move apart, never closer (``_reset_distance``)."""
+        a, b = self.channels[0].est, self.channels[1].est
+        d = arms_distance_kernel(a.points, a.shoulder_in_trunk_m, b.points, b.shoulder_in_trunk_m)
+        self.row[self._i_distance] = d
+        self._distance_now = d
+        limit = self.config.limits.arm_distance_m
+        if d >= limit:
+            self._distance_limit = limit
+        elif d < self._distance_limit:  # (NaN compares false: a NaN angle is its own fault)
+            for ch in self.channels:
+                ch.supervisor.trip("arms_too_close", t_s, f"the arms' links are {d * 100:.1f} cm apart; allowed "
+                                   f"{limit * 100:g} cm or more")
+
+    def _reset_distance(self) -> None:
+        """A deliberate reset with the arms too close: the limit becomes 1 cm below where they are
+        (so that they can be moved apart) until they are apart again."""
+        if len(self.channels) > 1 and self._distance_now < self.config.limits.arm_distance_m:
+            self._distance_limit = self._distance_now - RESET_DISTANCE_STEP_M
 
     def _tare(self, ch: ArmChannel, s) -> None:
         if np.isfinite(s.wrenches_in_sensor).all():

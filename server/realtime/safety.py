@@ -25,7 +25,7 @@ from server.devices.base import DriveState, Sample
 # Fault codes (a bit each, for the recording).
 FAULTS = ("estop", "joint_position", "joint_velocity", "joint_acceleration", "drive", "stale_feedback",
           "sensor_nan", "sensor_saturated", "sensor_stuck", "sensor_jump", "loop_overrun", "server_watchdog",
-          "angle_nan", "client_lost")
+          "angle_nan", "client_lost", "arms_too_close")
 FAULT_BIT = {name: 1 << i for i, name in enumerate(FAULTS)}
 SENSOR_WORDS = ("upper arm", "forearm", "handle", "tip")  # the four sensors, in the order of controller.model
 AXES, AXIS_UNITS = ("Fx", "Fy", "Fz", "Tx", "Ty", "Tz"), ("N", "N", "N", "N m", "N m", "N m")
@@ -55,6 +55,9 @@ class SafetyLimits:
     overrun_burst: int = 5  # this many overruns within the last 100 ticks: fault
     server_timeout_s: float = 0.5
     velocity_filter_s: float = 0.005  # low-pass of the acceleration estimate
+    # two arms: the smallest distance between their links' centre lines (controller.mirror); a
+    # link with its cuff and the patient's arm is about 5 cm from its centre line to its outside
+    arm_distance_m: float = 0.10
 
 
 @jit.kernel

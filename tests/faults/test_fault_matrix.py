@@ -18,7 +18,7 @@ from server.realtime.safety import FAULT_BIT
 from server.sim import MockDevice, Move
 
 SL = TICK_LAYOUT.slices
-MODES = tuple(M.REGISTRY)
+MODES = tuple(m for m in M.REGISTRY if not M.get(m).bilateral)  # one arm; mirror's: tests/server/test_bilateral.py
 
 
 def _data(mode: str) -> dict:

@@ -36,3 +36,24 @@ def test_after_the_warm_up_no_tick_compiles_anything():
     assert any(e["kind"] == "fault" for e in events) and np.any(rows[:, runner.core.layout.slices["enable"]])
     grown = {k: (before.get(k, 0), n) for k, n in _signatures().items() if n != before.get(k, 0)}
     assert not grown, f"kernels compiled after the warm-up (signatures before, after): {grown}"
+
+
+def test_after_the_warm_up_no_two_arm_tick_compiles_anything():
+    """The two-arm core (its arms' distance, the mirror mode on both roles, the finish per arm)."""
+    from server.sim.bilateral import BilateralMock
+
+    jit.warm_up(("server.sim.mock", "server.realtime.safety", "server.realtime.loop", "server.storage.recording"))
+    before = _signatures()
+    dev = BilateralMock("p01_mild")
+    core = LoopCore(dev.arms, LoopConfig(affected_side=dev.affected_side))
+    runner = SimRunner(core, dev, dev.clock)
+    dev.perform([Move(spec.peg_target(1, dev.cfg.device_height_m, dev.unaffected_side)), Move(None)])
+    for mode in ("gravity", "mirror"):
+        runner.send(SetMode(mode))
+        runner.run(1.0)
+    dev.inject("nan_wrench", 1, arm="left")
+    runner.run(0.01)
+    rows, _, events = runner.drain()
+    assert any(e["kind"] == "fault" for e in events) and np.any(rows[:, core.layout.slices["left.enable"]])
+    grown = {k: (before.get(k, 0), n) for k, n in _signatures().items() if n != before.get(k, 0)}
+    assert not grown, f"kernels compiled after the warm-up (signatures before, after): {grown}"

@@ -1,0 +1,139 @@
+"""The mock EXO-UL7 with both arms (issue 18): one virtual patient, its affected arm after its
+TOML file (the side it names, its strength after the stroke), its unaffected arm strong.
+
+Each arm is a whole ``MockDevice`` (its own physics, straps, sensors with their own bias and
+noise, drives, brakes and faults) on one shared clock; the pair is one ``Device`` whose ``read``
+returns a sample per arm and whose ``write`` and ``set_brakes`` take one per arm, in ``sides``
+order (right, left), as ``server.realtime.loop.LoopCore`` ticks them.
+
+The unaffected arm is the same person: the affected side's TOML with the side, the mouth point
+and the misalignment mirrored, healthy strength (``unaffected_strength``), a plan-paced reach and
+its own seed. The patient's intent (``perform``) goes to both arms: the unaffected arm does the
+moves, the affected arm tries the mirrored moves as well as its strength allows (a patient in
+mirror therapy tries to move both arms together), or rests (``affected_tries=False``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from controller import model, validate
+from controller.errors import InputError
+from controller.trial import Move
+from server.devices.clock import SimClock, WallClock
+from server.sim import config as patient_config
+from server.sim.mock import MockDevice
+
+SIDES = ("right", "left")
+
+
+def unaffected_config(cfg: patient_config.PatientConfig, strength: float = 1.0) -> patient_config.PatientConfig:
+    """The patient's other arm: the side, the mouth point and the misalignment mirrored (x to the
+    patient's right on either side), ``strength`` of a healthy adult's at every joint."""
+    other = "left" if cfg.side == "right" else "right"
+    mx, my, mz = cfg.mouth_m
+    ax, ay, az = cfg.misalignment_m
+    return replace(cfg, side=other, strength=(float(strength),) * 7, mouth_m=(-mx, my, mz),
+                   misalignment_m=(-ax, ay, az), comfortable_force_n=0.0, seed=cfg.seed + 1,
+                   description=f"{cfg.description} (the unaffected {other} arm)")
+
+
+def mirrored_move(mv: Move) -> Move:
+    """The same move for the other arm: its tool pose mirrored (M R M, M p; controller.mirror)."""
+    if mv.tool_pose is None:
+        return mv
+    pose = np.asarray(mv.tool_pose, float)
+    out = np.eye(4)
+    out[:3, :3] = model.MIRROR @ pose[:3, :3] @ model.MIRROR
+    out[:3, 3] = model.MIRROR @ pose[:3, 3]
+    return replace(mv, tool_pose=out, swivel_rad=None if mv.swivel_rad is None else float(
+        np.remainder(np.pi - mv.swivel_rad + np.pi, 2 * np.pi) - np.pi))
+
+
+class BilateralMock:
+    """Both arms of the mock device with one patient. ``patient``: a shipped name, a TOML path or
+    a ``PatientConfig`` (its side is the affected arm)."""
+
+    sides = SIDES
+
+    def __init__(self, patient="p01_mild", clock=None, seed: int | None = None, shoulder_width_m: float = 0.40,
+                 unaffected_strength: float = 1.0, affected_tries: bool = True, start_q=None):
+        cfg = patient_config.load(patient) if isinstance(patient, str) else patient
+        if cfg is None:
+            raise InputError("patient", "is None", "a patient (the two-arm mock needs one)")
+        self.shoulder_width_m = validate.scalar(shoulder_width_m, "shoulder_width_m", 0.2, 0.7, " m")
+        strength = validate.scalar(unaffected_strength, "unaffected_strength", 0.3, 1.5)
+        self.clock = clock if clock is not None else SimClock()
+        self.affected_side = cfg.side
+        self.unaffected_side = "left" if cfg.side == "right" else "right"
+        self.cfg = cfg
+        cfgs = {cfg.side: cfg, self.unaffected_side: unaffected_config(cfg, strength)}
+        base = cfg.seed if seed is None else int(seed)
+        self.devices = {side: MockDevice(cfgs[side], clock=self.clock, seed=base + (0 if side == cfg.side else 1),
+                                         start_q=start_q) for side in SIDES}
+        self.arms = tuple(self.devices[s].arm for s in SIDES)
+        self.side = cfg.side  # the treated arm (what a one-arm caller asks of a device)
+        self.affected_tries = bool(affected_tries)
+        self.closed = False
+
+    @property
+    def affected(self) -> MockDevice:
+        return self.devices[self.affected_side]
+
+    @property
+    def unaffected(self) -> MockDevice:
+        return self.devices[self.unaffected_side]
+
+    # ------------------------------------------------------------------ Device protocol, per arm
+    def read(self) -> list:
+        if not self.affected_tries:  # the affected hand cannot hold its switch: it follows the other's
+            self.affected.enable_override = bool(self.unaffected.patient.enable)
+        return [self.devices[s].read() for s in SIDES]
+
+    def write(self, torque_motor_nm) -> None:
+        torques = self._per_arm(torque_motor_nm, "torque_motor_nm")
+        for s, tau in zip(SIDES, torques):
+            self.devices[s].write(tau)
+
+    def set_brakes(self, engaged) -> None:
+        if isinstance(engaged, (bool, np.bool_)):
+            engaged = [bool(engaged)] * 2
+        for s, e in zip(SIDES, self._per_arm(engaged, "brakes")):
+            self.devices[s].set_brakes(bool(e))
+
+    def close(self) -> None:
+        for d in self.devices.values():
+            d.close()
+        self.closed = True
+
+    def reset(self) -> None:
+        for d in self.devices.values():
+            d.reset()
+
+    def _per_arm(self, values, field: str) -> list:
+        if not isinstance(values, (list, tuple)) or len(values) != 2:
+            raise InputError(field, f"is {type(values).__name__}", "a list of two, one per arm (right, left)")
+        return list(values)
+
+    # ------------------------------------------------------------------ mock-only extras
+    def perform(self, moves: list[Move]) -> float:
+        """The patient's intent: ``moves`` for the unaffected arm (its own frame), the mirrored
+        moves tried with the affected arm (unless ``affected_tries`` is off). Returns the planned end."""
+        end = self.unaffected.perform(list(moves))
+        if self.affected_tries:
+            end = max(end, self.affected.perform([mirrored_move(mv) for mv in moves]))
+        return end
+
+    def inject(self, kind: str, index: int | None = None, arm: str | None = None) -> None:
+        """A fault on one arm (``arm``: right or left; default the affected one); see ``MockDevice.inject``."""
+        side = self.affected_side if arm is None else validate.choice(arm, "arm", SIDES)
+        self.devices[side].inject(kind, index)
+
+    def truth(self) -> dict:
+        return {s: self.devices[s].truth() for s in SIDES}
+
+
+def wall_clock_pair(**kwargs) -> BilateralMock:
+    return BilateralMock(clock=WallClock(), **kwargs)
