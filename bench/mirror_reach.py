@@ -4,16 +4,15 @@ unaffected arm reaches chapter 4's targets 1-4 and back, the mirror mode moves t
     python bench/mirror_reach.py --json [--patient p01_mild] [--stiffness 1.0] [--limit 50]
                                  [--passive] [--targets 1,2,3,4]
 
-Per target (both arms released): the affected hand's distance from the mirrored hand (M p of the
-unaffected one) p50/p95/max, the swivel's from the mirrored swivel (pi - phi) p95/max, the
-largest force at the affected arm's three straps, and any fault. ``--passive``: the affected arm
+Per target: ``protocols.mirror_metrics.tracking`` (the affected hand's distance from the mirrored
+hand and the swivel's from the mirrored swivel once it has caught up, the largest strap force),
+the arms' smallest link distance, and any fault. ``--passive``: the affected arm
 does not try the mirrored move (its switch follows the other's)."""
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 
@@ -22,24 +21,11 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from controller.trial import Move  # noqa: E402
+from protocols.mirror_metrics import tracking  # noqa: E402
 from protocols.spec import load as load_protocol  # noqa: E402
 from server.realtime.loop import LoopConfig, LoopCore, SetMode  # noqa: E402
 from server.realtime.runners import SimRunner  # noqa: E402
 from server.sim.bilateral import BilateralMock  # noqa: E402
-
-
-def reach_figures(core, rows, aff: str, un: str) -> dict:
-    sl = core.layout.slices
-    moving = (rows[:, sl[f"{aff}.brakes"]] == 0) & (rows[:, sl[f"{un}.brakes"]] == 0)
-    err = np.linalg.norm(rows[:, sl[f"{aff}.tool_m"]] - rows[:, sl[f"{un}.tool_m"]] * [-1.0, 1.0, 1.0], axis=1)[moving]
-    sw = np.abs(np.remainder(rows[:, sl[f"{aff}.swivel_rad"]] - (math.pi - rows[:, sl[f"{un}.swivel_rad"]]) + math.pi,
-                             2 * math.pi) - math.pi)[moving]
-    strap = np.linalg.norm(rows[:, sl[f"{aff}.wrench"]].reshape(-1, 4, 6)[:, :3, :3], axis=2).max(axis=1)[moving]
-    return {"moving_s": round(moving.sum() / 1000, 2),
-            "error_cm": [round(float(x) * 100, 2) for x in np.percentile(err, [50, 95, 100])],
-            "swivel_error_deg": [round(math.degrees(float(x)), 2) for x in np.percentile(sw, [95, 100])],
-            "strap_force_max_n": round(float(strap.max()), 1),
-            "arm_distance_min_m": round(float(np.nanmin(rows[:, sl["arm_distance_m"]])), 3)}
 
 
 def main() -> None:
@@ -64,7 +50,8 @@ def main() -> None:
         end = dev.perform([Move(peg.target(name).pose(0.86, dev.unaffected_side), dwell_s=0.3), Move(None)])
         runner.run(end - dev.clock.now() + 0.5)
         rows, _, events = runner.drain()
-        fig = reach_figures(core, rows, dev.affected_side, dev.unaffected_side)
+        fig = tracking(rows, core.layout.slices, dev.affected_side, dev.unaffected_side)
+        fig["arm_distance_min_m"] = round(float(np.nanmin(rows[:, core.layout.slices["arm_distance_m"]])), 3)
         fig["faults"] = [f"{e.get('arm')}: {e['code']}" for e in events if e["kind"] == "fault"]
         out["targets"][name] = fig
     print(json.dumps(out) if a.json else json.dumps(out, indent=1))

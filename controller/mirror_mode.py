@@ -39,7 +39,7 @@ TARGET_MARGIN_RAD = math.radians(2.0)  # the target stays this far inside the jo
 PARAMS = (
     Param("leader", 1.0, 0.0, 1.0, "", "how the device moves the unaffected arm: 1 task-space admittance (it follows "
           "the patient's push), 0 gravity compensation only", label="Unaffected arm assisted (1 yes, 0 no)"),
-    Param("stiffness", 1.0, 0.1, 1.5, "", "scale of the joint PID gains that pull the affected arm to the mirrored "
+    Param("stiffness", 3.0, 0.3, 3.0, "", "scale of the joint PID gains that pull the affected arm to the mirrored "
           "pose", label="Mirror stiffness", display_scale=100.0, display_unit="%"),
     Param("strap_force_limit", 50.0, 20.0, 75.0, "N", "the largest force the device may cause at any of the affected "
           "arm's straps: the pull eases from 60 % of it and is zero at it", label="Strap force limit"),

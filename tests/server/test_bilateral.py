@@ -2,12 +2,11 @@
 mirrored path, the strap force limit holds at the largest stiffness, a fault on either arm stops
 both, and the arms never come closer than their limits."""
 
-import math
-
 import numpy as np
 import pytest
 
 from controller.trial import Move
+from protocols.mirror_metrics import tracking
 from protocols.spec import load as load_protocol
 from server.realtime.loop import LoopConfig, LoopCore, SetMode
 from server.realtime.runners import SimRunner
@@ -36,38 +35,35 @@ def _reach(dev, runner, target: str, after=None):
     return end
 
 
-def _figures(core, rows, aff, un):
-    sl = core.layout.slices
-    moving = (rows[:, sl[f"{aff}.brakes"]] == 0) & (rows[:, sl[f"{un}.brakes"]] == 0)
-    mirrored_tool = rows[:, sl[f"{un}.tool_m"]] * [-1.0, 1.0, 1.0]  # M p: the mirror between the arms' frames
-    err_m = np.linalg.norm(rows[:, sl[f"{aff}.tool_m"]] - mirrored_tool, axis=1)[moving]
-    phi_mirrored = math.pi - rows[:, sl[f"{un}.swivel_rad"]]
-    swivel_err = np.abs(np.remainder(rows[:, sl[f"{aff}.swivel_rad"]] - phi_mirrored + math.pi, 2 * math.pi) - math.pi)
-    w = rows[:, sl[f"{aff}.wrench"]].reshape(-1, 4, 6)
-    strap_n = np.linalg.norm(w[:, :3, :3], axis=2).max(axis=1)[moving]
-    return {"moving_s": moving.sum() / 1000, "err_p95_m": np.percentile(err_m, 95), "err_max_m": err_m.max(),
-            "swivel_max_deg": math.degrees(swivel_err[moving].max()), "strap_max_n": strap_n.max()}
+def _reaches(targets, **params):
+    """Each reach's figures (``protocols.mirror_metrics.tracking``: the error counts from the
+    affected hand's catching up in that reach) and every event."""
+    dev, core, runner = _session(**params)
+    figures, events = [], []
+    for t in targets:
+        _reach(dev, runner, t)
+        rows, _, ev = runner.drain()
+        figures.append(tracking(rows, core.layout.slices, dev.affected_side, dev.unaffected_side))
+        events += ev
+    return figures, events
 
 
 @pytest.fixture(scope="module")
 def default_reaches():
-    dev, core, runner = _session()
-    for t in ("1", "3"):
-        _reach(dev, runner, t)
-    rows, _, events = runner.drain()
-    return dev, core, rows, events
+    return _reaches(("1", "3"))
 
 
 def test_the_affected_hand_follows_the_mirrored_path_at_the_default_stiffness(default_reaches):
-    """Measured (docs/mirror.md): p95 3.7-4.4 cm, max 4.3-5.3 cm, swivel within 1.7 degrees. The
-    issue asks 2 cm: the device's PID lags the leader by its inertia and the weak arm's own lag,
-    with no feed-forward yet (open in the issue); the bound here is what the mode holds today."""
-    dev, core, rows, events = default_reaches
+    """The issue's 2 cm and 5 degrees, on chapter 4's targets 1 and 3 and back (measured: max 1.7
+    and 1.2 cm, swivel 0.6 degrees; docs/mirror.md has all four targets: on target 2 the hand
+    is over 2 cm for 94 ms, up to 2.6 cm)."""
+    figures, events = default_reaches
     assert not [e for e in events if e["kind"] == "fault"]
-    f = _figures(core, rows, dev.affected_side, dev.unaffected_side)
-    assert f["moving_s"] > 8.0  # both reaches, both arms released
-    assert f["err_p95_m"] < 0.05 and f["err_max_m"] < 0.07, f
-    assert f["swivel_max_deg"] < 5.0, f
+    for f in figures:
+        assert f["tracking_s"] > 5.0  # the whole reach, both arms released
+        assert f["approach_s"] < 0.5  # from where the affected arm rested, at the bounded speed
+        assert f["error_cm"][2] < 2.0, f
+        assert f["swivel_error_deg"][1] < 5.0, f
 
 
 def test_the_strap_force_limit_holds_at_the_largest_stiffness():
@@ -75,14 +71,11 @@ def test_the_strap_force_limit_holds_at_the_largest_stiffness():
 
     largest = next(p.upper for p in get("mirror").params if p.name == "stiffness")
     limit = 40.0
-    dev, core, runner = _session(stiffness=largest, strap_force_limit=limit)
-    for t in ("1", "2"):
-        _reach(dev, runner, t)
-    rows, _, events = runner.drain()
+    figures, events = _reaches(("1", "2"), stiffness=largest, strap_force_limit=limit)
     assert not [e for e in events if e["kind"] == "fault"]
-    f = _figures(core, rows, dev.affected_side, dev.unaffected_side)
-    assert f["strap_max_n"] < limit, f
-    assert f["err_max_m"] < 0.07, f  # and it still follows
+    for f in figures:
+        assert f["strap_force_max_n"] < limit, f
+        assert f["error_cm"][1] < 2.0, f  # and it still follows (p95)
 
 
 @pytest.mark.parametrize("arm", ["right", "left"])
