@@ -2,7 +2,7 @@
 unaffected arm reaches chapter 4's targets 1-4 and back, the mirror mode moves the affected arm.
 
     python bench/mirror_reach.py --json [--patient p01_mild] [--stiffness 1.0] [--limit 50]
-                                 [--passive] [--targets 1,2,3,4]
+                                 [--passive] [--targets 1,2,3,4] [--protocol peg-in-hole]
 
 Per target: ``protocols.mirror_metrics.tracking`` (the affected hand's distance from the mirrored
 hand and the swivel's from the mirrored swivel once it has caught up, the largest strap force),
@@ -35,6 +35,7 @@ def main() -> None:
     p.add_argument("--limit", type=float, default=None, help="strap force limit (N)")
     p.add_argument("--passive", action="store_true")
     p.add_argument("--targets", default="1,2,3,4")
+    p.add_argument("--protocol", default="peg-in-hole", help="whose targets (peg-in-hole, mirror-reach)")
     p.add_argument("--json", action="store_true")
     a = p.parse_args()
     dev = BilateralMock(a.patient, affected_tries=not a.passive)
@@ -44,7 +45,7 @@ def main() -> None:
     runner.send(SetMode("mirror", params))
     runner.run(0.5)
     runner.drain()
-    peg = load_protocol("peg-in-hole")
+    peg = load_protocol(a.protocol)
     out = {"patient": a.patient, "passive": a.passive, "params": core.params, "targets": {}}
     for name in a.targets.split(","):
         end = dev.perform([Move(peg.target(name).pose(0.86, dev.unaffected_side), dwell_s=0.3), Move(None)])

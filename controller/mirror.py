@@ -39,8 +39,8 @@ import numpy as np
 from controller import jit
 from controller.frames import links_kernel
 
-TARGET_OK, TARGET_LIMITS, TARGET_TOO_CLOSE = 0, 1, 2
-TARGET_WORDS = ("ok", "the mirrored pose is outside the joint limits", "the mirrored pose would bring the arms too close")
+TARGET_OK, TARGET_TOO_CLOSE = 0, 2
+TARGET_WORDS = {TARGET_OK: "ok", TARGET_TOO_CLOSE: "the mirrored pose would bring the arms too close"}
 
 
 def shoulder_in_trunk_m(side: str, shoulder_width_m: float) -> np.ndarray:
@@ -139,14 +139,18 @@ def mirror_target_kernel(peer_q, peer_tool_pose, peer_points, peer_shoulder, sho
                          min_distance_m, pose_work, links_work, axes_work, points_work, q_out, result) -> int:
     """The mirrored arm's joint target (q_out) for the other arm's pose: the other arm's joint
     angles, which put this arm's hand at the mirrored pose with the mirrored swivel (module
-    docstring); checked: inside [lo, hi] and at least ``min_distance_m`` from the other arm's
-    links as they are now. Returns TARGET_OK or the reason it is refused (q_out is then not to
-    be used); result[0] the target's link distance (m)."""
+    docstring), each clamped into [lo, hi] (the other arm may go where this one's stops do not
+    let it: that joint waits at its limit, the others follow); refused when its links would come
+    closer than ``min_distance_m`` to the other arm's as they are now. Returns TARGET_OK or
+    TARGET_TOO_CLOSE (q_out is then not to be used); result[0] the target's link distance (m),
+    result[1] how many joints were clamped."""
     result[0] = math.nan
+    clamped = 0
     for j in range(q_out.shape[0]):
-        q_out[j] = peer_q[j]
-        if not (lo[j] <= q_out[j] <= hi[j]):
-            return TARGET_LIMITS
+        q_out[j] = min(max(peer_q[j], lo[j]), hi[j])
+        if q_out[j] != peer_q[j]:
+            clamped += 1
+    result[1] = clamped
     mirror_pose_kernel(peer_tool_pose, pose_work)
     links_kernel(axes, axis_points, q_out, links_work, axes_work)
     for i in range(3):  # elbow (joint 4's point), wrist (joint 5's), tool (the mirrored pose)
@@ -173,5 +177,5 @@ def _warm() -> None:
     mirror_target_kernel(q, np.ascontiguousarray(f.tool), pts, shoulder_in_trunk_m("right", 0.4),
                          shoulder_in_trunk_m("left", 0.4), jit.buffer(left.axes), jit.buffer(left.axis_points_m),
                          np.ascontiguousarray(lim[:, 0]), np.ascontiguousarray(lim[:, 1]), 0.1, np.zeros((4, 4)),
-                         np.zeros((7, 4, 4)), np.zeros((7, 3)), np.zeros((3, 3)), np.zeros(7), np.zeros(1))
+                         np.zeros((7, 4, 4)), np.zeros((7, 3)), np.zeros((3, 3)), np.zeros(7), np.zeros(2))
     arms_distance_kernel(pts, shoulder_in_trunk_m("right", 0.4), pts, shoulder_in_trunk_m("left", 0.4))

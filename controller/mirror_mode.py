@@ -6,9 +6,10 @@ unaffected arm; the affected arm is moved to the pose mirrored about the sagitta
 - The affected arm: its target is the leader's hand pose and swivel mirrored (``controller.mirror``:
   the leader's joint angles, which are that pose on the mirror-image arm), each tick; the joint PID pulls it there at
   ``stiffness`` (a scale of the PID's gains), with the leader's joint rates as its velocity
-  reference, approached at ``max_speed`` at most. A target outside the joint limits or one that
-  would bring the arms' links closer than ``min_distance`` is not taken: the arm goes on to the
-  last mirrored pose it took and stays.
+  reference, approached at ``max_speed`` at most. A joint whose mirrored angle is past this arm's
+  limits waits at the limit (2 degrees inside), the others follow; a target that would bring the
+  arms' links closer than ``min_distance`` is not taken: the arm goes on to the last mirrored
+  pose it took and stays.
 - A force limit at each of the affected arm's straps: above 60 % of ``strap_force_limit`` the
   pull eases (the target moves toward where the arm is, in proportion), at the limit it is
   zero; it eases at once and returns over GOVERNOR_RECOVER_S. The patient's own push on the
@@ -54,11 +55,11 @@ S_GOVERNOR, S_RELEASED, S_STRAP, S_VALID, S_REFUSED, N_STATE = 0, 1, 2, 3, 4, 5
 
 
 @jit.kernel
-def follow_kernel(status, leader_moving, q_new, peer_qd, wrench_world, q, qd, q_mirror, qd_mirror, q_target,
+def follow_kernel(status, leader_moving, q_new, peer_q, peer_qd, wrench_world, q, qd, q_mirror, qd_mirror, q_target,
                   qd_target, s, max_step, limit_n, dt_s, q_des, qd_des) -> None:
     """The affected arm's tick after ``mirror.mirror_target_kernel`` gave ``status``:
 
-    - a target taken (``q_new``, the leader's rate ``peer_qd``) becomes the mirrored goal; a
+    - a target taken (``q_new``, the leader's rate ``peer_qd`` where not clamped) becomes the mirrored goal; a
       refused one, or a leader that stopped, leaves the last goal, still;
     - the target moves to the goal by at most ``max_step`` per joint (a start away from it is
       met at a bounded speed), with the goal's rate (the bounded step's while catching up);
@@ -73,7 +74,7 @@ def follow_kernel(status, leader_moving, q_new, peer_qd, wrench_world, q, qd, q_
     if leader_moving and status == 0:
         for j in range(n):
             q_mirror[j] = q_new[j]
-            qd_mirror[j] = peer_qd[j]
+            qd_mirror[j] = peer_qd[j] if q_new[j] == peer_q[j] else 0.0  # a joint waiting at its limit: still
         s[S_VALID] = 1.0
     else:
         if leader_moving:
@@ -115,7 +116,7 @@ class _Follower:
         self.hi = np.ascontiguousarray(lim[:, 1] - TARGET_MARGIN_RAD)
         self.axes, self.points = jit.buffer(a.axes), jit.buffer(a.axis_points_m)
         self.pose, self.links, self.axes_w = np.zeros((4, 4)), np.zeros((7, 4, 4)), np.zeros((7, 3))
-        self.target_points, self.q_new, self.result = np.zeros((3, 3)), np.zeros(7), np.zeros(1)
+        self.target_points, self.q_new, self.result = np.zeros((3, 3)), np.zeros(7), np.zeros(2)
         self.q_mirror, self.qd_mirror = np.zeros(7), np.zeros(7)  # the last mirrored pose taken
         self.q_target, self.qd_target = est.q.copy(), np.zeros(7)
         self.s = np.zeros(N_STATE)
@@ -176,7 +177,7 @@ def _step(st: _State, est, p: dict, data: dict, cmd: ModeCommand):
                 peer.q, peer.frames.frames[peer.tool_index], peer.points, peer.shoulder_in_trunk_m,
                 est.shoulder_in_trunk_m, f.axes, f.points, f.lo, f.hi, p["min_distance"], f.pose, f.links, f.axes_w,
                 f.target_points, f.q_new, f.result)
-        follow_kernel(f.status, moving, f.q_new, peer.qd, est.wrench_world, est.q, est.qd, f.q_mirror, f.qd_mirror,
+        follow_kernel(f.status, moving, f.q_new, peer.q, peer.qd, est.wrench_world, est.q, est.qd, f.q_mirror, f.qd_mirror,
                       f.q_target, f.qd_target, f.s, p["max_speed"] * est.dt_s, p["strap_force_limit"], est.dt_s,
                       cmd.q_des, cmd.qd_des)
         cmd.has_q_des = cmd.has_qd_des = True

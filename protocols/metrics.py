@@ -29,6 +29,7 @@ from scipy import signal
 from controller import frames as F
 from controller import model
 from controller.model import SENSOR_NAMES
+from protocols import mirror_metrics
 from protocols.insertion import insertion
 
 SENSOR_LABELS = {"upper_sensor": "Upper arm", "forearm_sensor": "Forearm", "handle_sensor": "Handle",
@@ -85,6 +86,7 @@ class TrialMetrics:
     rom_deg: list = field(default_factory=list)
     profiles: dict = field(default_factory=dict)  # name -> list of PROFILE_POINTS values
     insertion: dict | None = None  # a peg trial's (protocols.insertion.Insertion.as_dict)
+    bilateral: dict | None = None  # a two-arm trial's: the other arm's energy, the mirror tracking
 
     def scalars(self) -> dict:
         """The per-trial numbers, flat, for tables and statistics."""
@@ -96,6 +98,12 @@ class TrialMetrics:
                "inserted": None if self.insertion is None else 100.0 * float(self.insertion["inserted"]),
                "t_insert_s": None if self.insertion is None else self.insertion["t_from_press_s"],
                "tip_force_insert_n": None if self.insertion is None else self.insertion["tip_force_n"]}
+        b = self.bilateral or {}
+        tr = b.get("tracking", {})
+        out.update({"mirror_error_p95_cm": (tr.get("error_cm") or [None] * 3)[1],
+                    "mirror_error_max_cm": (tr.get("error_cm") or [None] * 3)[2],
+                    "mirror_swivel_max_deg": (tr.get("swivel_error_deg") or [None] * 2)[1],
+                    "other_energy_pos_j": b.get("energy_pos_j"), "other_energy_neg_j": b.get("energy_neg_j")})
         for k in list(SENSOR_LABELS) + ["all"]:
             out[f"force_mean_n.{k}"] = self.force_mean_n.get(k)
             out[f"force_max_n.{k}"] = self.force_max_n.get(k)
@@ -237,11 +245,17 @@ def analyse(rec) -> SessionAnalysis:
         issues.append("the event stream is missing: trials are labelled by the enable switch alone")
     t = rec.column("t_s")
     session.setdefault("t0_s", float(t[0]))  # the session's clock: trials are labelled by time since its start
-    enable = rec.column("enable") > 0.5
-    q = rec.column("q_rad")
-    wrench = rec.column("wrench").reshape(-1, 4, 6)
-    tool = rec.column("tool_m") if "tool_m" in rec.tick_layout.arm(0) else None
-    fault_bits = rec.column("faults")
+    sides = list(rec.tick_layout.sides)
+    ia = sides.index(arm.side) if arm.side in sides else 0  # the treated arm's columns
+    enable = rec.column("enable", ia) > 0.5
+    q = rec.column("q_rad", ia)
+    wrench = rec.column("wrench", ia).reshape(-1, 4, 6)
+    tool = rec.column("tool_m", ia) if "tool_m" in rec.tick_layout.arm(ia) else None
+    fault_bits = np.max([rec.column("faults", i) for i in range(len(sides))], axis=0)
+    other = None
+    if len(sides) > 1:  # a two-arm session: the other arm's work and the mirrored path, per trial
+        io = 1 - ia
+        other = (model.arm(sides[io]), rec.column("q_rad", io), rec.column("wrench", io).reshape(-1, 4, 6), sides[io])
     events = sorted(rec.events, key=lambda e: e.get("t_s", 0.0))
     starts = [e for e in events if e.get("kind") == "trial_start"]
     mode_events = [e for e in events if e.get("kind") == "mode"]
@@ -276,6 +290,12 @@ def analyse(rec) -> SessionAnalysis:
                 issues.append(f"trial at {session_clock(tp - t[0])} (target {labels['target']}, {mode}): a safety fault stopped the "
                               "device during it; it is left out of the statistics")
         trials.append(trial_metrics(arm, t[p:end], q[p:end], wrench[p:end], labels))
+        if other is not None and end > p:
+            o = trial_metrics(other[0], t[p:end], other[1][p:end], other[2][p:end], labels)
+            trials[-1].bilateral = {"other_side": other[3], "energy_pos_j": o.energy_pos_j.get("total"),
+                                    "energy_neg_j": o.energy_neg_j.get("total"),
+                                    "tracking": mirror_metrics.tracking(rec.ticks[p:end], rec.tick_layout.slices,
+                                                                        arm.side, other[3])}
         if start and start.get("hole_center_m") is not None and tool is not None and end > p:
             ins = insertion(t[p:end], tool[p:end], start["hole_center_m"], start["hole_axis"],
                             np.linalg.norm(wrench[p:end, 3, :3], axis=1))

@@ -38,6 +38,13 @@ TABLES = {
     "Insertion (section 4.2)": [("inserted", "Peg inserted (% of trials)"),
                                 ("t_insert_s", "Time to insertion (s)"),
                                 ("tip_force_insert_n", "Tip force at insertion (N)")],
+    "Mirror therapy (both arms)": [("mirror_error_p95_cm", "Affected hand off the mirrored path, p95 (cm)"),
+                                   ("mirror_error_max_cm", "... at most (cm)"),
+                                   ("mirror_swivel_max_deg", "Elbow swivel off the mirrored one, at most (deg)"),
+                                   ("energy_pos_j", "Affected arm: the patient's work on the device (J)"),
+                                   ("energy_neg_j", "Affected arm: the device's work on the patient (J, negative)"),
+                                   ("other_energy_pos_j", "Unaffected arm: the patient's work (J)"),
+                                   ("other_energy_neg_j", "Unaffected arm: the device's work (J, negative)")],
     "Movement quality": [("sparc", "SPARC (tip speed)"), ("peak_speed_mps", "Peak tip speed (m/s)"),
                          ("speed_peaks", "Speed peaks"), ("path_ratio", "Path-length ratio")],
 }

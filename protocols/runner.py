@@ -37,7 +37,9 @@ class ProtocolRunner:
         self.seed = int(seed)
         self.rng = np.random.default_rng(self.seed)
         self.height = device_height_m
-        self.side = side
+        self.side = side  # the arm the targets are for: the unaffected one in a bilateral protocol
+        if protocol.bilateral:
+            self.side = "left" if side == "right" else "right"
         self.state = "idle"
         self.trial: dict | None = None
         self.done_trials = 0
@@ -114,7 +116,7 @@ class ProtocolRunner:
         self.state = "running"
         srv.event("protocol_start", protocol=p.name, seed=self.seed, modes=list(p.modes), repetitions=p.repetitions,
                   targets=[t.name for t in p.targets], protocol_kind=p.kind, instructions=list(p.instructions))
-        mock = srv.config.device == "mock"
+        mock = srv.config.device in ("mock", "mock-bilateral")
         if mock and p.kind == "peg" and p.plates:  # the target plates of section 4.2, which the mock's tip meets
             srv.device_call("place_plates", [self.hole(t.name) for t in p.targets])
         if any(m in M.REGISTRY and any(d.source.startswith("emg.") for d in M.get(m).data) for m in p.modes):

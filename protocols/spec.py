@@ -8,7 +8,9 @@ repetitions, modes (treatment modes to compare, in order), rest_between_s, instr
 lines shown to the patient), randomise (default true: each repetition visits every target once
 in an order drawn from the recorded seed), interleave_modes (default false: each mode's trials in a
 block, in the order of ``modes``; true: every repetition runs each mode x target condition once, in
-an order drawn from the seed, as chapter 6's experiment), sequence (optional fixed order of target names),
+an order drawn from the seed, as chapter 6's experiment), bilateral (default false: true for both
+arms, the targets the unaffected arm's and the affected arm mirroring them, issue 18), sequence
+(optional fixed order of target names),
 insert_depth_m, standoff_m, and [targets.NAME] tables with position_floor_m (x right, y forward
 from the shoulder, z up from the floor), hole_yaw_deg and roll_deg (see protocols/targets.py).
 """
@@ -58,6 +60,7 @@ class Protocol:
     standoff_m: float = 0.04
     plates: bool = False  # the mock places the target plates (contact) where the holes are
     interleave_modes: bool = False
+    bilateral: bool = False  # both arms: the targets are the unaffected arm's, the affected one mirrors them
     source: str = ""
 
     def target(self, name: str) -> Target:
@@ -93,7 +96,7 @@ class Protocol:
 
 def parse(doc: dict, source: str = "") -> Protocol:
     known = {"name", "title", "kind", "repetitions", "modes", "rest_between_s", "instructions", "targets",
-             "randomise", "sequence", "insert_depth_m", "standoff_m", "plates", "interleave_modes"}
+             "randomise", "sequence", "insert_depth_m", "standoff_m", "plates", "interleave_modes", "bilateral"}
     for k in doc:
         if k not in known:
             raise InputError(k, "is not a protocol key", ", ".join(sorted(known)))
@@ -134,7 +137,8 @@ def parse(doc: dict, source: str = "") -> Protocol:
         sequence=seq, insert_depth_m=validate.scalar(doc.get("insert_depth_m", 0.02), "insert_depth_m", 0, 0.05, " m"),
         standoff_m=validate.scalar(doc.get("standoff_m", 0.04), "standoff_m", 0.0, 0.2, " m"),
         plates=_boolean(doc.get("plates", False), "plates"),
-        interleave_modes=_boolean(doc.get("interleave_modes", False), "interleave_modes"), source=source)
+        interleave_modes=_boolean(doc.get("interleave_modes", False), "interleave_modes"),
+        bilateral=_boolean(doc.get("bilateral", False), "bilateral"), source=source)
 
 
 def _boolean(value, name: str) -> bool:

@@ -337,7 +337,7 @@ def build_parser() -> argparse.ArgumentParser:
     pl.set_defaults(func=_cmd_protocol_list)
     run = pr.add_parser("run", help="run a whole protocol headless on the mock device (simulated time)")
     run.add_argument("name", help="a built-in protocol or a protocol TOML file")
-    run.add_argument("--device", default="mock", choices=["mock"])
+    run.add_argument("--device", default="mock", choices=["mock", "mock-bilateral"])
     run.add_argument("--patient", default="p01_mild", help="the virtual patient (a shipped name or a TOML file)")
     run.add_argument("--seed", type=int, default=0, help="seed of the target order (recorded)")
     run.add_argument("--json", action="store_true")

@@ -116,6 +116,7 @@ def _set_every_thread(cpus: set) -> None:
             pass
 
 
+SIM_DEVICES = ("mock", "mock-bilateral")  # the devices a simulated-time server runs in-process
 LOOP_SILENT_S = 0.5  # no batch from a real-time loop for this long: it is dead or hung (it publishes every 10 ms)
 
 
@@ -177,17 +178,27 @@ class ClinicServer:
             self._last_batch = time.monotonic()  # the loop ticks from now on
             self._tasks = [asyncio.create_task(self._pump()), asyncio.create_task(self._heartbeat())]
         else:
-            if cfg.device != "mock":
-                raise InputError("device", f"{cfg.device!r} cannot run on simulated time", "'mock'")
-            from server.sim import MockDevice
-
+            if cfg.device not in SIM_DEVICES:
+                raise InputError("device", f"{cfg.device!r} cannot run on simulated time", " or ".join(map(repr, SIM_DEVICES)))
             clock = SimClock()
-            self.device = MockDevice(clock=clock, **cfg.device_options)
-            self.arm = self.device.arm
-            core = LoopCore(self.arm, LoopConfig(rate_hz=cfg.rate_hz))
+            if cfg.device == "mock-bilateral":  # both arms, one patient (issue 18)
+                from server.sim.bilateral import BilateralMock
+
+                self.device = BilateralMock(clock=clock, **cfg.device_options)
+                self.arm = self.device.affected.arm
+                core = LoopCore(self.device.arms, LoopConfig(rate_hz=cfg.rate_hz, affected_side=self.device.affected_side,
+                                                             shoulder_width_m=self.device.shoulder_width_m))
+                patient = self.device.affected.patient
+            else:
+                from server.sim import MockDevice
+
+                self.device = MockDevice(clock=clock, **cfg.device_options)
+                self.arm = self.device.arm
+                core = LoopCore(self.arm, LoopConfig(rate_hz=cfg.rate_hz))
+                patient = self.device.patient
             self.runner = SimRunner(core, self.device, clock)
             self.layout, self.record_info = core.layout, core.describe()
-            self.patient_truth = self.device.patient.ground_truth() if self.device.patient else None
+            self.patient_truth = patient.ground_truth() if patient else None
             self.status = core.status()
         self.started = True
 

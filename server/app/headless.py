@@ -33,14 +33,17 @@ from server.storage import reading
 async def run_protocol(name: str, patient: str, seed: int, data_dir: str | Path, device: str = "mock",
                        repetitions: int | None = None) -> dict:
     """``repetitions``: fewer (or more) than the protocol's own (the experiments' short versions)."""
-    if device != "mock":
-        raise InputError("--device", f"is {device!r}", "'mock' (a headless run needs the simulated patient)")
+    if device not in ("mock", "mock-bilateral"):
+        raise InputError("--device", f"is {device!r}", "'mock' or 'mock-bilateral' (a headless run needs the simulated patient)")
     protocol = load_protocol(name)
+    if protocol.bilateral and device != "mock-bilateral":
+        raise InputError("--device", f"is {device!r} but {protocol.name} moves both arms", "'mock-bilateral'")
     if repetitions is not None:
         protocol = dataclasses.replace(protocol, repetitions=validate.integer(repetitions, "repetitions", 1, 100))
     cfg = patient_config.load(patient)
     t0 = time.perf_counter()
-    server = ClinicServer(ServerConfig(realtime=False, data_dir=Path(data_dir), device_options={"patient": cfg.source}))
+    server = ClinicServer(ServerConfig(realtime=False, data_dir=Path(data_dir), device=device,
+                                       device_options={"patient": cfg.source}))
     await server.start()
     try:
         ids = {p.id for p in server.patients()}

@@ -78,7 +78,8 @@ class Device(Protocol):
 
 BACKENDS = {
     "mock": "server.sim:MockDevice",
-    "mock-process": "server.sim.remote:RemoteMockDevice",  # the mock in a process of its own (real time)
+    "mock-process": "server.sim.remote:RemoteMockDevice",
+    "mock-bilateral": "server.sim.bilateral:BilateralMock",  # both arms (simulated time only, for now)  # the mock in a process of its own (real time)
     "can": "server.devices.can:CanDevice",
 }
 

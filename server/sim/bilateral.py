@@ -20,6 +20,7 @@ from dataclasses import replace
 import numpy as np
 
 from controller import model, validate
+from controller.mirror import mirrored_swivel
 from controller.errors import InputError
 from controller.trial import Move
 from server.devices.clock import SimClock, WallClock
@@ -74,6 +75,12 @@ class BilateralMock:
         self.devices = {side: MockDevice(cfgs[side], clock=self.clock, seed=base + (0 if side == cfg.side else 1),
                                          start_q=start_q) for side in SIDES}
         self.arms = tuple(self.devices[s].arm for s in SIDES)
+        # one person's habit on both sides: the unaffected arm's swivel habit is the mirror image of
+        # the affected one's (its personal offset was drawn from its own seed): an offset d -> -d,
+        # a constant swivel phi -> pi - phi (controller.mirror)
+        af, ua = self.affected.patient, self.unaffected.patient
+        ua.swivel_rad = mirrored_swivel(af.swivel_rad) if cfg.swivel_habit == "constant" else -af.swivel_rad
+        ua.habit.swivel_rad = ua.swivel_rad
         self.side = cfg.side  # the treated arm (what a one-arm caller asks of a device)
         self.affected_tries = bool(affected_tries)
         self.closed = False

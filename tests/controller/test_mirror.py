@@ -76,7 +76,7 @@ def test_the_arms_distance_of_mirrored_arms_hanging_is_the_shoulder_width():
 def _target(q_leader, min_distance=0.15, width=0.4):
     f = K.forward(RIGHT, q_leader)
     lim = np.array(LEFT.joint_limits_rad)
-    out, res = np.zeros(7), np.zeros(1)
+    out, res = np.zeros(7), np.zeros(2)
     status = MI.mirror_target_kernel(
         np.asarray(q_leader, float), np.ascontiguousarray(f.tool), _arm_points(RIGHT, q_leader),
         MI.shoulder_in_trunk_m("right", width), MI.shoulder_in_trunk_m("left", width), np.ascontiguousarray(LEFT.axes),
@@ -85,7 +85,7 @@ def _target(q_leader, min_distance=0.15, width=0.4):
     return status, out, res[0]
 
 
-def test_the_mirror_target_is_taken_checked_for_limits_and_refused_when_the_arms_would_come_too_close():
+def test_the_mirror_target_is_taken_clamped_to_the_limits_and_refused_when_the_arms_would_come_too_close():
     q = np.radians([40.0, 10.0, 20.0, 60.0, 0.0, 0.0, 0.0])
     status, out, d = _target(q)
     assert status == MI.TARGET_OK
@@ -95,8 +95,10 @@ def test_the_mirror_target_is_taken_checked_for_limits_and_refused_when_the_arms
     assert d == pytest.approx(MI.arms_distance_kernel(pts, MI.shoulder_in_trunk_m("left", 0.4), _arm_points(RIGHT, q),
                                                       MI.shoulder_in_trunk_m("right", 0.4)), abs=1e-12)
     beyond = q.copy()
-    beyond[3] = LEFT.joint_limits_rad[3, 1] + 0.01
-    assert _target(beyond)[0] == MI.TARGET_LIMITS
+    beyond[3] = LEFT.joint_limits_rad[3, 1] + 0.01  # the elbow waits at its limit, the others follow
+    status, out, _ = _target(beyond)
+    assert status == MI.TARGET_OK and out[3] == LEFT.joint_limits_rad[3, 1]
+    np.testing.assert_array_equal(np.delete(out, 3), np.delete(beyond, 3))
     # a cross-body reach (the hand 0.22 m or more medial of the shoulder, past the midline of a
     # 0.4 m wide trunk) mirrored: the hands would meet; the limit is on the target's links
     qs = model.random_configurations(RIGHT, 5000, np.random.default_rng(4))

@@ -1,0 +1,67 @@
+"""The bilateral protocol end to end (issue 18, item 4): `exo-clinic protocol run mirror-reach
+--device mock-bilateral` on simulated time, its two-arm recording read back, the per-arm work and
+the mirror tracking in the summary and the report; a one-arm device refuses the protocol."""
+
+import html
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from protocols import metrics, report
+from server.storage import reading
+
+ROOT = str(Path(__file__).resolve().parents[2])
+
+
+def cli(*args, data):
+    cmd = [sys.executable, "-m", "server.app.cli", "--data", str(data)] + list(args)
+    return subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=dict(os.environ, PYTHONPATH=ROOT),
+                          timeout=600)
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("mirror")
+    r = cli("protocol", "run", "mirror-reach", "--device", "mock-bilateral", "--patient", "p01_mild", "--seed", "3",
+            "--json", data=d)
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def test_every_mirrored_trial_completes_and_the_summary_has_both_arms_work_and_the_tracking(run):
+    m = run["modes"]["mirror"]
+    assert m["trials"] == 12 and m["complete"] == 12, run["issues"]  # 6 targets x 2 repetitions, no fault
+    got = {k: v for k, v in m["metrics"].items()}
+    # the affected hand on the mirrored path (measured: p95 1.2-1.7 cm on targets 1-4, 7.7-8.6 cm on
+    # the medial 5 and 6, where the strap governor eases the pull; docs/mirror.md)
+    assert got["mirror_error_p95_cm"]["n"] == 12 and got["mirror_error_p95_cm"]["mean"] < 5.0
+    assert got["mirror_swivel_max_deg"]["max"] < 5.0
+    # who did the work: each arm's interaction energy, the patient's (positive) and the device's (negative)
+    for key in ("energy_pos_j", "energy_neg_j", "other_energy_pos_j", "other_energy_neg_j"):
+        assert got[key]["n"] == 12 and np.isfinite(got[key]["mean"]), key
+    assert got["other_energy_pos_j"]["mean"] > 1.0  # the unaffected arm led every reach
+
+
+def test_the_two_arm_recording_reads_back_and_its_report_shows_the_mirror_table(run, tmp_path):
+    rec = reading.read(run["run"]["recording"])
+    assert rec.complete and rec.tick_layout.sides == ("right", "left")
+    assert len(rec.ticks) > 60_000  # about 70 s at 1 kHz, both arms in every row
+    d = rec.column("arm_distance_m")
+    assert np.nanmin(d) > 0.10  # the arms never came within the safety limit
+    assert {e["mode"] for e in rec.events if e.get("kind") == "mode"} == {"mirror"}
+    a = metrics.analyse(rec)
+    assert all(t.bilateral and t.bilateral["other_side"] == "left" for t in a.trials)
+    out = report.write_session_report(a, tmp_path / "report.html")
+    text = html.unescape(Path(out["html"]).read_text())
+    assert "Mirror therapy (both arms)" in text and "the device's work on the patient" in text
+
+
+def test_a_one_arm_device_refuses_the_bilateral_protocol(tmp_path):
+    r = cli("protocol", "run", "mirror-reach", "--patient", "p01_mild", "--json", data=tmp_path)
+    assert r.returncode == 2
+    assert "mock-bilateral" in r.stderr and "Traceback" not in r.stderr
