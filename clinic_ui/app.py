@@ -67,6 +67,7 @@ class ClinicUI:
         self._swivel_shown_for = None  # the patient whose accepted swivel fit the 3D view draws
         self.viser = None
         self.scene = None
+        self.scenes: dict = {}  # side -> ArmScene (two on a two-arm device)
         self.loop: asyncio.AbstractEventLoop | None = None
         self._snap: dict = {}
         self._stop = threading.Event()
@@ -122,7 +123,13 @@ class ClinicUI:
         self.viser.gui.configure_theme(control_width="large", show_share_button=False)
         from clinic_ui.scene import ArmScene
 
-        self.scene = ArmScene(self.server.arm)
+        placed = self.server.arm_placements()
+        if len(placed) == 1:
+            self.scenes = {placed[0][0]: ArmScene(self.server.arm)}
+        else:  # both arms, each at its shoulder in the trunk frame
+            self.scenes = {side: ArmScene(arm, name=f"arm_{side}", offset_m=offset, floor=i == 0)
+                           for i, (side, arm, offset) in enumerate(placed)}
+        self.scene = self.scenes[self.server.arm.side]  # the treated arm's (the swivel fit, one arm's targets)
         self.viser.on_client_connect(self._on_connect)
         self.viser.on_client_disconnect(self._on_disconnect)
 
@@ -276,13 +283,26 @@ class ClinicUI:
         client = c.handles["client"]
         client.gui.configure_theme(control_width="large", show_share_button=False, show_logo=False)
         c.handles["patient_screen"] = client.gui.add_html(words.patient_screen_html(None, None, False, None, False))
-        self.scene.attach(client)  # the patient sees its arm and the targets
+        self._attach_scenes(client)  # the patient sees its arm and the targets
         client.camera.position = (1.3, -1.1, 0.5)
         client.camera.look_at = (0.0, 0.35, -0.35)
 
+    def _attach_scenes(self, client) -> None:
+        for scene in self.scenes.values():
+            scene.attach(client)
+
+    def _detach_scenes(self, client_id: int) -> None:
+        for scene in self.scenes.values():
+            scene.detach(client_id)
+
+    def show_targets(self, side: str, positions_m: list) -> None:
+        """A protocol's targets on the arm they are for (the other arm's scene shows none)."""
+        for s, scene in self.scenes.items():
+            scene.show_targets(positions_m if s == side else [])
+
     def _on_disconnect(self, client) -> None:
         self.throttle.forget(client.client_id)
-        self.scene.detach(client.client_id)
+        self._detach_scenes(client.client_id)
         was_controller = self.access.disconnect(client.client_id)
         if was_controller:
             try:
@@ -360,7 +380,7 @@ class ClinicUI:
             self._call(self.server.event, "sign_in", user=name, role=role, controls=controls)
             self._clear_pages(c)
             self._build_pages(c)
-            self.scene.attach(c.handles["client"])  # the arm in 3D: signed-in pages only
+            self._attach_scenes(c.handles["client"])  # the arm in 3D: signed-in pages only
             self._say(c, f"signed in as {html.escape(name)} ({role}); "
                          + ("you control the device" if controls else
                             f"watching: {html.escape(self.access.controller_name() or '')} controls the device"))
@@ -407,7 +427,7 @@ class ClinicUI:
             self.access.sign_out(event.client_id)
             if was:
                 self._call(self.server.client_lost)
-            self.scene.detach(c.client_id)
+            self._detach_scenes(c.client_id)
             self._clear_pages(c)
             self._build_sign_in(c)
             self._say(c, "signed out")
@@ -517,8 +537,13 @@ class ClinicUI:
     def _update(self, snap: dict) -> None:
         if snap.get("patient_id") != self._swivel_shown_for:
             self._show_swivel_fit(snap.get("patient_id"))
-        if "q_rad" in snap:
-            self.scene.update(snap["q_rad"], snap["wrench"])
+        if len(self.scenes) == 1:
+            if "q_rad" in snap:
+                self.scene.update(snap["q_rad"], snap["wrench"])
+        else:
+            for side, scene in self.scenes.items():
+                if f"{side}.q_rad" in snap:
+                    scene.update(snap[f"{side}.q_rad"], snap[f"{side}.wrench"])
         status = snap.get("status", {})
         faults = [f["code"] for f in status.get("faults", [])]
         health = self._loop_health(snap)
@@ -527,8 +552,7 @@ class ClinicUI:
         mode = words.shown_mode(status, snap.get("loop_error"))
         line = (f"**Mode** {mode} &nbsp;|&nbsp; **Faults** "
                 + (f"<span style='color:#c0392b'>{', '.join(faults)}</span>" if faults else "none")
-                + f" &nbsp;|&nbsp; **Enable** {'pressed' if snap.get('enable') else 'released'}"
-                + f" &nbsp;|&nbsp; **Brakes** {'on' if snap.get('brakes') else 'off'}"
+                + words.switches_line(snap, tuple(self.scenes) if len(self.scenes) > 1 else ())
                 + (f" &nbsp;|&nbsp; **Loop** real time, {health['rate_hz']:.0f} Hz, {overruns} overruns"
                    if snap.get("realtime") else
                    " &nbsp;|&nbsp; **Simulated time** " + (f"x{snap['sim_speed']:g}" if snap.get("sim_speed") else

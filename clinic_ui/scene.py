@@ -27,47 +27,53 @@ SENSOR_COLORS = np.array([[230, 80, 60], [240, 160, 40], [60, 140, 230], [120, 6
 class _View:
     """One page's copy of the scene (``target``: its viser client)."""
 
-    def __init__(self, target, urdf_model, n_targets_shown: list):
+    def __init__(self, target, urdf_model, n_targets_shown: list, name: str = "arm", offset_m=(0.0, 0.0, 0.0),
+                 floor: bool = True):
         from viser.extras import ViserUrdf
 
         s = target.scene
-        self.target = target
-        self.grid = s.add_grid("/floor", width=2.0, height=2.0, position=(0.0, 0.3, -0.9))
-        self.urdf = ViserUrdf(target, urdf_model, root_node_name="/arm")
+        self.target, self.name = target, name
+        # the arm's world frame (its shoulder) in the scene: a second arm beside the first
+        self.base = s.add_frame(f"/{name}", show_axes=False, position=tuple(float(x) for x in offset_m))
+        self.grid = s.add_grid("/floor", width=2.0, height=2.0, position=(0.0, 0.3, -0.9)) if floor else None
+        self.urdf = ViserUrdf(target, urdf_model, root_node_name=f"/{name}/urdf")
         zeros = np.zeros((4, 2, 3), dtype=np.float32)
-        self.forces = s.add_line_segments("/forces", points=zeros, colors=SENSOR_COLORS[:, None, :].repeat(2, 1),
-                                          thickness=0.008)
-        self.circle = s.add_line_segments("/swivel_circle", points=np.zeros((CIRCLE_SEGMENTS, 2, 3), np.float32),
+        self.forces = s.add_line_segments(f"/{name}/forces", points=zeros,
+                                          colors=SENSOR_COLORS[:, None, :].repeat(2, 1), thickness=0.008)
+        self.circle = s.add_line_segments(f"/{name}/swivel_circle", points=np.zeros((CIRCLE_SEGMENTS, 2, 3), np.float32),
                                           colors=(40, 170, 90), thickness=0.004)
         # the swivel the patient's accepted fit predicts for this wrist, on the elbow's circle
-        self.predicted = s.add_icosphere("/swivel_predicted", radius=0.015, color=(235, 140, 30), visible=False)
+        self.predicted = s.add_icosphere(f"/{name}/swivel_predicted", radius=0.015, color=(235, 140, 30), visible=False)
         self.targets: list = []
         self.show_targets(n_targets_shown)
 
     def show_targets(self, positions_m: list) -> None:
         for h in self.targets:
             h.remove()
-        self.targets = [self.target.scene.add_icosphere(f"/targets/t{i}", radius=0.02, color=(200, 40, 40),
+        self.targets = [self.target.scene.add_icosphere(f"/{self.name}/targets/t{i}", radius=0.02, color=(200, 40, 40),
                                                         position=tuple(float(x) for x in p))
                         for i, p in enumerate(positions_m)]
 
     def remove(self) -> None:
-        for h in [self.grid, self.forces, self.circle, self.predicted] + self.targets:
+        for h in [self.forces, self.circle, self.predicted] + self.targets + ([self.grid] if self.grid else []):
             h.remove()
         with warnings.catch_warnings():  # ViserUrdf removes each child after its parent took it along
             warnings.simplefilter("ignore", UserWarning)
             self.urdf.remove()
+            self.base.remove()
 
 
 class ArmScene:
     """The 3D view, drawn only on the pages ``attach``ed (signed-in therapists, the patient's
     screen): a page that has not signed in does not see the patient's arm. One computation per
-    update, sent to every attached page."""
+    update, sent to every attached page. A two-arm device has one per arm: ``name`` its scene
+    node, ``offset_m`` its shoulder in the scene (the trunk frame), ``floor`` whether it draws the floor."""
 
-    def __init__(self, arm):
+    def __init__(self, arm, name: str = "arm", offset_m=(0.0, 0.0, 0.0), floor: bool = True):
         import yourdfpy
 
         self.arm = arm
+        self.name, self.offset_m, self.floor = name, tuple(float(x) for x in offset_m), bool(floor)
         self.urdf_model = yourdfpy.URDF.load(io.StringIO(urdf_text(arm)))
         names = list(self.urdf_model.actuated_joint_names)
         self.names = names
@@ -88,7 +94,7 @@ class ArmScene:
         ``key``: its client id by default); its next update shows everything."""
         key = client.client_id if key is None else key
         if key not in self.views:
-            view = _View(client, self.urdf_model, self.target_positions)
+            view = _View(client, self.urdf_model, self.target_positions, self.name, self.offset_m, self.floor)
             view.predicted.visible = self.predictor is not None
             self.views[key] = view
             self._reset_shown()

@@ -105,9 +105,11 @@ def protocol_page(ui, c: Client, g) -> None:
             raise InputError("patient", "has no session", "start a session on the Patient page first")
         patient = ui._call(srv.store.patient, srv.patient_id)
         p = load(ui._choice(c, pick, "protocol"))
-        ui.scene.show_targets([t.pose(patient.device_height_m, patient.side)[:3, 3] for t in p.targets])
+        if p.bilateral and len(srv.layout.sides) < 2:
+            raise InputError("protocol", f"{p.name} moves both arms", "a two-arm device (exo-clinic serve --mock --bilateral)")
         seed_value = int(validate_seed(seed.value))
         ui.runner = ProtocolRunner(srv, p, seed_value, patient.device_height_m, patient.side)
+        ui.show_targets(ui.runner.side, [t.pose(patient.device_height_m, ui.runner.side)[:3, 3] for t in p.targets])
         srv.protocol = ui.runner
         ui.run_future = asyncio.run_coroutine_threadsafe(ui.runner.run(), ui.loop)
         ui.run_future.add_done_callback(ui._protocol_done)

@@ -117,3 +117,13 @@ def patient_screen_html(state: str | None, trial: dict | None, enable: bool, las
     return (f"<div class='exo-patient-screen' style='color:{color};padding:12px'>"
             f"<div class='exo-patient-head' style='{BIG}'>{head}</div>"
             f"<div class='exo-patient-cue' style='{MID};margin-top:16px'>{cue}</div></div>")
+
+
+def switches_line(snap: dict, sides: tuple = ()) -> str:
+    """The enable switch and the brakes for the status line: per arm on a two-arm device."""
+    if not sides:
+        return (f" &nbsp;|&nbsp; **Enable** {'pressed' if snap.get('enable') else 'released'}"
+                f" &nbsp;|&nbsp; **Brakes** {'on' if snap.get('brakes') else 'off'}")
+    enable = ", ".join(f"{s} {'pressed' if snap.get(f'{s}.enable') else 'released'}" for s in sides)
+    brakes = ", ".join(f"{s} {'on' if snap.get(f'{s}.brakes') else 'off'}" for s in sides)
+    return f" &nbsp;|&nbsp; **Enable** {enable} &nbsp;|&nbsp; **Brakes** {brakes}"

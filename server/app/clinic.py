@@ -474,6 +474,17 @@ class ClinicServer:
         self.events = (self.events + [ev])[-200:]
         self._notify(force=True)
 
+    def arm_placements(self) -> list[tuple]:
+        """(side, Arm, its shoulder in the trunk frame) per arm of the device, for the 3D view."""
+        from controller.mirror import shoulder_in_trunk_m
+
+        sides = self.layout.sides
+        if len(sides) == 1:
+            return [(sides[0], self.arm, np.zeros(3))]
+        arms = {a.side: a for a in getattr(self.device, "arms", ())} or {s: model.arm(s) for s in sides}
+        width = getattr(self.device, "shoulder_width_m", 0.40)
+        return [(s, arms.get(s) or model.arm(s), shoulder_in_trunk_m(s, width)) for s in sides]
+
     # ------------------------------------------------------------------ facade: control
     def modes(self) -> list[dict]:
         """The modes this device can run (a two-arm mode only on a two-arm device)."""

@@ -79,7 +79,8 @@ class Device(Protocol):
 BACKENDS = {
     "mock": "server.sim:MockDevice",
     "mock-process": "server.sim.remote:RemoteMockDevice",
-    "mock-bilateral": "server.sim.bilateral:BilateralMock",  # both arms (simulated time only, for now)  # the mock in a process of its own (real time)
+    "mock-bilateral": "server.sim.bilateral:BilateralMock",  # both arms (simulated time only, for now)
+    "can-pair": "server.devices.pair:can_pair",  # both arms over CAN: a CanDevice per arm (docs/can.md)  # the mock in a process of its own (real time)
     "can": "server.devices.can:CanDevice",
 }
 

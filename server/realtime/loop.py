@@ -26,7 +26,7 @@ changes, faults, commands) for the recorder and the UI.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -133,6 +133,11 @@ class LoopCore:
             raise InputError("arms", f"are {[a.side for a in arms]}", "one arm per side")
         self.arms, self.arm = arms, arms[0]
         self.config = config or LoopConfig()
+        if self.config.limits.overrun_period_s is None:  # 1.5 nominal periods at this loop's rate
+            from server.realtime.safety import OVERRUN_PERIODS
+
+            limits = replace(self.config.limits, overrun_period_s=OVERRUN_PERIODS / self.config.rate_hz)
+            self.config = replace(self.config, limits=limits)
         self.dt = 1.0 / self.config.rate_hz
         self.layout = TickLayout.for_arms(tuple(a.side for a in arms))
         self.row = np.zeros(self.layout.size)

@@ -15,7 +15,7 @@ switch is pressed again.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -35,6 +35,9 @@ _SENSOR_NAN, _SATURATED, _STUCK, _JUMP = (FAULT_BIT[c] for c in ("sensor_nan", "
                                                                   "sensor_jump"))
 
 
+OVERRUN_PERIODS = 1.5  # the default overrun: a period this many nominal periods long
+
+
 @dataclass(frozen=True)
 class SafetyLimits:
     """Thresholds (configuration). Joint position: the joint limits plus ``position_margin_rad``."""
@@ -51,7 +54,9 @@ class SafetyLimits:
     sensor_jump: tuple = (40.0, 40.0, 60.0, 2.0, 2.0, 2.0)  # largest plausible change in one tick
     stuck_ticks: int = 100  # identical readings this many ticks in a row: stuck
     stale_ticks: int = 3  # no new device data this many ticks: stale
-    overrun_period_s: float = 1.5e-3
+    # a period longer than this is an overrun; None: 1.5 nominal periods (1.5 ms at 1 kHz, 3 ms at
+    # the CAN configuration's 500 Hz: a fixed 1.5 ms made every 500 Hz tick an overrun)
+    overrun_period_s: float | None = None
     overrun_burst: int = 5  # this many overruns within the last 100 ticks: fault
     server_timeout_s: float = 0.5
     velocity_filter_s: float = 0.005  # low-pass of the acceleration estimate
@@ -197,9 +202,11 @@ class SupervisorState:
 
 
 class Supervisor:
-    def __init__(self, joint_limits_rad: np.ndarray, limits: SafetyLimits | None = None):
-        self.limits = limits or SafetyLimits()
-        lim = self.limits
+    def __init__(self, joint_limits_rad: np.ndarray, limits: SafetyLimits | None = None, rate_hz: float = 1000.0):
+        lim = limits or SafetyLimits()
+        if lim.overrun_period_s is None:
+            lim = replace(lim, overrun_period_s=OVERRUN_PERIODS / rate_hz)
+        self.limits = lim
         self.lo = np.ascontiguousarray(joint_limits_rad[:, 0] - lim.position_margin_rad)
         self.hi = np.ascontiguousarray(joint_limits_rad[:, 1] + lim.position_margin_rad)
         self.v_max = np.array(lim.velocity_radps, dtype=float)

@@ -2,9 +2,8 @@
 TOML file (the side it names, its strength after the stroke), its unaffected arm strong.
 
 Each arm is a whole ``MockDevice`` (its own physics, straps, sensors with their own bias and
-noise, drives, brakes and faults) on one shared clock; the pair is one ``Device`` whose ``read``
-returns a sample per arm and whose ``write`` and ``set_brakes`` take one per arm, in ``sides``
-order (right, left), as ``server.realtime.loop.LoopCore`` ticks them.
+noise, drives, brakes and faults) on one shared clock; the pair is one ``Device``
+(``server.devices.pair.DevicePair``: a sample per arm, a command per arm, right then left).
 
 The unaffected arm is the same person: the affected side's TOML with the side, the mouth point
 and the misalignment mirrored, healthy strength (``unaffected_strength``), a plan-paced reach and
@@ -24,10 +23,10 @@ from controller.mirror import mirrored_swivel
 from controller.errors import InputError
 from controller.trial import Move
 from server.devices.clock import SimClock, WallClock
+from server.devices.pair import SIDES, DevicePair
 from server.sim import config as patient_config
 from server.sim.mock import MockDevice
 
-SIDES = ("right", "left")
 
 
 def unaffected_config(cfg: patient_config.PatientConfig, strength: float = 1.0) -> patient_config.PatientConfig:
@@ -53,37 +52,31 @@ def mirrored_move(mv: Move) -> Move:
         np.remainder(np.pi - mv.swivel_rad + np.pi, 2 * np.pi) - np.pi))
 
 
-class BilateralMock:
+class BilateralMock(DevicePair):
     """Both arms of the mock device with one patient. ``patient``: a shipped name, a TOML path or
     a ``PatientConfig`` (its side is the affected arm)."""
-
-    sides = SIDES
 
     def __init__(self, patient="p01_mild", clock=None, seed: int | None = None, shoulder_width_m: float = 0.40,
                  unaffected_strength: float = 1.0, affected_tries: bool = True, start_q=None):
         cfg = patient_config.load(patient) if isinstance(patient, str) else patient
         if cfg is None:
             raise InputError("patient", "is None", "a patient (the two-arm mock needs one)")
-        self.shoulder_width_m = validate.scalar(shoulder_width_m, "shoulder_width_m", 0.2, 0.7, " m")
+        width = validate.scalar(shoulder_width_m, "shoulder_width_m", 0.2, 0.7, " m")
         strength = validate.scalar(unaffected_strength, "unaffected_strength", 0.3, 1.5)
         self.clock = clock if clock is not None else SimClock()
-        self.affected_side = cfg.side
-        self.unaffected_side = "left" if cfg.side == "right" else "right"
         self.cfg = cfg
-        cfgs = {cfg.side: cfg, self.unaffected_side: unaffected_config(cfg, strength)}
+        other = "left" if cfg.side == "right" else "right"
+        cfgs = {cfg.side: cfg, other: unaffected_config(cfg, strength)}
         base = cfg.seed if seed is None else int(seed)
-        self.devices = {side: MockDevice(cfgs[side], clock=self.clock, seed=base + (0 if side == cfg.side else 1),
-                                         start_q=start_q) for side in SIDES}
-        self.arms = tuple(self.devices[s].arm for s in SIDES)
+        super().__init__({side: MockDevice(cfgs[side], clock=self.clock, seed=base + (0 if side == cfg.side else 1),
+                                           start_q=start_q) for side in SIDES}, cfg.side, width)
         # one person's habit on both sides: the unaffected arm's swivel habit is the mirror image of
         # the affected one's (its personal offset was drawn from its own seed): an offset d -> -d,
         # a constant swivel phi -> pi - phi (controller.mirror)
         af, ua = self.affected.patient, self.unaffected.patient
         ua.swivel_rad = mirrored_swivel(af.swivel_rad) if cfg.swivel_habit == "constant" else -af.swivel_rad
         ua.habit.swivel_rad = ua.swivel_rad
-        self.side = cfg.side  # the treated arm (what a one-arm caller asks of a device)
         self.affected_tries = bool(affected_tries)
-        self.closed = False
 
     @property
     def affected(self) -> MockDevice:
@@ -93,36 +86,10 @@ class BilateralMock:
     def unaffected(self) -> MockDevice:
         return self.devices[self.unaffected_side]
 
-    # ------------------------------------------------------------------ Device protocol, per arm
     def read(self) -> list:
         if not self.affected_tries:  # the affected hand cannot hold its switch: it follows the other's
             self.affected.enable_override = bool(self.unaffected.patient.enable)
-        return [self.devices[s].read() for s in SIDES]
-
-    def write(self, torque_motor_nm) -> None:
-        torques = self._per_arm(torque_motor_nm, "torque_motor_nm")
-        for s, tau in zip(SIDES, torques):
-            self.devices[s].write(tau)
-
-    def set_brakes(self, engaged) -> None:
-        if isinstance(engaged, (bool, np.bool_)):
-            engaged = [bool(engaged)] * 2
-        for s, e in zip(SIDES, self._per_arm(engaged, "brakes")):
-            self.devices[s].set_brakes(bool(e))
-
-    def close(self) -> None:
-        for d in self.devices.values():
-            d.close()
-        self.closed = True
-
-    def reset(self) -> None:
-        for d in self.devices.values():
-            d.reset()
-
-    def _per_arm(self, values, field: str) -> list:
-        if not isinstance(values, (list, tuple)) or len(values) != 2:
-            raise InputError(field, f"is {type(values).__name__}", "a list of two, one per arm (right, left)")
-        return list(values)
+        return super().read()
 
     # ------------------------------------------------------------------ mock-only extras
     def perform(self, moves: list[Move]) -> float:

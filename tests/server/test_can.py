@@ -288,3 +288,74 @@ def test_a_silent_master_faults_every_drive_and_brakes_and_a_reset_recovers(rig,
     s = cycle(dev, 8)
     assert dev.fault_reason is None, dev.errors
     assert all(DriveState.enabled(w) for w in s.drive_status)
+
+
+def test_two_arms_over_can_each_on_its_own_channels_and_a_drive_fault_on_one_brakes_both(caplog):
+    """Issue 18: the CAN driver for both arms (``can-pair``: a CanDevice per arm on its own three
+    channels, node ids repeated per arm, docs/can.md), ticked by the two-arm core: an EMCY from
+    the left arm's drive 4 brakes both arms within two ticks."""
+    from controller import jit
+    from server.devices.base import open_device
+    from server.realtime.loop import LoopConfig, LoopCore
+
+    # every kernel of the two-arm tick compiled first: on a cold cache the first tick compiled for
+    # seconds, the drives heard no heartbeat for 100 ms and faulted (as the loop's process does it)
+    jit.warm_up(("server.sim.mock", "server.realtime.safety", "server.realtime.loop"))
+    chans = {side: [dict(c, channel=f"{c['channel']}-{side}") for c in channels()] for side in ("right", "left")}
+    mocks = {side: MockDevice(patient=None, side=side, clock=SimClock()) for side in chans}
+    emus = {side: EmulatedExo(mocks[side], chans[side], RATE_HZ, DEFAULT_COUNTS_PER_RAD, DEFAULT_RATED_TORQUE_NM,
+                              ENCODER_ZERO) for side in chans}
+    core = LoopCore((mocks["right"].arm, mocks["left"].arm), LoopConfig(rate_hz=RATE_HZ, affected_side="right"))
+    pair = open_device("can-pair", **{side: {"channels": chans[side], "rate_hz": RATE_HZ,
+                                             "home_offset_counts": (-ENCODER_ZERO).tolist()} for side in chans})
+    try:
+        assert [a.side for a in pair.arms] == ["right", "left"]
+        devs = [pair.devices["right"], pair.devices["left"]]
+
+        command = {"tau": [np.zeros(7), np.zeros(7)], "brakes": [True, True]}
+
+        def tick(n=1):
+            """As ``cycle``: the last command out, the nodes' answers awaited, then the core's tick."""
+            for _ in range(n):
+                f0 = [d.feedback_frames for d in devs]
+                pair.set_brakes(command["brakes"])
+                pair.write(command["tau"])
+                deadline = time.perf_counter() + 0.05
+                while time.perf_counter() < deadline and any(d.feedback_frames - f < FRAMES_PER_CYCLE
+                                                             for d, f in zip(devs, f0)):
+                    time.sleep(0.0002)
+                    for d in devs:
+                        d._drain()
+                tau, brakes, row = core.tick(pair.read(), period_s=1.0 / RATE_HZ)
+                command["tau"], command["brakes"] = [t.copy() for t in tau], list(brakes)
+            return brakes, row
+
+        # the first arm's drives heard no master while the second's were configured over SDO (EMCY
+        # 0x8130, latched): a deliberate reset walks them back, as after any fault
+        def both(n):  # both arms' cycles together: each arm's drives keep hearing the master
+            for _ in range(n):
+                for d in devs:
+                    cycle(d, 1, settle_s=0.01)
+
+        both(3)  # their EMCYs and FAULT states read
+        for d in devs:
+            d.reset()
+        both(8)
+        for d in devs:
+            assert d.fault_reason is None, d.errors
+        for m in mocks.values():
+            m.enable_override = True  # the patient's switch, on both handles
+        brakes, row = tick(20)
+        assert brakes == [False, False], (core.status(), [d.fault_reason for d in devs])  # both arms released
+        with caplog.at_level(logging.ERROR, logger="exo.can"):
+            emus["left"].drive_fault(4)
+            brakes, row = tick(2)
+        sl = core.layout.slices
+        assert brakes == [True, True] and row[sl["right.brakes"]] == 1.0 and row[sl["left.brakes"]] == 1.0
+        assert np.all(row[sl["right.tau_motor_nm"]] == 0.0) and np.all(row[sl["left.tau_motor_nm"]] == 0.0)
+        assert any("drive 4 EMCY 0x3210" in r.message for r in caplog.records)
+        assert pair.devices["left"].fault_reason is not None and pair.devices["right"].fault_reason is None
+    finally:
+        pair.close()
+        for e in emus.values():
+            e.close()

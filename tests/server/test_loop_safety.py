@@ -104,6 +104,23 @@ def test_a_burst_of_overruns_is_a_fault():
     assert int(row[SL["faults"]]) & FAULT_BIT["loop_overrun"]
 
 
+def test_the_overrun_limit_follows_the_loops_rate():
+    """1.5 nominal periods: at the CAN configuration's 500 Hz a 2 ms period is on time (with a
+    fixed 1.5 ms every one was an overrun), 3.5 ms is late; at 1 kHz 1.5 ms as before."""
+    assert LoopCore(MockDevice(patient=None).arm).config.limits.overrun_period_s == pytest.approx(1.5e-3)
+    for period_s, faults in ((0.002, False), (0.0035, True)):
+        dev = MockDevice(patient=None, clock=SimClock(), start_q=np.radians([30, 10, 10, 40, 0, 0, 0]))
+        core = LoopCore(dev.arm, LoopConfig(rate_hz=500.0, initial_mode="gravity"))
+        assert core.config.limits.overrun_period_s == pytest.approx(3e-3)
+        dev.enable_override = True
+        for _ in range(50):
+            dev.clock.advance(core.dt)
+            tau, brakes, row = core.tick(dev.read(), period_s=period_s)
+            dev.set_brakes(brakes)
+            dev.write(tau)
+        assert bool(int(row[SL["faults"]]) & FAULT_BIT["loop_overrun"]) == faults, period_s
+
+
 def test_joint_velocity_limit_trips():
     runner, dev = enabled_runner(start_q=np.radians([30, 10, 10, 40, 0, 0, 0]))
     dev.world.v[:7] = [0, 0, 0, 4.0, 0, 0, 0]  # a runaway elbow

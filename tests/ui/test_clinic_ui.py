@@ -5,6 +5,7 @@ signed-out client; a second client cannot control; a forged button event from an
 unauthenticated websocket is ignored; the share tunnel and a busy port are refused. The tests
 run in file order and share one server. Screenshots of each page go to test-artifacts/."""
 
+import contextlib
 import json
 import os
 import re
@@ -41,13 +42,19 @@ def clinic(tmp_path_factory):
     for user, role in (("anna", "admin"), ("ben", "therapist")):
         r = cli("therapist", "add", user, "--role", role, "--password-stdin", data=data, stdin=PASSWORDS[user] + "\n")
         assert r.returncode == 0, r.stderr
+    # the README's demo command: on a machine too small for the real-time loop it chooses simulated time
+    with serving(data, "--mock") as served:
+        yield dict(served, pages={})
+
+
+@contextlib.contextmanager
+def serving(data, *args):
+    """`exo-clinic serve ARGS` on a free port until the UI is up; SIGTERM afterwards (it must exit 0)."""
     port = free_port()
     log = open(data / "serve.log", "w")
-    # the README's demo command: on a machine too small for the real-time loop it chooses simulated time
-    proc = subprocess.Popen([sys.executable, "-m", "clinic_ui.cli", "--data", str(data), "serve", "--mock",
+    proc = subprocess.Popen([sys.executable, "-m", "clinic_ui.cli", "--data", str(data), "serve", *args,
                              "--port", str(port)], stdout=log, stderr=subprocess.STDOUT,
                             cwd=ROOT, env=dict(os.environ, PYTHONPATH=ROOT))
-    url = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + 180  # a cold numba cache compiles the kernels first (~45 s)
     try:
         while "clinic UI on" not in (data / "serve.log").read_text():
@@ -59,7 +66,7 @@ def clinic(tmp_path_factory):
         proc.wait()
         log.close()
         raise
-    yield {"url": url, "port": port, "data": data, "proc": proc, "pages": {}}
+    yield {"url": f"http://127.0.0.1:{port}", "port": port, "data": data, "proc": proc}
     proc.send_signal(signal.SIGTERM)
     try:
         proc.wait(timeout=30)

@@ -374,7 +374,10 @@ class CanDevice:
                     self._fault(f"sensor {k}: no frames for {self.cycle - self.sensor_seen[k]} cycles")
         if not stale:
             self.seq += 1
-        wrenches = (self.calibration @ self.counts.T).T * self.scale
+        # C order, as every other backend's: (A @ B.T).T is Fortran-ordered, and the loop's compiled
+        # kernels compiled again for that layout in the first tick (seconds: the drives' heartbeat
+        # check faulted them)
+        wrenches = np.ascontiguousarray((self.calibration @ self.counts.T).T * self.scale)
         wrenches[self.sensor_bad] = np.nan
         status = self.status.copy()
         status[self.drive_faulted] |= DriveState.FAULT

@@ -33,7 +33,7 @@ EMG is not on CAN: the amplifier is a separate source (docs/can.md).
 from __future__ import annotations
 
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 N_DRIVES = 7
 SYNC_ID = 0x080
@@ -150,5 +150,9 @@ def budget(rate_hz: float = 1000.0) -> dict:
     # the switch share one 64-byte frame (53 bytes used).
     fd_sizes = [0] + [RPDO1.size, TPDO1.size, TPDO2.size] * 7 + [4 * 6 * 2 + 2 + SWITCH.size]
     fd = [channel_load("CAN FD 1/5 Mbit/s", fd_sizes, rate_hz, 1e6, fd=True, data_bitrate=5e6)]
+    # both arms (issue 18): a channel set per arm, node ids 1-7 and sensors 0-3 on each, so each
+    # arm's buses carry one arm's frames: 14 drives and 8 sensors on six classic buses at 500 Hz
+    two = [replace(row, name=f"{side} arm: {row.name}") for side in ("right", "left") for row in three]
     return {"rate_hz": rate_hz, "layouts": {"one classic bus": one, "three classic buses": three,
-                                            "six classic buses": six, "one CAN FD bus": fd}}
+                                            "six classic buses": six, "one CAN FD bus": fd,
+                                            "two arms, three classic buses each": two}}
