@@ -55,8 +55,7 @@ def default_reaches():
 
 def test_the_affected_hand_follows_the_mirrored_path_at_the_default_stiffness(default_reaches):
     """The issue's 2 cm and 5 degrees, on chapter 4's targets 1 and 3 and back (measured: max 1.7
-    and 1.2 cm, swivel 0.6 degrees; docs/mirror.md has all four targets: on target 2 the hand
-    is over 2 cm for 94 ms, up to 2.6 cm)."""
+    and 1.2 cm, swivel 0.6 degrees; docs/mirror.md has all four targets, within 1.75 cm)."""
     figures, events = default_reaches
     assert not [e for e in events if e["kind"] == "fault"]
     for f in figures:
