@@ -39,8 +39,7 @@ import numpy as np
 from controller import jit
 from controller.frames import links_kernel
 
-TARGET_OK, TARGET_TOO_CLOSE = 0, 2
-TARGET_WORDS = {TARGET_OK: "ok", TARGET_TOO_CLOSE: "the mirrored pose would bring the arms too close"}
+TARGET_OK, TARGET_TOO_CLOSE = 0, 2  # mirror_target_kernel's verdicts
 
 
 def shoulder_in_trunk_m(side: str, shoulder_width_m: float) -> np.ndarray:

@@ -147,11 +147,11 @@ class _Follower:
 
 class _State:
     def __init__(self, est, p: dict):
-        self.affected = bool(getattr(est, "affected", True))
+        self.affected = bool(est.affected)
         self.follower = _Follower(est) if self.affected else None
         self.leader = None
         if not self.affected and p["leader"] >= 0.5:
-            task = get("task-admittance")
+            task = self.leader_mode = get("task-admittance")  # looked up once, not every tick
             self.leader_params = task.check_params({k: p[k] for k in ("gravity_support", "friction_comp")})
             self.leader = task.init(est, self.leader_params, {})
 
@@ -163,10 +163,10 @@ def _init(est, p: dict, data: dict):
 def _step(st: _State, est, p: dict, data: dict, cmd: ModeCommand):
     if not st.affected:
         if st.leader is not None:
-            st.leader = get("task-admittance").step(st.leader, est, st.leader_params, {}, cmd)
+            st.leader = st.leader_mode.step(st.leader, est, st.leader_params, {}, cmd)
         support(cmd, p)
         return st
-    f, peer = st.follower, getattr(est, "peer", None)
+    f, peer = st.follower, est.peer
     if est.brakes or not est.enable or est.pressed or peer is None:
         f.restart(est)
         cmd.hold_at(est.q, est.qd if est.enable and not est.brakes else ZERO_7)

@@ -179,7 +179,7 @@ class LoopCore:
             ch.est.affected = ch.arm.side == c.affected_side
             ch.est.shoulder_in_trunk_m[:] = shoulder_in_trunk_m(ch.arm.side, c.shoulder_width_m)
         self._i_distance = self.layout.slices["arm_distance_m"]
-        self._distance_limit = float(c.limits.arm_distance_m)
+        self._arm_distance_m = self._distance_limit = float(c.limits.arm_distance_m)
         self._distance_now = float("inf")
 
     def _check_arms(self, mode: M.Mode) -> None:
@@ -318,7 +318,7 @@ class LoopCore:
         d = arms_distance_kernel(a.points, a.shoulder_in_trunk_m, b.points, b.shoulder_in_trunk_m)
         self.row[self._i_distance] = d
         self._distance_now = d
-        limit = self.config.limits.arm_distance_m
+        limit = self._arm_distance_m
         if d >= limit:
             self._distance_limit = limit
         elif d < self._distance_limit:  # (NaN compares false: a NaN angle is its own fault)
@@ -329,7 +329,7 @@ class LoopCore:
     def _reset_distance(self) -> None:
         """A deliberate reset with the arms too close: the limit becomes 1 cm below where they are
         (so that they can be moved apart) until they are apart again."""
-        if len(self.channels) > 1 and self._distance_now < self.config.limits.arm_distance_m:
+        if len(self.channels) > 1 and self._distance_now < self._arm_distance_m:
             self._distance_limit = self._distance_now - RESET_DISTANCE_STEP_M
 
     def _tare(self, ch: ArmChannel, s) -> None:

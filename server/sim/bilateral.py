@@ -18,8 +18,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from controller import model, validate
-from controller.mirror import mirrored_swivel
+from controller import validate
+from controller.mirror import mirror_pose_kernel, mirrored_swivel
 from controller.errors import InputError
 from controller.trial import Move
 from server.devices.clock import SimClock, WallClock
@@ -41,15 +41,12 @@ def unaffected_config(cfg: patient_config.PatientConfig, strength: float = 1.0) 
 
 
 def mirrored_move(mv: Move) -> Move:
-    """The same move for the other arm: its tool pose mirrored (M R M, M p; controller.mirror)."""
+    """The same move for the other arm: its tool pose and a scripted swivel mirrored (controller.mirror)."""
     if mv.tool_pose is None:
         return mv
-    pose = np.asarray(mv.tool_pose, float)
-    out = np.eye(4)
-    out[:3, :3] = model.MIRROR @ pose[:3, :3] @ model.MIRROR
-    out[:3, 3] = model.MIRROR @ pose[:3, 3]
-    return replace(mv, tool_pose=out, swivel_rad=None if mv.swivel_rad is None else float(
-        np.remainder(np.pi - mv.swivel_rad + np.pi, 2 * np.pi) - np.pi))
+    out = np.zeros((4, 4))
+    mirror_pose_kernel(np.ascontiguousarray(mv.tool_pose, dtype=float), out)
+    return replace(mv, tool_pose=out, swivel_rad=None if mv.swivel_rad is None else mirrored_swivel(mv.swivel_rad))
 
 
 class BilateralMock(DevicePair):

@@ -4,9 +4,6 @@ the mirror tracking in the summary and the report; a one-arm device refuses the 
 
 import html
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -14,15 +11,7 @@ import pytest
 
 from protocols import metrics, report
 from server.storage import reading
-
-ROOT = str(Path(__file__).resolve().parents[2])
-
-
-def cli(*args, data):
-    cmd = [sys.executable, "-m", "server.app.cli", "--data", str(data)] + list(args)
-    return subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=dict(os.environ, PYTHONPATH=ROOT),
-                          timeout=600)
-
+from tests.protocols.test_protocol_run_and_report import cli
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):

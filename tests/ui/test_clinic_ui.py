@@ -103,9 +103,9 @@ def open_page(browser, clinic, name):
     return page
 
 
-def sign_in(page, user):
+def sign_in(page, user, password=None):
     field(page, "Username").fill(user)
-    field(page, "Password").fill(PASSWORDS[user])
+    field(page, "Password").fill(password or PASSWORDS[user])
     page.wait_for_timeout(200)  # the text inputs reach the server
     click(page, "Sign in")
     page.get_by_text(f"signed in as {user}").wait_for(timeout=15000)

@@ -8,8 +8,8 @@ import re
 import pytest
 import zstandard
 
-from tests.ui.pages import choose, click, field
-from tests.ui.test_clinic_ui import cli, serving, settle, shot, status, wait_status
+from tests.ui.pages import choose, click
+from tests.ui.test_clinic_ui import cli, serving, shot, sign_in, status, wait_status
 
 PASSWORD = "mira-password-1"
 
@@ -44,12 +44,7 @@ def test_mirror_therapy_runs_from_the_browser_and_both_arms_move(browser, clinic
     page.on("websocket", lambda ws: ws.on("framereceived", frames.append))
     page.goto(clinic["url"])
     page.get_by_role("button", name="E-STOP").wait_for(timeout=90000)
-    field(page, "Username").fill("mira")
-    field(page, "Password").fill(PASSWORD)
-    page.wait_for_timeout(200)
-    click(page, "Sign in")
-    page.get_by_text("signed in as mira").wait_for(timeout=15000)
-    settle(page)
+    sign_in(page, "mira", PASSWORD)
     wait_status(page, "Enable right released, left released")  # the status line per arm
     assert "Brakes right on, left on" in status(page)
     choose(page, "Patient", "P-MIR")
