@@ -11,10 +11,9 @@ switch held about 8 s of each 10), so a mode's active path is measured. Prints o
 pipeline), device I/O p50/p99, and what the loop process got from the OS (CPU, scheduling).
 Targets on a 2-core machine (the tick issue): compute p50 <= 50 us and p99 <= 150 us.
 
-A two-arm mode (``--mode mirror``) runs on the two-arm mock in this process, in simulated time
-(the loop's process drives one arm so far): the leader reaches for a target and back every 10 s;
-the figures are the core's own compute per tick for both arms (the same perf_counter span the
-real-time loop records) and the device I/O (the two mock arms' physics, in-process).
+A two-arm mode (``--mode mirror``) runs on the two-arm mock (``mock-bilateral``: both arms in
+the mock's process, the loop ticking both): the patient's unaffected arm leads the reach, the
+affected arm is moved along its mirror image; the compute figures are the whole two-arm tick.
 
 ``--isolate-loop-cpu`` keeps every thread of this benchmark's own process tree off the loop's
 CPU (bench/isolation.py); other programs are left alone (a clinic computer dedicates the CPU at
@@ -54,7 +53,10 @@ async def busy(stop: asyncio.Event) -> None:
 
 async def run(seconds: float, rate: float, patient: bool, listeners: int, mode: str = "gravity") -> dict:
     data = tempfile.mkdtemp(prefix="exo-bench-")
-    cfg = ServerConfig(realtime=True, rate_hz=rate, data_dir=data,
+    two = M.get(mode).bilateral
+    if two and not patient:
+        raise SystemExit(f"--no-patient: the two-arm mock ({mode}) needs its patient")
+    cfg = ServerConfig(realtime=True, rate_hz=rate, data_dir=data, device="mock-bilateral" if two else "mock",
                        device_options={"patient": "p01_mild" if patient else None})
     server = ClinicServer(cfg)
     await server.start()
@@ -67,7 +69,8 @@ async def run(seconds: float, rate: float, patient: bool, listeners: int, mode: 
         server.listeners.append(lambda snap: sink.append(json.dumps(snap, default=str)[:10]))
     stop = asyncio.Event()
     burner = asyncio.create_task(busy(stop))
-    reacher = asyncio.create_task(reaches(server, stop)) if patient else None
+    lead = ("left" if server.arm.side == "right" else "right") if two else server.arm.side  # the arm whose moves are scripted
+    reacher = asyncio.create_task(reaches(server, stop, lead)) if patient else None
     await asyncio.sleep(seconds)
     stop.set()
     await burner
@@ -77,7 +80,7 @@ async def run(seconds: float, rate: float, patient: bool, listeners: int, mode: 
     setup = server.runner.info.get("setup", {})
     await server.stop()
     setup = dict(setup, loop_stats=server.runner.stats)
-    return dict(tick_figures(path, rate), mode=mode, seconds=seconds, expected_ticks=int(seconds * rate),
+    return dict(tick_figures(path, rate), mode=mode, arms=2 if two else 1, seconds=seconds, expected_ticks=int(seconds * rate),
                 patient=patient, ui_listeners=listeners, loop_process=setup)
 
 
@@ -91,14 +94,15 @@ def _bench_data(mode: str) -> dict | None:
     return {"emg_model": default_model()}
 
 
-async def reaches(server, stop: asyncio.Event, period_s: float = 10.0) -> None:
-    """The virtual patient reaches for chapter 4's target 3 and back every ``period_s``, so that a
-    mode's active path (the enable switch held, the device moving) is what the ticks measure."""
+async def reaches(server, stop: asyncio.Event, side: str = "right", period_s: float = 10.0) -> None:
+    """The virtual patient reaches for chapter 4's target 3 and back every ``period_s`` with its
+    ``side`` arm, so that a mode's active path (the enable switch held, the device moving) is what
+    the ticks measure."""
     from controller.trial import Move
     from protocols import spec
 
     h = 0.86
-    pre, deep = spec.peg_target(3, h, "right", 0.04), spec.peg_target(3, h, "right", -0.02)
+    pre, deep = spec.peg_target(3, h, side, 0.04), spec.peg_target(3, h, side, -0.02)
     while not stop.is_set():
         server.device_call("perform", [Move(pre, dwell_s=0.2), Move(deep, duration_s=0.8, dwell_s=0.3),
                                        Move(pre, duration_s=0.6), Move(None)])
@@ -106,42 +110,6 @@ async def reaches(server, stop: asyncio.Event, period_s: float = 10.0) -> None:
             await asyncio.wait_for(stop.wait(), period_s)
         except asyncio.TimeoutError:
             pass
-
-
-def run_bilateral(seconds: float, mode: str) -> dict:
-    """A two-arm mode on the two-arm mock, in-process on simulated time (module docstring)."""
-    from controller.trial import Move
-    from protocols.spec import load as load_protocol
-    from server.realtime.loop import LoopConfig, LoopCore, SetMode
-    from server.realtime.runners import SimRunner
-    from server.sim.bilateral import BilateralMock
-
-    dev = BilateralMock("p01_mild")
-    core = LoopCore(dev.arms, LoopConfig(affected_side=dev.affected_side, shoulder_width_m=dev.shoulder_width_m))
-    runner = SimRunner(core, dev, dev.clock)
-    runner.send(SetMode(mode))
-    targets = [t for t in load_protocol("peg-in-hole").targets if t.name in ("1", "2", "3", "4")]
-    t0, chunks, events, i = time.perf_counter(), [], [], 0
-    while dev.clock.now() < seconds - 0.01:
-        pose = targets[i % len(targets)].pose(0.86, dev.unaffected_side)
-        dev.perform([Move(pose, dwell_s=0.3), Move(None)])
-        runner.run(min(10.0, seconds - dev.clock.now()))
-        rows, _, ev = runner.drain()
-        chunks.append(rows)
-        events += ev
-        i += 1
-    wall = time.perf_counter() - t0
-    rows = np.vstack(chunks)
-    sl = core.layout.slices
-    compute, io = rows[:, sl["compute_s"]], rows[:, sl["io_s"]]
-    moving = (rows[:, sl["right.brakes"]] == 0) & (rows[:, sl["left.brakes"]] == 0)
-    return {"arms": 2, "runner": "in-process, simulated time", "ticks": int(len(rows)),
-            "ticks_both_arms_moving": int(moving.sum()), "sim_over_wall": round(seconds / wall, 2),
-            "compute_p50_us": float(np.percentile(compute, 50) * 1e6),
-            "compute_p99_us": float(np.percentile(compute, 99) * 1e6),
-            "compute_moving_p99_us": float(np.percentile(compute[moving], 99) * 1e6) if moving.any() else None,
-            "device_io_p50_us": float(np.percentile(io, 50) * 1e6),
-            "faults": sorted({e["code"] for e in events if e.get("kind") == "fault"})}
 
 
 def tick_figures(path, rate: float) -> dict:
@@ -184,10 +152,7 @@ def main() -> None:
     out = {"modes": {}}
     with guard:
         for m in modes:
-            if M.get(m).bilateral:
-                out["modes"][m] = run_bilateral(a.seconds, m)
-            else:
-                out["modes"][m] = asyncio.run(run(a.seconds, a.rate, not a.no_patient, a.ui_listeners, m))
+            out["modes"][m] = asyncio.run(run(a.seconds, a.rate, not a.no_patient, a.ui_listeners, m))
     out["own_threads_moved_off_loop_cpu"] = sorted(guard.moved) if a.isolate_loop_cpu else []
     print(json.dumps(out) if a.json else json.dumps(out, indent=1))
 

@@ -178,3 +178,4 @@ def _warm() -> None:
                          np.ascontiguousarray(lim[:, 0]), np.ascontiguousarray(lim[:, 1]), 0.1, np.zeros((4, 4)),
                          np.zeros((7, 4, 4)), np.zeros((7, 3)), np.zeros((3, 3)), np.zeros(7), np.zeros(2))
     arms_distance_kernel(pts, shoulder_in_trunk_m("right", 0.4), pts, shoulder_in_trunk_m("left", 0.4))
+    mirror_pose_kernel(np.ascontiguousarray(f.tool), np.zeros((4, 4)))  # the two-arm mock's mirrored moves

@@ -270,7 +270,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--mock", action="store_true", help="run on the mock device (simulated EXO-UL7 and patient)")
     s.add_argument("--patient-sim", default="p01_mild", help="the mock's virtual patient (default p01_mild)")
     s.add_argument("--bilateral", action="store_true",
-                   help="with --mock: both arms, for mirror therapy (simulated time; docs/mirror.md)")
+                   help="with --mock: both arms, for mirror therapy (docs/mirror.md)")
     s.add_argument("--device-config", help="CAN device configuration (TOML) for the real device")
     s.add_argument("--rate", type=float, default=1000.0, help="loop rate, Hz (default 1000)")
     s.add_argument("--host", default="127.0.0.1", help="UI address (default 127.0.0.1: this machine only)")

@@ -482,7 +482,8 @@ class ClinicServer:
         if len(sides) == 1:
             return [(sides[0], self.arm, np.zeros(3))]
         arms = {a.side: a for a in getattr(self.device, "arms", ())} or {s: model.arm(s) for s in sides}
-        width = getattr(self.device, "shoulder_width_m", 0.40)
+        info = getattr(self.runner, "info", None) or {}  # real time: the loop process said
+        width = getattr(self.device, "shoulder_width_m", None) or info.get("shoulder_width_m") or 0.40
         return [(s, arms.get(s) or model.arm(s), shoulder_in_trunk_m(s, width)) for s in sides]
 
     # ------------------------------------------------------------------ facade: control

@@ -28,9 +28,6 @@ def cmd_serve(args) -> int:
     if getattr(args, "bilateral", False):
         if not args.mock:
             raise InputError("--bilateral", "is for the mock device", "use it with --mock")
-        if args.realtime:
-            raise InputError("--realtime", "was given with --bilateral", "simulated time (--sim-speed): the real-time "
-                             "loop drives one arm so far")
 
     if args.sim_speed is not None and not args.mock:
         raise InputError("--sim-speed", "is for the mock device", "use it with --mock")
@@ -43,9 +40,6 @@ def cmd_serve(args) -> int:
     from server.app import loop_choice as LC
 
     choice = LC.first_choice(args.mock, args.realtime, args.sim_speed, LC.usable_cpus())
-    if getattr(args, "bilateral", False) and args.sim_speed is None:
-        choice = LC.LoopChoice(False, 1.0, "the two-arm mock runs on simulated time (the real-time loop drives one arm "
-                                           "so far)")
     cfg = ServerConfig(device=device, device_options=options, realtime=choice is None or choice.realtime,
                        rate_hz=args.rate, data_dir=Path(args.data))
 

@@ -78,9 +78,10 @@ class Device(Protocol):
 
 BACKENDS = {
     "mock": "server.sim:MockDevice",
-    "mock-process": "server.sim.remote:RemoteMockDevice",
-    "mock-bilateral": "server.sim.bilateral:BilateralMock",  # both arms (simulated time only, for now)
-    "can-pair": "server.devices.pair:can_pair",  # both arms over CAN: a CanDevice per arm (docs/can.md)  # the mock in a process of its own (real time)
+    "mock-process": "server.sim.remote:RemoteMockDevice",  # the mock in a process of its own (real time)
+    "mock-bilateral": "server.sim.bilateral:BilateralMock",  # both arms, one patient (issue 18)
+    "mock-bilateral-process": "server.sim.remote:RemoteBilateralMock",  # the two-arm mock in its own process (real time)
+    "can-pair": "server.devices.pair:can_pair",  # both arms over CAN: a CanDevice per arm (docs/can.md)
     "can": "server.devices.can:CanDevice",
 }
 

@@ -125,12 +125,11 @@ def loop_main(spec: dict, cmd_conn, out_conn, heartbeat, stop_flag) -> None:
         clock = WallClock(spin_s=2.0 / spec.get("rate_hz", 1000.0) if dedicated else 200e-6)
         setup["spin"] = "full period" if dedicated else "last 200 us"
         options = dict(spec.get("options", {}))
-        if spec["device"] == "mock":
+        if spec["device"] in ("mock", "mock-bilateral"):
             # the patient simulation runs beside the loop, in its own process on another CPU
-            device = open_device("mock-process", cpu=0 if cpus > 1 else None, **options)
+            device = open_device(spec["device"] + "-process", cpu=0 if cpus > 1 else None, **options)
         else:
             device = open_device(spec["device"], **options)
-        arm = getattr(device, "arm", None) or model.arm(device.side)
         from dataclasses import replace
 
         from server.realtime.safety import SafetyLimits
@@ -138,7 +137,15 @@ def loop_main(spec: dict, cmd_conn, out_conn, heartbeat, stop_flag) -> None:
         # a device may deliver feedback less regularly than a CAN drive (the simulated patient on
         # a shared CPU): it says how many ticks without new data are still normal
         limits = replace(SafetyLimits(), stale_ticks=getattr(device, "max_feedback_gap_ticks", SafetyLimits.stale_ticks))
-        core = LoopCore(arm, LoopConfig(rate_hz=spec.get("rate_hz", 1000.0), limits=limits))
+        config = LoopConfig(rate_hz=spec.get("rate_hz", 1000.0), limits=limits)
+        from server.devices.pair import DevicePair
+
+        two = isinstance(device, DevicePair)
+        if two:
+            config = replace(config, affected_side=device.affected_side, shoulder_width_m=device.shoulder_width_m)
+            core = LoopCore(device.arms, config)
+        else:
+            core = LoopCore(getattr(device, "arm", None) or model.arm(device.side), config)
         # every compiled kernel compiled (or loaded from the cache) before the first tick
         from controller import jit
 
@@ -151,6 +158,7 @@ def loop_main(spec: dict, cmd_conn, out_conn, heartbeat, stop_flag) -> None:
         gc.freeze()  # what exists now is never scanned again
         gc.disable()  # no collector pauses inside ticks; the tick allocates no reference cycles
         out_q.put(("ready", {"setup": setup, "side": device.side, "pid": os.getpid(), "record": core.describe(),
+                             "shoulder_width_m": device.shoulder_width_m if two else None,
                              "patient_truth": patient.ground_truth() if patient is not None else None}))
         last_status = [None]
 
@@ -179,8 +187,11 @@ def loop_main(spec: dict, cmd_conn, out_conn, heartbeat, stop_flag) -> None:
     except Exception as e:  # report, never hang: the server shows it and the device is closed
         if device is not None:  # the safe state first (a write to a server that is gone fails with EPIPE)
             try:
+                from server.devices.pair import DevicePair
+
+                two = isinstance(device, DevicePair)
                 device.set_brakes(True)
-                device.write(np.zeros(7))
+                device.write([np.zeros(7)] * 2 if two else np.zeros(7))
                 device.close()
             except Exception:
                 pass

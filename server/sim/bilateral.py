@@ -83,9 +83,13 @@ class BilateralMock(DevicePair):
     def unaffected(self) -> MockDevice:
         return self.devices[self.unaffected_side]
 
-    def read(self) -> list:
-        if not self.affected_tries:  # the affected hand cannot hold its switch: it follows the other's
+    def sync_enable(self) -> None:
+        """A passive affected hand cannot hold its switch: it follows the other hand's (before each step)."""
+        if not self.affected_tries:
             self.affected.enable_override = bool(self.unaffected.patient.enable)
+
+    def read(self) -> list:
+        self.sync_enable()
         return super().read()
 
     # ------------------------------------------------------------------ mock-only extras

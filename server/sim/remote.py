@@ -36,6 +36,7 @@ import numpy as np
 from controller import model
 from controller.errors import StartError
 from server.devices.base import Sample
+from server.devices.pair import SIDES, DevicePair
 
 log = logging.getLogger(__name__)
 N_SAMPLE = 2 + 7 + 7 + 24 + 2 + 7  # seq, t, angles, velocities, wrenches, enable, brakes, status
@@ -75,34 +76,71 @@ class _Block:
                 return self.last.copy()
 
 
-def _layout():
-    sample = 0
+def _layout(arms: int = 1, arm: int = 0):
+    """Byte offsets of one arm's blocks: its sample, its command, its EMG count and ring, and the
+    size of the whole region (``arms`` arms, one after the other)."""
+    stride = 8 * (N_SAMPLE + 1) + 8 * (N_COMMAND + 1) + 8 + 4 * EMG_CAPACITY * EMG_CHANNELS
+    sample = arm * stride
     command = sample + 8 * (N_SAMPLE + 1)
     emg_count = command + 8 * (N_COMMAND + 1)
     emg = emg_count + 8
-    total = emg + 4 * EMG_CAPACITY * EMG_CHANNELS
-    return sample, command, emg_count, emg, total
+    return sample, command, emg_count, emg, arms * stride
 
 
-def mock_process_main(shm_name: str, options: dict, calls, ready, stop, cpu) -> None:
-    """The mock's process: integrate to wall time, publish samples, apply commands."""
+class _ArmShm:
+    """One arm's blocks in the shared region."""
+
+    def __init__(self, shm: shared_memory.SharedMemory, arms: int, arm: int):
+        s_off, c_off, n_off, e_off, _ = _layout(arms, arm)
+        self.sample, self.command = _Block(shm, s_off, N_SAMPLE), _Block(shm, c_off, N_COMMAND)
+        self.emg_count = np.ndarray((1,), dtype=np.int64, buffer=shm.buf, offset=n_off)
+        self.emg_ring = np.ndarray((EMG_CAPACITY, EMG_CHANNELS), dtype=np.float32, buffer=shm.buf, offset=e_off)
+
+    def publish(self, s: Sample) -> None:
+        if len(s.emg_v):
+            k = len(s.emg_v)
+            start = int(self.emg_count[0])
+            idx = (start + np.arange(k)) % EMG_CAPACITY
+            self.emg_ring[idx] = s.emg_v[:, :EMG_CHANNELS]
+            self.emg_count[0] = start + k
+        self.sample.write(np.concatenate([[s.seq, s.t_s], s.angle_motor_rad, s.velocity_motor_radps,
+                                          s.wrenches_in_sensor.ravel(), [float(s.enable), float(s.brakes_engaged)],
+                                          s.drive_status.astype(float)]))
+
+
+def _open_mock(options: dict, clock):
+    """The simulated device of the process: one arm (``MockDevice``) or both (``bilateral``:
+    ``server.sim.bilateral.BilateralMock``); returns it, its arms' devices and what the owner
+    is told about it."""
+    options = dict(options)
+    if options.pop("bilateral", False):
+        from server.devices.pair import SIDES
+        from server.sim.bilateral import BilateralMock
+
+        dev = BilateralMock(clock=clock, **options)
+        info = {"sides": list(SIDES), "affected_side": dev.affected_side, "shoulder_width_m": dev.shoulder_width_m,
+                "truth": dev.affected.patient.ground_truth()}
+        return dev, [dev.devices[s] for s in SIDES], info
+    from server.sim import MockDevice
+
+    dev = MockDevice(clock=clock, **options)
+    return dev, [dev], {"side": dev.side, "truth": dev.patient.ground_truth() if dev.patient else None}
+
+
+def mock_process_main(shm_name: str, options: dict, calls, ready, stop, cpu, arms: int = 1) -> None:
+    """The mock's process: integrate to wall time, publish samples, apply commands (per arm)."""
     import signal
 
     from server.devices.clock import WallClock
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # stopped by its owner, not by Ctrl-C
-    from server.sim import MockDevice
-
     if cpu is not None and hasattr(os, "sched_setaffinity"):
         try:
             os.sched_setaffinity(0, {cpu})
         except OSError:
             pass
     shm = shared_memory.SharedMemory(name=shm_name)
-    s_off, c_off, n_off, e_off, _ = _layout()
-    sample_block, command_block = _Block(shm, s_off, N_SAMPLE), _Block(shm, c_off, N_COMMAND)
-    emg_count = np.ndarray((1,), dtype=np.int64, buffer=shm.buf, offset=n_off)
-    emg_ring = np.ndarray((EMG_CAPACITY, EMG_CHANNELS), dtype=np.float32, buffer=shm.buf, offset=e_off)
+    blocks = [_ArmShm(shm, arms, i) for i in range(arms)]
     import gc
 
     from server.sim.mock import DT_S
@@ -111,28 +149,21 @@ def mock_process_main(shm_name: str, options: dict, calls, ready, stop, cpu) -> 
 
     jit.warm_up(("server.sim.mock",))  # compiled (or loaded) before the first sample
     clock = WallClock()
-    dev = MockDevice(clock=clock, **options)
-    ready.send({"side": dev.side, "truth": dev.patient.ground_truth() if dev.patient else None})
+    top, devs, info = _open_mock(options, clock)
+    ready.send(info)
     gc.collect()
     gc.freeze()
     gc.disable()
+    sync = getattr(top, "sync_enable", None)  # the two-arm mock's passive hand (bilateral.py)
 
-    def publish(s):
-        if len(s.emg_v):
-            k = len(s.emg_v)
-            start = int(emg_count[0])
-            idx = (start + np.arange(k)) % EMG_CAPACITY
-            emg_ring[idx] = s.emg_v[:, :EMG_CHANNELS]
-            emg_count[0] = start + k
-        sample_block.write(np.concatenate([[s.seq, s.t_s], s.angle_motor_rad, s.velocity_motor_radps,
-                                           s.wrenches_in_sensor.ravel(), [float(s.enable), float(s.brakes_engaged)],
-                                           s.drive_status.astype(float)]))
-
-    publish(dev._sample())
+    for b, d in zip(blocks, devs):
+        b.publish(d._sample())
     owner = os.getppid()
-    command_block.read()
-    seen, fresh_at = command_block.count, clock.now()
-    watching = False  # armed by the first command after the initial one
+    seen, watching = [], False  # armed by the first command after the initial one
+    for b in blocks:
+        b.command.read()
+        seen.append(b.command.count)
+    fresh_at = [clock.now()] * arms
     while not stop.is_set():
         try:
             if os.getppid() != owner:
@@ -140,99 +171,67 @@ def mock_process_main(shm_name: str, options: dict, calls, ready, stop, cpu) -> 
             while calls.poll():
                 method, args = calls.recv()
                 try:
-                    getattr(dev, method)(*args)
+                    getattr(top, method)(*args)
                     calls.send(("ok", method))
                 except Exception as e:  # reported to the loop as a refused call
                     calls.send(("error", f"{type(e).__name__}: {e}"))
         except (EOFError, OSError):  # the loop's process is gone: safe state, published, and out
-            dev.command_lost()
-            publish(dev._sample())
-            dev.close()
+            for b, d in zip(blocks, devs):
+                d.command_lost()
+                b.publish(d._sample())
+                d.close()
             shm.close()
             shm.unlink()  # the owner cannot any more; a reader still mapped keeps its copy
             return
-        if dev.t + DT_S > clock.now():
+        if devs[0].t + DT_S > clock.now():
             time.sleep(0.0002)
             continue
-        cmd = command_block.read()
-        if command_block.count != seen:
-            seen, fresh_at, watching = command_block.count, clock.now(), True
-        if watching and clock.now() - fresh_at > COMMAND_TIMEOUT_S and not dev.commands_lost:
-            dev.command_lost()  # the drives' own reaction; commands that come back are refused until reset
-        dev.write(cmd[:7])
-        dev.set_brakes(bool(cmd[7]))
-        dev._step()  # one millisecond, published at once: a sample every ms even while catching up
-        publish(dev._sample())
-    dev.close()
+        if sync is not None:
+            sync()
+        for i, (b, d) in enumerate(zip(blocks, devs)):
+            cmd = b.command.read()
+            if b.command.count != seen[i]:
+                seen[i], fresh_at[i], watching = b.command.count, clock.now(), True
+            if watching and clock.now() - fresh_at[i] > COMMAND_TIMEOUT_S and not d.commands_lost:
+                d.command_lost()  # the drives' own reaction; commands that come back are refused until reset
+            d.write(cmd[:7])
+            d.set_brakes(bool(cmd[7]))
+        for b, d in zip(blocks, devs):
+            d._step()  # one millisecond, published at once: a sample every ms even while catching up
+            b.publish(d._sample())
+    for d in devs:
+        d.close()
     shm.close()
 
 
-class RemoteMockDevice:
-    """``Device`` protocol over shared memory to a ``MockDevice`` in its own process.
+class _MockProcess:
+    """The mock's process and the shared region it publishes in, for ``arms`` arms."""
 
-    Its samples come every millisecond on average but not on every tick: the simulation shares
-    a CPU with the server and catches up after a slow step. ``max_feedback_gap_ticks`` tells the
-    safety supervisor how long a gap is still normal (a CAN drive's is 3 ticks)."""
-
-    max_feedback_gap_ticks = 25
-
-    def __init__(self, cpu: int | None = None, **options):
+    def __init__(self, options: dict, cpu: int | None, arms: int):
         options.pop("clock", None)  # the mock process keeps its own wall clock
-        s_off, c_off, n_off, e_off, total = _layout()
+        total = _layout(arms)[-1]
         self.shm = shared_memory.SharedMemory(create=True, size=total)
         np.ndarray((total,), dtype=np.uint8, buffer=self.shm.buf)[:] = 0
-        self.sample_block, self.command_block = _Block(self.shm, s_off, N_SAMPLE), _Block(self.shm, c_off, N_COMMAND)
-        self.emg_count = np.ndarray((1,), dtype=np.int64, buffer=self.shm.buf, offset=n_off)
-        self.emg_ring = np.ndarray((EMG_CAPACITY, EMG_CHANNELS), dtype=np.float32, buffer=self.shm.buf, offset=e_off)
-        self.command_block.write(np.concatenate([np.zeros(7), [1.0]]))
+        self.blocks = [_ArmShm(self.shm, arms, i) for i in range(arms)]
+        for b in self.blocks:
+            b.command.write(np.concatenate([np.zeros(7), [1.0]]))
         ctx = mp.get_context("spawn")
         self.calls, child_calls = ctx.Pipe()
         ready_recv, ready_send = ctx.Pipe(duplex=False)
         self.stop_event = ctx.Event()
         self.proc = ctx.Process(target=mock_process_main, name="exo-mock",
-                                args=(self.shm.name, options, child_calls, ready_send, self.stop_event, cpu), daemon=True)
+                                args=(self.shm.name, options, child_calls, ready_send, self.stop_event, cpu, arms),
+                                daemon=True)
         self.proc.start()
         if not ready_recv.poll(300):  # a first start compiles the mock's kernels (~30 s here)
             raise StartError("the mock device process did not start within 300 s" + (
                 f" (it exited with code {self.proc.exitcode})" if not self.proc.is_alive() else ""))
-        info = ready_recv.recv()
-        self.side = info["side"]
-        self.arm = model.arm(self.side)
-        self.patient_truth = info["truth"]
-        self.emg_read = 0
-        self.brakes = True
-        self.torque = np.zeros(7)
-        while self.sample_block.read()[0] < 1:  # first sample
-            time.sleep(0.001)
+        self.info = ready_recv.recv()
+        for b in self.blocks:
+            while b.sample.read()[0] < 1:  # first sample
+                time.sleep(0.001)
 
-    @property
-    def patient(self):
-        return _Truth(self.patient_truth) if self.patient_truth else None
-
-    def read(self) -> Sample:
-        d = self.sample_block.read()
-        n = int(self.emg_count[0])
-        k = min(n - self.emg_read, EMG_CAPACITY)
-        idx = (self.emg_read + np.arange(k)) % EMG_CAPACITY
-        emg = self.emg_ring[idx].astype(float)
-        self.emg_read = n
-        return Sample(t_s=float(d[1]), seq=int(d[0]), angle_motor_rad=d[2:9], velocity_motor_radps=d[9:16],
-                      wrenches_in_sensor=d[16:40].reshape(4, 6), emg_v=emg, emg_rate_hz=2000.0,
-                      enable=bool(d[40]), brakes_engaged=bool(d[41]), drive_status=d[42:49].astype(np.uint16))
-
-    def write(self, torque_motor_nm) -> None:
-        self.torque = np.asarray(torque_motor_nm, dtype=float)
-        self.command_block.write(np.concatenate([self.torque, [float(self.brakes)]]))
-
-    def set_brakes(self, engaged: bool) -> None:
-        self.brakes = bool(engaged)
-        self.command_block.write(np.concatenate([self.torque, [float(self.brakes)]]))
-
-    def reset(self) -> None:
-        """The loop's reset: clears the drives' latch on lost commands (not injected faults)."""
-        self._send("reset", ())
-
-    def _send(self, method: str, args) -> None:
+    def send(self, method: str, args) -> None:
         # the mock answers every call; drain the answers, or after some thousand calls the pipe
         # fills and the mock process blocks in its send; a refused call is logged
         while self.calls.poll():
@@ -242,8 +241,6 @@ class RemoteMockDevice:
         self.calls.send((method, args))
 
     def close(self) -> None:
-        self.set_brakes(True)
-        self.write(np.zeros(7))
         self.stop_event.set()
         self.proc.join(2.0)
         if self.proc.is_alive():
@@ -251,16 +248,121 @@ class RemoteMockDevice:
         self.shm.close()
         self.shm.unlink()
 
+
+class _RemoteArm:
+    """One arm's ``Device`` protocol over its blocks in the shared region."""
+
+    max_feedback_gap_ticks = 25
+
+    def __init__(self, block: _ArmShm, side: str):
+        self.block = block
+        self.side = side
+        self.arm = model.arm(side)
+        self.emg_read = 0
+        self.brakes = True
+        self.torque = np.zeros(7)
+
+    def read(self) -> Sample:
+        b = self.block
+        d = b.sample.read()
+        n = int(b.emg_count[0])
+        k = min(n - self.emg_read, EMG_CAPACITY)
+        idx = (self.emg_read + np.arange(k)) % EMG_CAPACITY
+        emg = b.emg_ring[idx].astype(float)
+        self.emg_read = n
+        return Sample(t_s=float(d[1]), seq=int(d[0]), angle_motor_rad=d[2:9], velocity_motor_radps=d[9:16],
+                      wrenches_in_sensor=d[16:40].reshape(4, 6), emg_v=emg, emg_rate_hz=2000.0,
+                      enable=bool(d[40]), brakes_engaged=bool(d[41]), drive_status=d[42:49].astype(np.uint16))
+
+    def write(self, torque_motor_nm) -> None:
+        self.torque = np.asarray(torque_motor_nm, dtype=float)
+        self.block.command.write(np.concatenate([self.torque, [float(self.brakes)]]))
+
+    def set_brakes(self, engaged: bool) -> None:
+        self.brakes = bool(engaged)
+        self.block.command.write(np.concatenate([self.torque, [float(self.brakes)]]))
+
+
+def _forward(process: _MockProcess, method: str, simulated: type):
+    """A device extra (``perform``, ``inject``...: a method of the ``simulated`` class) forwarded
+    to the mock process. Any other name is missing here, as on the device itself."""
+    if method.startswith("_") or not callable(getattr(simulated, method, None)):
+        raise AttributeError(method)
+
+    def call(*args):
+        process.send(method, args)
+        return None
+
+    return call
+
+
+class RemoteMockDevice(_RemoteArm):
+    """``Device`` protocol over shared memory to a ``MockDevice`` in its own process.
+
+    Its samples come every millisecond on average but not on every tick: the simulation shares
+    a CPU with the server and catches up after a slow step. ``max_feedback_gap_ticks`` tells the
+    safety supervisor how long a gap is still normal (a CAN drive's is 3 ticks)."""
+
+    def __init__(self, cpu: int | None = None, **options):
+        self.process = _MockProcess(dict(options), cpu, 1)
+        super().__init__(self.process.blocks[0], self.process.info["side"])
+        self.patient_truth = self.process.info["truth"]
+
+    @property
+    def patient(self):
+        return _Truth(self.patient_truth) if self.patient_truth else None
+
+    def reset(self) -> None:
+        """The loop's reset: clears the drives' latch on lost commands (not injected faults)."""
+        self.process.send("reset", ())
+
+    def close(self) -> None:
+        self.set_brakes(True)
+        self.write(np.zeros(7))
+        self.process.close()
+
     def __getattr__(self, method):
-        """Device extras (``perform``, ``inject``...) are forwarded to the mock process."""
-        if method.startswith("_") or method in ("shm", "calls", "proc"):
-            raise AttributeError(method)
+        from server.sim.mock import MockDevice
 
-        def call(*args):
-            self._send(method, args)
-            return None
+        return _forward(self.__dict__.get("process") or _no_process(method), method, MockDevice)
 
-        return call
+
+def _no_process(method):
+    raise AttributeError(method)
+
+
+class RemoteBilateralMock(DevicePair):
+    """Both arms of the two-arm mock (``server.sim.bilateral``) in a process of their own, as
+    ``RemoteMockDevice`` is for one: each arm's sample and command in its own seqlock blocks, the
+    drives' command watchdog per arm, one patient. ``patient`` and the mock's options as
+    ``BilateralMock`` takes them."""
+
+    max_feedback_gap_ticks = 25
+
+    def __init__(self, cpu: int | None = None, **options):
+        self.process = _MockProcess(dict(options, bilateral=True), cpu, len(SIDES))
+        info = self.process.info
+        super().__init__({s: _RemoteArm(b, s) for s, b in zip(SIDES, self.process.blocks)},
+                         info["affected_side"], info["shoulder_width_m"])
+        self.patient_truth = info["truth"]
+
+    @property
+    def patient(self):
+        return _Truth(self.patient_truth) if self.patient_truth else None
+
+    def reset(self) -> None:
+        self.process.send("reset", ())
+
+    def close(self) -> None:
+        self.set_brakes(True)
+        self.write([np.zeros(7)] * 2)
+        self.process.close()
+        self.closed = True
+
+    def __getattr__(self, method):
+        from server.sim.bilateral import BilateralMock
+
+        return _forward(self.__dict__.get("process") or _no_process(method), method, BilateralMock)
 
 
 class _Truth:

@@ -330,19 +330,14 @@ def test_two_arms_over_can_each_on_its_own_channels_and_a_drive_fault_on_one_bra
                 command["tau"], command["brakes"] = [t.copy() for t in tau], list(brakes)
             return brakes, row
 
-        # the first arm's drives heard no master while the second's were configured over SDO (EMCY
-        # 0x8130, latched): a deliberate reset walks them back, as after any fault
-        def both(n):  # both arms' cycles together: each arm's drives keep hearing the master
-            for _ in range(n):
-                for d in devs:
-                    cycle(d, 1, settle_s=0.01)
-
-        both(3)  # their EMCYs and FAULT states read
+        # the first arm's drives kept hearing the master (its heartbeat thread) while the second's
+        # were configured over SDO: neither arm starts latched (it did: EMCY 0x8130)
+        time.sleep(0.3)  # and a pause before the loop's first tick (its kernels warming) is watched too
+        for _ in range(8):
+            for d in devs:
+                cycle(d, 1, settle_s=0.01)
         for d in devs:
-            d.reset()
-        both(8)
-        for d in devs:
-            assert d.fault_reason is None, d.errors
+            assert d.fault_reason is None and not d.errors, d.errors
         for m in mocks.values():
             m.enable_override = True  # the patient's switch, on both handles
         brakes, row = tick(20)

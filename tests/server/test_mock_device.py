@@ -40,7 +40,7 @@ def test_mock_is_a_device_and_opens_by_name():
     s = dev.read()
     assert s.angle_motor_rad.shape == (7,) and s.wrenches_in_sensor.shape == (4, 6)
     assert all(DriveState.enabled(w) for w in s.drive_status)
-    with pytest.raises(InputError, match="device.*'mock' or 'mock-process' or 'mock-bilateral' or 'can-pair' or 'can'"):
+    with pytest.raises(InputError, match="device.*'mock' or 'mock-process' or 'mock-bilateral' or 'mock-bilateral-process' or 'can-pair' or 'can'"):
         open_device("serial")
 
 

@@ -26,6 +26,7 @@ from __future__ import annotations
 import logging
 import math
 import struct
+import threading
 import time
 import collections
 
@@ -112,6 +113,9 @@ class CanDevice:
         self.errors: list[str] = []
         self.feedback_frames = 0  # drive, sensor and switch frames decoded
         self.closed = False
+        self._keeper: threading.Thread | None = None
+        self._keeper_stop = threading.Event()
+        self._keeper_lock = threading.Lock()
         try:
             self._open(channels, sdo_timeout_s)
             self._configure()
@@ -119,6 +123,8 @@ class CanDevice:
         except Exception:
             self.close()
             raise
+        self._keeper = threading.Thread(target=self._keep_heartbeat, name="can-heartbeat", daemon=True)
+        self._keeper.start()
 
     # ------------------------------------------------------------------ setup
     def _open(self, channels, sdo_timeout_s) -> None:
@@ -209,6 +215,29 @@ class CanDevice:
             while (msg := reader.get_message(timeout=0.0)) is not None:
                 ch.setdefault("pending", []).append(msg)
             ch["direct"] = True
+
+    def _keep_heartbeat(self) -> None:
+        """The master's heartbeat from the end of set-up until the loop's first cycle (another
+        arm's drives configured over SDO, the loop's kernels warming): the drives watch it from
+        the first one on, and 100 ms without it faults them (EMCY 0x8130)."""
+        while not self._keeper_stop.wait(L.MASTER_HEARTBEAT_PERIOD_S):
+            with self._keeper_lock:
+                if self._keeper_stop.is_set():
+                    return
+                try:
+                    self._send_heartbeat(time.monotonic())
+                except can.CanError:
+                    return  # the loop's first cycle finds the drives faulted and says why
+
+    def _stop_keeper(self) -> None:
+        with self._keeper_lock:  # a heartbeat being sent finishes first; none after it
+            self._keeper_stop.set()
+        self._keeper = None
+
+    def _send_heartbeat(self, now: float) -> None:
+        self._heartbeat_at = now
+        for ch in self.channels:
+            ch["net"].send_message(L.HEARTBEAT_BASE + L.MASTER_NODE_ID, bytes([L.OPERATIONAL_STATE]))
 
     # ------------------------------------------------------------------ faults
     def _fault(self, reason: str, joint: int | None = None) -> None:
@@ -334,11 +363,11 @@ class CanDevice:
 
     # ------------------------------------------------------------------ frames out
     def _cycle_out(self, enable: bool, sync: bool = True) -> None:
+        if self._keeper is not None:  # the loop's cycles carry the heartbeat from now on
+            self._stop_keeper()
         now = time.monotonic()
         if now - self._heartbeat_at >= L.MASTER_HEARTBEAT_PERIOD_S:  # wall time, as the drives watch it
-            self._heartbeat_at = now
-            for ch in self.channels:
-                ch["net"].send_message(L.HEARTBEAT_BASE + L.MASTER_NODE_ID, bytes([L.OPERATIONAL_STATE]))
+            self._send_heartbeat(now)
         for c, ch in enumerate(self.channels):
             net = ch["net"]
             for d in ch["nodes"]:
@@ -415,6 +444,8 @@ class CanDevice:
     def close(self) -> None:
         if self.closed:
             return
+        if self._keeper is not None:
+            self._stop_keeper()
         self.closed = True
         self.brakes_cmd = True
         self.torque_cmd[:] = 0.0
