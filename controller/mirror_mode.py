@@ -11,9 +11,13 @@ unaffected arm; the affected arm is moved to the pose mirrored about the sagitta
   arms' links closer than ``min_distance`` is not taken: the arm goes on to the last mirrored
   pose it took and stays.
 - A force limit at each of the affected arm's straps: above 60 % of ``strap_force_limit`` the
-  pull eases (the target moves toward where the arm is, in proportion), at the limit it is
-  zero; it eases at once and returns over GOVERNOR_RECOVER_S. The patient's own push on the
-  affected arm therefore still moves it (it may lead; the report counts each arm's work).
+  pull eases (the target moves toward where the arm is, in proportion), at GOVERNOR_ZERO of the
+  limit it is zero (the margin: the sensors' noise and one tick's delay); it eases at once and
+  returns over GOVERNOR_RECOVER_S.
+  The patient's own push on the affected arm therefore still moves it (it may lead; the report
+  counts each arm's work). The backstop: a strap force over STRAP_FAULT_FACTOR x the limit for
+  STRAP_FAULT_S (with no pull left, only a sensor lying or a hazard outside the mode does that)
+  latches ``strap_force``: both arms to the safe state.
 - Either arm idle (braked, its enable switch up, or just pressed): the affected arm holds where
   it is and starts afresh from there; after the brakes release its pull ramps up over
   SOFT_START_S (as the admittance modes' gains do).
@@ -33,9 +37,15 @@ from controller import mirror as MI
 from controller.modes import SUPPORT, ZERO_7, Mode, ModeCommand, Param, get, register, support
 
 SOFT_START_S = 0.5
-GOVERNOR_SOFT = 0.6  # the pull eases from this fraction of the strap force limit
+GOVERNOR_SOFT = 0.6  # the pull eases from this fraction of the strap force limit ...
+GOVERNOR_ZERO = 1.0  # ... and is zero at this fraction
 GOVERNOR_RECOVER_S = 0.2
+GOVERNOR_DAMPING = 0.3  # the share of the PID's damping kept as the pull eases (the arm's own swing damped)
+GOVERNOR_EASE_S = 0.05  # the pull eases from all to none in this time at the fastest (at once, the
+                        # governor and a passive arm's stiffness rang, and its wrist sprang back too fast)
 TARGET_MARGIN_RAD = math.radians(2.0)  # the target stays this far inside the joint limits
+STRAP_FAULT_FACTOR = 1.25  # the backstop: a strap force this far past the limit ...
+STRAP_FAULT_S = 0.02  # ... this long: the fault
 
 PARAMS = (
     Param("leader", 1.0, 0.0, 1.0, "", "how the device moves the unaffected arm: 1 task-space admittance (it follows "
@@ -43,7 +53,8 @@ PARAMS = (
     Param("stiffness", 3.0, 0.3, 3.0, "", "scale of the joint PID gains that pull the affected arm to the mirrored "
           "pose", label="Mirror stiffness", display_scale=100.0, display_unit="%"),
     Param("strap_force_limit", 50.0, 20.0, 75.0, "N", "the largest force the device may cause at any of the affected "
-          "arm's straps: the pull eases from 60 % of it and is zero at it", label="Strap force limit"),
+          "arm's straps: the pull eases from 60 % of it and is zero at it; 125 % for 20 ms is a fault",
+          label="Strap force limit"),
     Param("max_speed", 2.5, 0.2, 3.0, "rad/s", "the fastest the affected arm's target moves (each joint): a start "
           "away from the mirrored pose is met at this speed", label="Largest mirror speed"),
     Param("min_distance", 0.15, 0.12, 0.4, "m", "the closest the mirrored target may bring the two arms' links "
@@ -51,12 +62,12 @@ PARAMS = (
 ) + SUPPORT
 
 
-S_GOVERNOR, S_RELEASED, S_STRAP, S_VALID, S_REFUSED, N_STATE = 0, 1, 2, 3, 4, 5
+S_GOVERNOR, S_RELEASED, S_STRAP, S_VALID, S_REFUSED, S_SHARE, S_OVER, N_STATE = 0, 1, 2, 3, 4, 5, 6, 7
 
 
 @jit.kernel
 def follow_kernel(status, leader_moving, q_new, peer_q, peer_qd, wrench_world, q, qd, q_mirror, qd_mirror, q_target,
-                  qd_target, s, max_step, limit_n, dt_s, q_des, qd_des) -> None:
+                  qd_target, s, max_step, limit_n, dt_s, q_des, qd_des) -> bool:
     """The affected arm's tick after ``mirror.mirror_target_kernel`` gave ``status``:
 
     - a target taken (``q_new``, the leader's rate ``peer_qd`` where not clamped) becomes the mirrored goal; a
@@ -67,9 +78,13 @@ def follow_kernel(status, leader_moving, q_new, peer_q, peer_qd, wrench_world, q
       ``limit_n``, easing from GOVERNOR_SOFT of it, at once, and recovering over GOVERNOR_RECOVER_S;
       with the soft start after the brakes' release it is the pull's share;
     - the pull: q_des = q + share (q_target - q), qd_des = qd + share (qd_target - qd) (at share
-      0 the PID neither pulls nor damps the patient's own motion).
+      0 the PID neither pulls nor damps the patient's own motion; its integral, bounded, stays:
+      removing it at once let a passive arm's wrist spring back past the velocity limit).
 
-    s: [governor, seconds since released, strap force (N), goal valid, refused ticks]."""
+    Returns True when the strap force has been over STRAP_FAULT_FACTOR x ``limit_n`` for
+    STRAP_FAULT_S (the backstop).
+    s: [governor, seconds since released, strap force (N), goal valid, refused ticks, share,
+    seconds over the backstop]."""
     n = q.shape[0]
     if leader_moving and status == 0:
         for j in range(n):
@@ -97,13 +112,17 @@ def follow_kernel(status, leader_moving, q_new, peer_q, peer_qd, wrench_world, q
         if f > strap:
             strap = f
     s[S_STRAP] = strap
-    room = (limit_n - strap) / ((1.0 - GOVERNOR_SOFT) * limit_n)
-    s[S_GOVERNOR] = max(0.0, min(room, s[S_GOVERNOR] + dt_s / GOVERNOR_RECOVER_S, 1.0))
+    room = (GOVERNOR_ZERO * limit_n - strap) / ((GOVERNOR_ZERO - GOVERNOR_SOFT) * limit_n)
+    g = s[S_GOVERNOR]
+    s[S_GOVERNOR] = max(0.0, g - dt_s / GOVERNOR_EASE_S, min(room, g + dt_s / GOVERNOR_RECOVER_S, 1.0))
     s[S_RELEASED] += dt_s
     share = s[S_GOVERNOR] * min(1.0, s[S_RELEASED] / SOFT_START_S)
+    s[S_SHARE] = share
     for j in range(n):
         q_des[j] = q[j] + share * (q_target[j] - q[j])
-        qd_des[j] = qd[j] + share * (qd_target[j] - qd[j])
+        qd_des[j] = qd[j] + share * (qd_target[j] - qd[j]) - (1.0 - share) * GOVERNOR_DAMPING * qd[j]
+    s[S_OVER] = s[S_OVER] + dt_s if strap > STRAP_FAULT_FACTOR * limit_n else 0.0
+    return s[S_OVER] >= STRAP_FAULT_S - 1e-9
 
 
 class _Follower:
@@ -126,7 +145,7 @@ class _Follower:
     def restart(self, est) -> None:
         self.q_target[:] = est.q
         self.qd_target[:] = 0.0
-        self.s[S_RELEASED] = self.s[S_VALID] = 0.0
+        self.s[S_RELEASED] = self.s[S_VALID] = self.s[S_SHARE] = self.s[S_OVER] = 0.0
 
     @property
     def refused_ticks(self) -> int:
@@ -177,10 +196,14 @@ def _step(st: _State, est, p: dict, data: dict, cmd: ModeCommand):
                 peer.q, peer.frames.frames[peer.tool_index], peer.points, peer.shoulder_in_trunk_m,
                 est.shoulder_in_trunk_m, f.axes, f.points, f.lo, f.hi, p["min_distance"], f.pose, f.links, f.axes_w,
                 f.target_points, f.q_new, f.result)
-        follow_kernel(f.status, moving, f.q_new, peer.q, peer.qd, est.wrench_world, est.q, est.qd, f.q_mirror, f.qd_mirror,
-                      f.q_target, f.qd_target, f.s, p["max_speed"] * est.dt_s, p["strap_force_limit"], est.dt_s,
-                      cmd.q_des, cmd.qd_des)
+        over = follow_kernel(f.status, moving, f.q_new, peer.q, peer.qd, est.wrench_world, est.q, est.qd, f.q_mirror,
+                             f.qd_mirror, f.q_target, f.qd_target, f.s, p["max_speed"] * est.dt_s,
+                             p["strap_force_limit"], est.dt_s, cmd.q_des, cmd.qd_des)
         cmd.has_q_des = cmd.has_qd_des = True
+        if over:
+            cmd.request_fault("strap_force", f"a strap of the {est.arm.side} arm reads {f.s[S_STRAP]:.0f} N for "
+                              f"{STRAP_FAULT_S * 1e3:.0f} ms; allowed {p['strap_force_limit']:g} N (the pull eases "
+                              f"from {GOVERNOR_SOFT * 100:.0f} %, the fault at {STRAP_FAULT_FACTOR * 100:.0f} %)")
     cmd.stiffness_scale = p["stiffness"]
     support(cmd, p)
     return st

@@ -103,10 +103,16 @@ class ModeCommand:
         self.gravity_support = 0.0
         self.friction_comp = 0.0
         self.stiffness_scale = 1.0
+        self.fault: tuple | None = None  # (code, message): the mode asks for the safe state (``request_fault``)
 
     def clear(self) -> None:
         self.reset()
         self.tau_ff.fill(0.0)
+
+    def request_fault(self, code: str, message: str) -> None:
+        """The mode found a hazard of its own (the mirror's strap force past its backstop): the
+        core latches ``code`` on this arm's supervisor in this tick (the safe state)."""
+        self.fault = (code, message)
 
     def hold_at(self, q_des, qd_des=None) -> None:
         """Track q_des (and qd_des, else zero velocity) with the joint PID."""

@@ -269,7 +269,7 @@ class LoopCore:
         est.update(s, dt)  # 1. sample in and estimate
         if est.tared:
             self._auto_tare_event(ch)
-        tau = self._run(ch.current, est, ch.q_des)  # 2-3. mode, joint control
+        tau = self._run(ch.current, est, ch.q_des, ch.supervisor)  # 2-3. mode, joint control
         if ch.previous is not None:
             tau = self._blend(ch, tau)
         tau_safe, ch.brakes = sup.check(s, est, tau, s.t_s, dt, period_s, server_age_s)  # 4. safety
@@ -293,7 +293,7 @@ class LoopCore:
         self._arms_apart(samples[0].t_s)
         any_fault = False
         for ch, s in zip(self.channels, samples):  # 2-4. mode, joint control, safety
-            tau = self._run(ch.current, ch.est, ch.q_des)
+            tau = self._run(ch.current, ch.est, ch.q_des, ch.supervisor)
             if ch.previous is not None:
                 tau = self._blend(ch, tau)
             tau_safe, ch.brakes = ch.supervisor.check(s, ch.est, tau, s.t_s, dt, period_s, server_age_s)
@@ -348,7 +348,7 @@ class LoopCore:
         if ch is self.channels[0]:
             self.blend_t += self.dt
         beta = min(1.0, self.blend_t / self.config.transition_s)
-        tau_prev = self._run(ch.previous, ch.est, None)
+        tau_prev = self._run(ch.previous, ch.est, None, ch.supervisor)
         out = ch.blend
         out[:] = beta * tau + (1.0 - beta) * tau_prev
         if beta >= 1.0:
@@ -361,9 +361,10 @@ class LoopCore:
             self._event("fault", code=f.code, message=f.message, t_fault_s=f.t_s, **({} if single else {"arm": ch.arm.side}))
         del sup.events[:]
 
-    def _run(self, run: _ModeRun, est, q_des_out) -> np.ndarray:
+    def _run(self, run: _ModeRun, est, q_des_out, sup) -> np.ndarray:
         """The mode's step and the joint control for one arm; returns the run's torque buffer
-        and writes its desired angles (NaN when it has none) into ``q_des_out`` if given."""
+        and writes its desired angles (NaN when it has none) into ``q_des_out`` if given. A
+        fault the mode asks for latches on the arm's supervisor ``sup``."""
         cmd = run.cmd
         cmd.reset()
         if not run.started:
@@ -372,6 +373,8 @@ class LoopCore:
         if est.pressed:
             run.integral[:] = 0.0  # a press starts the PID afresh
         run.state = run.mode.step(run.state, est, run.params, run.data, cmd)
+        if cmd.fault is not None:  # a hazard the mode found: this arm's safe state, in this tick
+            sup.trip(cmd.fault[0], self.t_s, cmd.fault[1])
         joint_torque_kernel(cmd.q_des, cmd.qd_des, cmd.tau_ff, cmd.has_q_des, cmd.has_qd_des, cmd.gravity_support,
                             cmd.friction_comp, cmd.stiffness_scale, est.q, est.qd, est.tau_gravity, self._table,
                             self._eps, run.integral, self.dt, est.enable and not est.brakes, run.tau,

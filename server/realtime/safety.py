@@ -25,7 +25,7 @@ from server.devices.base import DriveState, Sample
 # Fault codes (a bit each, for the recording).
 FAULTS = ("estop", "joint_position", "joint_velocity", "joint_acceleration", "drive", "stale_feedback",
           "sensor_nan", "sensor_saturated", "sensor_stuck", "sensor_jump", "loop_overrun", "server_watchdog",
-          "angle_nan", "client_lost", "arms_too_close")
+          "angle_nan", "client_lost", "arms_too_close", "strap_force")
 FAULT_BIT = {name: 1 << i for i, name in enumerate(FAULTS)}
 SENSOR_WORDS = ("upper arm", "forearm", "handle", "tip")  # the four sensors, in the order of controller.model
 AXES, AXIS_UNITS = ("Fx", "Fy", "Fz", "Tx", "Ty", "Tz"), ("N", "N", "N", "N m", "N m", "N m")

@@ -38,12 +38,17 @@ _ENABLED_STATUS = np.full(7, DriveState.ENABLED_WORD, dtype=np.uint16)
 __all__ = ["MockDevice", "Move", "Plate", "DeviceParams", "MOTOR_TORQUE_LIMIT_NM"]
 
 
+DRIFT_N_PER_S = 100.0  # an injected drift: slower than the supervisor's jump check sees, saturating in seconds
+
+
 @dataclass
 class _Faults:
     drive: set
     stale: bool = False
     nan_sensor: int | None = None
     saturate_sensor: int | None = None
+    drift_sensor: int | None = None  # its force reads more by DRIFT_N_PER_S along its z axis from drift_from_s
+    drift_from_s: float = 0.0
 
 
 class MockDevice:
@@ -220,6 +225,8 @@ class MockDevice:
             wrenches[self.faults.nan_sensor] = np.nan
         if self.faults.saturate_sensor is not None:
             wrenches[self.faults.saturate_sensor] = 1e4
+        if self.faults.drift_sensor is not None:  # a sensor lying slowly: no jump, no saturation for seconds
+            wrenches[self.faults.drift_sensor, 2] += DRIFT_N_PER_S * (self.t - self.faults.drift_from_s)
         status = _ENABLED_STATUS.copy()
         if self.commands_lost or self.faults.drive:
             for j in (range(7) if self.commands_lost else self.faults.drive):
@@ -259,8 +266,10 @@ class MockDevice:
 
     def inject(self, kind: str, index: int | None = None) -> None:
         """Fault injection: ``drive_fault`` (joint index), ``stale`` (feedback freezes),
-        ``nan_wrench`` / ``saturated_wrench`` (sensor index), ``clear``."""
-        validate.choice(kind, "kind", ("drive_fault", "stale", "nan_wrench", "saturated_wrench", "clear"))
+        ``nan_wrench`` / ``saturated_wrench`` / ``drifting_wrench`` (sensor index; the drift is
+        DRIFT_N_PER_S along the sensor's z axis from now), ``clear``."""
+        validate.choice(kind, "kind", ("drive_fault", "stale", "nan_wrench", "saturated_wrench", "drifting_wrench",
+                                       "clear"))
         if kind == "drive_fault":
             self.faults.drive.add(int(index))
             self.world.drive[8, int(index)] = 0.0  # its power stage off
@@ -270,6 +279,8 @@ class MockDevice:
             self.faults.nan_sensor = int(index)
         elif kind == "saturated_wrench":
             self.faults.saturate_sensor = int(index)
+        elif kind == "drifting_wrench":
+            self.faults.drift_sensor, self.faults.drift_from_s = int(index), self.t
         else:
             self.faults = _Faults(drive=set())
             self.world.drive[8] = 1.0

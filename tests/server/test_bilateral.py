@@ -77,6 +77,54 @@ def test_the_strap_force_limit_holds_at_the_largest_stiffness():
         assert f["error_cm"][1] < 2.0, f  # and it still follows (p95)
 
 
+def test_the_strap_force_limit_holds_against_a_passive_arm_at_the_largest_stiffness():
+    """A passive affected arm (its muscles hold its rest posture; it does not try the move) resists
+    the pull: the governor eases it and the force stays under the limit, with no fault (measured
+    48.6 and 49.1 N at 50 N on targets 1 and 2; before the damping kept as the pull eases and the
+    bounded easing, 50.2 N, and a wrist that sprang back past its velocity limit at a 47.5 N zero)."""
+    from controller.modes import get
+
+    largest = next(p.upper for p in get("mirror").params if p.name == "stiffness")
+    dev = BilateralMock("p01_mild", affected_tries=False)
+    core = LoopCore(dev.arms, LoopConfig(affected_side=dev.affected_side, shoulder_width_m=dev.shoulder_width_m))
+    runner = SimRunner(core, dev, dev.clock)
+    runner.send(SetMode("mirror", {"stiffness": largest, "strap_force_limit": 50.0}))
+    runner.run(0.5)
+    for t in ("1", "2"):
+        _reach(dev, runner, t)
+        rows, _, events = runner.drain()
+        f = tracking(rows, core.layout.slices, dev.affected_side, dev.unaffected_side)
+        assert not [e for e in events if e["kind"] == "fault"], events
+        assert f["tracking_s"] > 3.0 and f["strap_force_max_n"] < 50.0, f
+
+
+def test_a_drifting_cuff_sensor_trips_the_strap_force_backstop_and_brakes_both_arms():
+    """The backstop behind the governor: the affected arm's forearm sensor drifts (100 N/s, no jump
+    the supervisor would see) mid-reach; past 1.25 x the limit for 20 ms the mode asks for the safe
+    state (``strap_force``), both arms braked with zero torque, before the sensor saturates."""
+    from controller.mirror_mode import STRAP_FAULT_FACTOR, STRAP_FAULT_S
+
+    dev, core, runner = _session()
+    _reach(dev, runner, "1", after=2.0)
+    before = runner.drain()[0]
+    cuff_n = np.linalg.norm(before[-1, core.layout.slices[f"{dev.affected_side}.wrench"]].reshape(4, 6)[1, :3])
+    t_inject = dev.clock.now()
+    dev.inject("drifting_wrench", 1, arm=dev.affected_side)
+    runner.run(1.0)
+    rows, _, events = runner.drain()
+    faults = [e for e in events if e["kind"] == "fault"]
+    assert faults and faults[0]["code"] == "strap_force" and faults[0]["arm"] == dev.affected_side, faults
+    assert "allowed 50 N" in faults[0]["message"]
+    sl = core.layout.slices
+    at = int(np.searchsorted(rows[:, sl["t_s"]], faults[0]["t_s"]))
+    for side in ("right", "left"):
+        assert rows[at + 1, sl[f"{side}.brakes"]] == 1.0, side
+        np.testing.assert_array_equal(rows[at + 1, sl[f"{side}.tau_motor_nm"]], 0.0)
+    # at most the drift's time to 1.25 x 50 N from the cuff's force at the injection against it, and the 20 ms
+    assert faults[0]["t_s"] - t_inject < (STRAP_FAULT_FACTOR * 50.0 + cuff_n) / 100.0 + STRAP_FAULT_S + 0.01
+    assert "sensor_saturated" not in {e["code"] for e in faults}
+
+
 @pytest.mark.parametrize("arm", ["right", "left"])
 def test_a_fault_on_either_arm_puts_both_in_the_safe_state_within_two_ticks(arm):
     dev, core, runner = _session()
