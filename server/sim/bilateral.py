@@ -8,8 +8,9 @@ noise, drives, brakes and faults) on one shared clock; the pair is one ``Device`
 The unaffected arm is the same person: the affected side's TOML with the side, the mouth point
 and the misalignment mirrored, healthy strength (``unaffected_strength``), a plan-paced reach and
 its own seed. The patient's intent (``perform``) goes to both arms: the unaffected arm does the
-moves, the affected arm tries the mirrored moves as well as its strength allows (a patient in
-mirror therapy tries to move both arms together), or rests (``affected_tries=False``).
+moves, the affected arm tries the mirrored moves as well as its strength allows, each timed as
+the unaffected arm plans it (a patient in mirror therapy tries to move both arms together), or
+rests (``affected_tries=False``).
 """
 
 from __future__ import annotations
@@ -97,8 +98,10 @@ class BilateralMock(DevicePair):
         """The patient's intent: ``moves`` for the unaffected arm (its own frame), the mirrored
         moves tried with the affected arm (unless ``affected_tries`` is off). Returns the planned end."""
         end = self.unaffected.perform(list(moves))
-        if self.affected_tries:
-            end = max(end, self.affected.perform([mirrored_move(mv) for mv in moves]))
+        if self.affected_tries:  # one intent, one clock: each mirrored move timed as the unaffected arm plans it
+            timed = [replace(mirrored_move(mv), duration_s=seg.duration)
+                     for mv, seg in zip(moves, self.unaffected.patient.segments)]
+            end = max(end, self.affected.perform(timed))
         return end
 
     def inject(self, kind: str, index: int | None = None, arm: str | None = None) -> None:

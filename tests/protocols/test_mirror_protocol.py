@@ -26,9 +26,9 @@ def test_every_mirrored_trial_completes_and_the_summary_has_both_arms_work_and_t
     m = run["modes"]["mirror"]
     assert m["trials"] == 12 and m["complete"] == 12, run["issues"]  # 6 targets x 2 repetitions, no fault
     got = {k: v for k, v in m["metrics"].items()}
-    # the affected hand on the mirrored path (measured: p95 1.2-1.7 cm on targets 1-4, 7.7-8.6 cm on
-    # the medial 5 and 6, where the strap governor eases the pull; docs/mirror.md)
-    assert got["mirror_error_p95_cm"]["n"] == 12 and got["mirror_error_p95_cm"]["mean"] < 5.0
+    # the affected hand on the mirrored path, every trial within the issue's 2 cm (p95) and 5 degrees
+    # (measured, seed 3: p95 1.61 cm on average, 1.68 at most; the largest single-tick error 2.05 cm; docs/mirror.md)
+    assert got["mirror_error_p95_cm"]["n"] == 12 and got["mirror_error_p95_cm"]["max"] < 2.0
     assert got["mirror_swivel_max_deg"]["max"] < 5.0
     # who did the work: each arm's interaction energy, the patient's (positive) and the device's (negative)
     for key in ("energy_pos_j", "energy_neg_j", "other_energy_pos_j", "other_energy_neg_j"):

@@ -54,8 +54,8 @@ def default_reaches():
 
 
 def test_the_affected_hand_follows_the_mirrored_path_at_the_default_stiffness(default_reaches):
-    """The issue's 2 cm and 5 degrees, on chapter 4's targets 1 and 3 and back (measured: max 1.7
-    and 1.2 cm, swivel 0.6 degrees; docs/mirror.md has all four targets, within 1.75 cm)."""
+    """The issue's 2 cm and 5 degrees, on chapter 4's targets 1 and 3 and back (measured: max 1.63
+    and 1.68 cm, swivel 0.6 degrees; docs/mirror.md has all four targets, within 1.71 cm)."""
     figures, events = default_reaches
     assert not [e for e in events if e["kind"] == "fault"]
     for f in figures:
