@@ -18,11 +18,13 @@ def cmd_serve(args) -> int:
     from server.app.clinic import ClinicServer, ServerConfig
 
     if not args.mock:
+        device, options = "can", {"config": args.device_config} if args.device_config else {}
         if args.device_config:  # checked here, before any process starts (exit 2, the key named)
             from server.devices.can.config import read_config
 
-            read_config(args.device_config)
-        device, options = "can", {"config": args.device_config} if args.device_config else {}
+            doc = read_config(args.device_config)
+            if "right" in doc:  # both arms: a CanDevice per arm (docs/can.md)
+                device, options = "can-pair", doc
     else:
         device, options = ("mock-bilateral" if getattr(args, "bilateral", False) else "mock"), {"patient": args.patient_sim}
     if getattr(args, "bilateral", False):

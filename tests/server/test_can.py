@@ -290,10 +290,32 @@ def test_a_silent_master_faults_every_drive_and_brakes_and_a_reset_recovers(rig,
     assert all(DriveState.enabled(w) for w in s.drive_status)
 
 
-def test_two_arms_over_can_each_on_its_own_channels_and_a_drive_fault_on_one_brakes_both(caplog):
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return f'"{v}"' if isinstance(v, str) else repr(v)
+
+
+def _pair_config(path, chans: dict, **per_arm) -> str:
+    """A two-arm CAN configuration file (``[can.right]``, ``[can.left]``), as a clinic writes it."""
+    lines = ["[can]", 'affected_side = "right"', "shoulder_width_m = 0.42"]
+    for side, chs in chans.items():
+        lines += [f"[can.{side}]"] + [f"{k} = {_toml_value(v)}" for k, v in per_arm.items()]
+        for ch in chs:
+            lines += [f"[[can.{side}.channels]]"] + [f"{k} = {_toml_value(v)}" for k, v in ch.items()]
+    path.write_text("\n".join(lines) + "\n")
+    return str(path)
+
+
+def test_two_arms_over_can_each_on_its_own_channels_and_a_drive_fault_on_one_brakes_both(caplog, tmp_path):
     """Issue 18: the CAN driver for both arms (``can-pair``: a CanDevice per arm on its own three
-    channels, node ids repeated per arm, docs/can.md), ticked by the two-arm core: an EMCY from
-    the left arm's drive 4 brakes both arms within two ticks."""
+    channels, node ids repeated per arm, docs/can.md), opened from a two-arm configuration file as
+    ``serve --device-config`` reads it, ticked by the two-arm core: an EMCY from the left arm's
+    drive 4 brakes both arms within two ticks."""
+    from server.devices.can.config import read_config
+
     from controller import jit
     from server.devices.base import open_device
     from server.realtime.loop import LoopConfig, LoopCore
@@ -306,10 +328,12 @@ def test_two_arms_over_can_each_on_its_own_channels_and_a_drive_fault_on_one_bra
     emus = {side: EmulatedExo(mocks[side], chans[side], RATE_HZ, DEFAULT_COUNTS_PER_RAD, DEFAULT_RATED_TORQUE_NM,
                               ENCODER_ZERO) for side in chans}
     core = LoopCore((mocks["right"].arm, mocks["left"].arm), LoopConfig(rate_hz=RATE_HZ, affected_side="right"))
-    pair = open_device("can-pair", **{side: {"channels": chans[side], "rate_hz": RATE_HZ,
-                                             "home_offset_counts": (-ENCODER_ZERO).tolist()} for side in chans})
+    options = read_config(_pair_config(tmp_path / "pair.toml", chans, rate_hz=RATE_HZ,
+                                       home_offset_counts=(-ENCODER_ZERO).tolist()))
+    pair = open_device("can-pair", **options)
     try:
         assert [a.side for a in pair.arms] == ["right", "left"]
+        assert pair.affected_side == "right" and pair.shoulder_width_m == 0.42
         devs = [pair.devices["right"], pair.devices["left"]]
 
         command = {"tau": [np.zeros(7), np.zeros(7)], "brakes": [True, True]}
