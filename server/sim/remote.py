@@ -5,7 +5,10 @@ physics per ms on this machine) on its own CPU: like the real device, the mock t
 the loop, free-running on wall time in its own process, and the loop reads its latest sample and
 writes torques through shared memory, as it would through a CAN driver.
 
-Shared memory holds, each under a seqlock (a counter that is odd while being written):
+The two-arm mock (``server.sim.bilateral``) runs the same way (``RemoteBilateralMock``): one
+process, both arms stepped together, each arm's blocks below in turn in one region.
+
+Shared memory holds, per arm, each under a seqlock (a counter that is odd while being written):
 - the latest sample (seq, time, motor angles and velocities, wrenches, enable, brakes, drive
   status), written by the mock process;
 - the command (motor torques, brakes), written by the loop;
@@ -25,6 +28,7 @@ reset clears. If the loop's process is gone the mock publishes that state and ex
 
 from __future__ import annotations
 
+import importlib
 import logging
 import multiprocessing as mp
 import os
@@ -296,7 +300,29 @@ def _forward(process: _MockProcess, method: str, simulated: type):
     return call
 
 
-class RemoteMockDevice(_RemoteArm):
+class _RemoteExtras:
+    """What the remote mocks share: the patient's truth, the reset, the device extras forwarded
+    (the methods of ``simulated``, the class the mock's process runs: module and name)."""
+
+    simulated = ("server.sim.mock", "MockDevice")
+
+    @property
+    def patient(self):
+        return _Truth(self.patient_truth) if self.patient_truth else None
+
+    def reset(self) -> None:
+        """The loop's reset: clears the drives' latch on lost commands (not injected faults)."""
+        self.process.send("reset", ())
+
+    def __getattr__(self, method):
+        process = self.__dict__.get("process")
+        if process is None:
+            raise AttributeError(method)
+        module, name = self.simulated
+        return _forward(process, method, getattr(importlib.import_module(module), name))
+
+
+class RemoteMockDevice(_RemoteExtras, _RemoteArm):
     """``Device`` protocol over shared memory to a ``MockDevice`` in its own process.
 
     Its samples come every millisecond on average but not on every tick: the simulation shares
@@ -308,36 +334,20 @@ class RemoteMockDevice(_RemoteArm):
         super().__init__(self.process.blocks[0], self.process.info["side"])
         self.patient_truth = self.process.info["truth"]
 
-    @property
-    def patient(self):
-        return _Truth(self.patient_truth) if self.patient_truth else None
-
-    def reset(self) -> None:
-        """The loop's reset: clears the drives' latch on lost commands (not injected faults)."""
-        self.process.send("reset", ())
-
     def close(self) -> None:
         self.set_brakes(True)
         self.write(np.zeros(7))
         self.process.close()
 
-    def __getattr__(self, method):
-        from server.sim.mock import MockDevice
 
-        return _forward(self.__dict__.get("process") or _no_process(method), method, MockDevice)
-
-
-def _no_process(method):
-    raise AttributeError(method)
-
-
-class RemoteBilateralMock(DevicePair):
+class RemoteBilateralMock(_RemoteExtras, DevicePair):
     """Both arms of the two-arm mock (``server.sim.bilateral``) in a process of their own, as
     ``RemoteMockDevice`` is for one: each arm's sample and command in its own seqlock blocks, the
     drives' command watchdog per arm, one patient. ``patient`` and the mock's options as
     ``BilateralMock`` takes them."""
 
     max_feedback_gap_ticks = 25
+    simulated = ("server.sim.bilateral", "BilateralMock")
 
     def __init__(self, cpu: int | None = None, **options):
         self.process = _MockProcess(dict(options, bilateral=True), cpu, len(SIDES))
@@ -346,23 +356,11 @@ class RemoteBilateralMock(DevicePair):
                          info["affected_side"], info["shoulder_width_m"])
         self.patient_truth = info["truth"]
 
-    @property
-    def patient(self):
-        return _Truth(self.patient_truth) if self.patient_truth else None
-
-    def reset(self) -> None:
-        self.process.send("reset", ())
-
     def close(self) -> None:
         self.set_brakes(True)
         self.write([np.zeros(7)] * 2)
         self.process.close()
         self.closed = True
-
-    def __getattr__(self, method):
-        from server.sim.bilateral import BilateralMock
-
-        return _forward(self.__dict__.get("process") or _no_process(method), method, BilateralMock)
 
 
 class _Truth:
