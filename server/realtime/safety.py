@@ -33,6 +33,9 @@ _DRIVE, _ANGLE_NAN, _POSITION, _VELOCITY, _ACCEL = (FAULT_BIT[c] for c in (
     "drive", "angle_nan", "joint_position", "joint_velocity", "joint_acceleration"))
 _SENSOR_NAN, _SATURATED, _STUCK, _JUMP = (FAULT_BIT[c] for c in ("sensor_nan", "sensor_saturated", "sensor_stuck",
                                                                   "sensor_jump"))
+_STRAP = FAULT_BIT["strap_force"]
+assert _STRAP == 1 << 15  # conditions_kernel's bit
+N_STRAPS = 3  # sensors 1-3 sit at the straps (the upper-arm cuff, the forearm cuff, the handle); 4 at the tool tip
 
 
 OVERRUN_PERIODS = 1.5  # the default overrun: a period this many nominal periods long
@@ -52,6 +55,10 @@ class SafetyLimits:
     # ATI Mini40 ranges (Fx, Fy, Fz N; Tx, Ty, Tz N m), US calibration SI-80-4
     sensor_range: tuple = (80.0, 80.0, 240.0, 4.0, 4.0, 4.0)
     sensor_jump: tuple = (40.0, 40.0, 60.0, 2.0, 2.0, 2.0)  # largest plausible change in one tick
+    # the force's magnitude at the upper-arm cuff, the forearm cuff and the handle (sensors 1-3),
+    # whatever the mode: past the lateral range (80 N per axis), so the axial direction (240 N) is
+    # bounded too; a clinic's risk file sets it (ISO/TS 15066's body-region limits are its order)
+    strap_force_n: float = 150.0
     stuck_ticks: int = 100  # identical readings this many ticks in a row: stuck
     stale_ticks: int = 3  # no new device data this many ticks: stale
     # a period longer than this is an overrun; None: 1.5 nominal periods (1.5 ms at 1 kHz, 3 ms at
@@ -67,7 +74,7 @@ class SafetyLimits:
 
 @jit.kernel
 def conditions_kernel(q, qd, wrench, status, angles_ok, wrenches_ok, lo, hi, v_max, a_max, sensor_range,
-                      sensor_jump, state, last_qd, accel, last_wrench, alpha, dt_s, mask_word, enabled_word,
+                      sensor_jump, strap_n, state, last_qd, accel, last_wrench, alpha, dt_s, mask_word, enabled_word,
                       stuck_ticks) -> int:
     """One pass over joints, drives and sensors; returns the FAULT_BIT of every condition present.
 
@@ -114,6 +121,9 @@ def conditions_kernel(q, qd, wrench, status, angles_ok, wrenches_ok, lo, hi, v_m
                             state[3] = k
                         bits |= 1 << 9
                 last_wrench[k, i] = w
+        for k in range(min(N_STRAPS, wrench.shape[0])):  # strap_force: the force's magnitude
+            if wrench[k, 0] ** 2 + wrench[k, 1] ** 2 + wrench[k, 2] ** 2 > strap_n[k] ** 2:
+                bits |= 1 << 15
         if state[1]:
             if changed:
                 state[2] = 0
@@ -152,10 +162,10 @@ def supervise_kernel(q, qd, wrench, status, angles_ok, wrenches_ok, enable, seq,
     switch released, a fault latched (``latched``; after a reset, the ``waiting`` device faults
     stay only while present) or tripping now. Then ``tau`` is zero, else the limited, rate-limited
     ``tau_wanted`` (``limit_kernel``). ``joint`` (6, 7): lo, hi, v_max, a_max, tau_max, the rate
-    step; ``sensor`` (2, 6): range, jump; ``fparams``: alpha, dt, overrun period, server timeout;
+    step; ``sensor`` (3, 6): range, jump, the strap force limits; ``fparams``: alpha, dt, overrun period, server timeout;
     ``iparams``: statusword mask, enabled word, stuck ticks, stale ticks, overrun burst."""
     bits = conditions_kernel(q, qd, wrench, status, angles_ok, wrenches_ok, joint[0], joint[1], joint[2], joint[3],
-                             sensor[0], sensor[1], state_i, state_f[0], state_f[1], last_wrench, fparams[0],
+                             sensor[0], sensor[1], sensor[2], state_i, state_f[0], state_f[1], last_wrench, fparams[0],
                              fparams[1], iparams[0], iparams[1], iparams[2])
     if seq == state_i[_LAST_SEQ]:  # the feedback watchdog
         state_i[_SAME_SEQ] += 1
@@ -221,7 +231,8 @@ class Supervisor:
         self.tau = np.zeros(7)  # the torque commanded last (the rate limit's memory)
         # the compiled pass's constants and state (supervise_kernel)
         self._joint = np.ascontiguousarray([self.lo, self.hi, self.v_max, self.a_max, self.tau_max, np.zeros(7)])
-        self._sensor = np.ascontiguousarray([self.range, self.jump])
+        self.strap_n = float(lim.strap_force_n)
+        self._sensor = np.ascontiguousarray([self.range, self.jump, [self.strap_n] * N_STRAPS + [0.0] * (6 - N_STRAPS)])
         self._fparams = np.array([1.0, 1e-3, lim.overrun_period_s, lim.server_timeout_s])
         self._iparams = np.array([DriveState.MASK, DriveState.ENABLED_WORD, lim.stuck_ticks, lim.stale_ticks,
                                   lim.overrun_burst], dtype=np.int64)
@@ -342,6 +353,11 @@ class Supervisor:
             a = int(np.argmax(np.abs(w[k]) / self.range))
             self.trip("sensor_saturated", t_s, f"force sensor {k + 1} ({SENSOR_WORDS[k]}) {AXES[a]} reads "
                       f"{w[k, a]:.1f} {AXIS_UNITS[a]}; allowed -{self.range[a]:g} .. {self.range[a]:g} {AXIS_UNITS[a]}")
+        if bits & _STRAP:
+            f = np.linalg.norm(w[:N_STRAPS, :3], axis=1)
+            k = int(np.argmax(f))
+            self.trip("strap_force", t_s, f"the force at the {SENSOR_WORDS[k]} strap (sensor {k + 1}) is {f[k]:.0f} N; "
+                      f"allowed up to {self.strap_n:g} N")
         if bits & _STUCK:
             self.trip("sensor_stuck", t_s, f"force sensors unchanged for {int(self._flags[2])} ticks")
         if bits & _JUMP:

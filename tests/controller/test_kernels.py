@@ -117,7 +117,7 @@ def test_streaming_envelope_equals_scipy_on_the_whole_signal():
     assert worst < 1e-9
 
 
-def _supervisor_oracle(q, qd, w, status, lo, hi, vmax, rng_, jump, last_w):
+def _supervisor_oracle(q, qd, w, status, lo, hi, vmax, rng_, jump, last_w, strap_n):
     """Today's numpy statement of the per-tick checks (server/realtime/safety.py before the kernel)."""
     codes = set()
     if ((status & 0x6F) != 0x27).any():
@@ -130,6 +130,8 @@ def _supervisor_oracle(q, qd, w, status, lo, hi, vmax, rng_, jump, last_w):
         codes.add("sensor_saturated")
     if last_w is not None and (np.abs(w - last_w) > jump).any():
         codes.add("sensor_jump")
+    if (np.linalg.norm(w[:3, :3], axis=1) > strap_n).any():  # the upper-arm cuff, forearm cuff and handle
+        codes.add("strap_force")
     return codes
 
 
@@ -153,14 +155,14 @@ def test_the_supervisors_one_pass_finds_what_the_numpy_checks_find():
         if rng.random() < 0.05:
             status[rng.integers(7)] |= DriveState.FAULT
         bits = conditions_kernel(q, qd, w, status, True, True, sup.lo, sup.hi, sup.v_max, sup.a_max * 1e9, sup.range,
-                                 sup.jump, flags, last_qd, accel, last_wrench, 0.2, 0.001, DriveState.MASK,
+                                 sup.jump, sup._sensor[2], flags, last_qd, accel, last_wrench, 0.2, 0.001, DriveState.MASK,
                                  DriveState.ENABLED_WORD, 10 ** 9)
         got = {c for c in FAULTS if bits & FAULT_BIT[c]}
-        want = _supervisor_oracle(q, qd, w, status, sup.lo, sup.hi, sup.v_max, sup.range, sup.jump, last_w)
+        want = _supervisor_oracle(q, qd, w, status, sup.lo, sup.hi, sup.v_max, sup.range, sup.jump, last_w, sup.strap_n)
         assert got == want
         seen |= got
         last_w = w
-    assert seen == {"drive", "joint_position", "joint_velocity", "sensor_saturated", "sensor_jump"}
+    assert seen == {"drive", "joint_position", "joint_velocity", "sensor_saturated", "sensor_jump", "strap_force"}
 
 
 def test_joint_torque_kernel_equals_the_numpy_pid_and_friction():

@@ -14,8 +14,9 @@ from protocols import spec
 from server.devices.clock import SimClock
 from server.realtime.loop import TICK_LAYOUT, EStop, LoopConfig, LoopCore, Reset, SetMode
 from server.realtime.runners import SimRunner
-from server.realtime.safety import FAULT_BIT
+from server.realtime.safety import FAULT_BIT, SafetyLimits
 from server.sim import MockDevice, Move
+from server.sim.mock import DRIFT_N_PER_S
 
 SL = TICK_LAYOUT.slices
 MODES = tuple(m for m in M.REGISTRY if not M.get(m).bilateral)  # one arm; mirror's: tests/server/test_bilateral.py
@@ -34,8 +35,9 @@ MOMENTS = ("rest", "mid-reach", "mode-switch")
 class Fault:
     """One fault: how it is caused, how its cause is removed, its code, its reaction time (ticks)."""
 
-    def __init__(self, name, code, cause, clear, ticks=2):
+    def __init__(self, name, code, cause, clear, ticks=2, not_in=()):
         self.name, self.code, self.cause, self.clear, self.ticks = name, code, cause, clear, ticks
+        self.not_in = not_in  # modes where another fault comes first (said where the fault is listed)
 
     def __repr__(self):
         return self.name
@@ -63,8 +65,6 @@ def _past_limit(j: int):
     saved = {}
 
     def cause(r, d):
-        from server.realtime.safety import SafetyLimits
-
         saved["q"] = d.world.q[[j, 7 + j]].copy()
         d.world.q[j] = d.world.q[7 + j] = d.arm.joint_limits_rad[j][1] + SafetyLimits().position_margin_rad + 0.02
 
@@ -100,6 +100,13 @@ FAULTS = [
     Fault("elbow past its limit", "joint_position", *_past_limit(3)),
     Fault("wrist past its limit", "joint_position", *_past_limit(6)),
     Fault("burst of overruns", "loop_overrun", _overruns, _nothing, ticks=1),
+    # a sensor lying slowly (no jump, no saturation) at 100 N/s: the strap force limit (150 N) after
+    # 1.6 s in manual and gravity; the admittance modes move with the phantom force and null part of
+    # it (the patient then feels up to 62 N), 0.35 s later; the mirror's own backstop trips at 62.5 N.
+    # In hold and handle-admittance the patient's own reach against the mode saturates the upper-arm
+    # sensor first (80 N, 0.8-1.0 s: measured, docs/safety.md)
+    Fault("forearm cuff sensor drifting", "strap_force", _injected("drifting_wrench", 1), _clear,
+          ticks=int((SafetyLimits.strap_force_n + 60.0) / DRIFT_N_PER_S * 1000), not_in=("hold", "handle-admittance")),
 ]
 
 
@@ -113,7 +120,7 @@ def _runner(mode: str, moment: str):
         dev.perform([Move(spec.peg_target(3, dev.cfg.device_height_m, dev.cfg.side, 0.05)), Move(None)])
         runner.run(1.4)
     if moment == "mode-switch":
-        following = MODES[(MODES.index(mode) + 1) % len(MODES)]
+        following = _following(mode)
         runner.send(SetMode(following, {}, _data(following)))
     runner.drain()
     return runner, dev
@@ -123,8 +130,13 @@ def _safe(row) -> bool:
     return row[SL["brakes"]] == 1.0 and not np.any(row[SL["tau_motor_nm"]])
 
 
-CASES = [(f, m, "mid-reach") for f in FAULTS for m in MODES] + \
-        [(f, "gravity", moment) for f in FAULTS for moment in ("rest", "mode-switch")] + \
+def _following(mode: str) -> str:
+    return MODES[(MODES.index(mode) + 1) % len(MODES)]
+
+
+CASES = [(f, m, "mid-reach") for f in FAULTS for m in MODES if m not in f.not_in] + \
+        [(f, "gravity", moment) for f in FAULTS for moment in ("rest", "mode-switch")
+         if not ({"gravity"} | ({_following("gravity")} if moment == "mode-switch" else set())) & set(f.not_in)] + \
         [(f, m, "mode-switch") for f in FAULTS[:2] for m in MODES]
 
 
@@ -160,5 +172,5 @@ def test_each_fault_in_each_mode_and_moment_is_safe_latched_recorded_and_recover
 
 
 def test_the_matrix_covers_every_mode_and_every_moment():
-    assert len({f.name for f in FAULTS}) >= 17
+    assert len({f.name for f in FAULTS}) >= 18
     assert {m for _, m, _ in CASES} == set(MODES) and {w for _, _, w in CASES} == set(MOMENTS)
