@@ -21,7 +21,7 @@ CAUSE = {
     "angle_nan": "a joint angle reading is invalid",
     "client_lost": "the therapist's browser in control went away",
     "arms_too_close": "the two arms came too close to each other",
-    "strap_force": "the force at one of the affected arm's straps passed its limit",
+    "strap_force": "the force at one of the straps passed its limit",
     "loop_stalled": "the hardware loop stopped ticking and was ended",
     "loop_dead": "the hardware loop process stopped",
 }
