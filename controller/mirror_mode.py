@@ -11,10 +11,9 @@ unaffected arm; the affected arm is moved to the pose mirrored about the sagitta
   arms' links closer than ``min_distance`` is not taken: the arm goes on to the last mirrored
   pose it took and stays.
 - A force limit at each of the affected arm's straps: above 60 % of ``strap_force_limit`` the
-  pull eases (the target moves toward where the arm is, in proportion), at GOVERNOR_ZERO of the
-  limit it is zero (the margin: the sensors' noise and one tick's delay); it eases at once and
-  returns over GOVERNOR_RECOVER_S.
-  The patient's own push on the affected arm therefore still moves it (it may lead; the report
+  pull eases (the target moves toward where the arm is, in proportion), at the limit it is zero;
+  it eases from all to none in GOVERNOR_EASE_S at the fastest, keeping GOVERNOR_DAMPING of the
+  PID's damping, and returns over GOVERNOR_RECOVER_S. The patient's own push on the affected arm therefore still moves it (it may lead; the report
   counts each arm's work). The backstop: a strap force over STRAP_FAULT_FACTOR x the limit for
   STRAP_FAULT_S (with no pull left, only a sensor lying or a hazard outside the mode does that)
   latches ``strap_force``: both arms to the safe state.
@@ -37,8 +36,7 @@ from controller import mirror as MI
 from controller.modes import SUPPORT, ZERO_7, Mode, ModeCommand, Param, get, register, support
 
 SOFT_START_S = 0.5
-GOVERNOR_SOFT = 0.6  # the pull eases from this fraction of the strap force limit ...
-GOVERNOR_ZERO = 1.0  # ... and is zero at this fraction
+GOVERNOR_SOFT = 0.6  # the pull eases from this fraction of the strap force limit
 GOVERNOR_RECOVER_S = 0.2
 GOVERNOR_DAMPING = 0.3  # the share of the PID's damping kept as the pull eases (the arm's own swing damped)
 GOVERNOR_EASE_S = 0.05  # the pull eases from all to none in this time at the fastest (at once, the
@@ -62,7 +60,7 @@ PARAMS = (
 ) + SUPPORT
 
 
-S_GOVERNOR, S_RELEASED, S_STRAP, S_VALID, S_REFUSED, S_SHARE, S_OVER, N_STATE = 0, 1, 2, 3, 4, 5, 6, 7
+S_GOVERNOR, S_RELEASED, S_STRAP, S_VALID, S_REFUSED, S_OVER, N_STATE = 0, 1, 2, 3, 4, 5, 6
 
 
 @jit.kernel
@@ -75,16 +73,18 @@ def follow_kernel(status, leader_moving, q_new, peer_q, peer_qd, wrench_world, q
     - the target moves to the goal by at most ``max_step`` per joint (a start away from it is
       met at a bounded speed), with the goal's rate (the bounded step's while catching up);
     - the governor: the largest strap force (upper-arm cuff, forearm cuff, handle) against
-      ``limit_n``, easing from GOVERNOR_SOFT of it, at once, and recovering over GOVERNOR_RECOVER_S;
-      with the soft start after the brakes' release it is the pull's share;
-    - the pull: q_des = q + share (q_target - q), qd_des = qd + share (qd_target - qd) (at share
-      0 the PID neither pulls nor damps the patient's own motion; its integral, bounded, stays:
-      removing it at once let a passive arm's wrist spring back past the velocity limit).
+      ``limit_n``, easing from GOVERNOR_SOFT of it (from all to none in GOVERNOR_EASE_S at the
+      fastest) and recovering over GOVERNOR_RECOVER_S; with the soft start after the brakes'
+      release it is the pull's share;
+    - the pull: q_des = q + share (q_target - q), qd_des = qd + share (qd_target - qd) - (1 -
+      share) GOVERNOR_DAMPING qd (at share 0 the PID does not pull and damps the arm's own motion
+      at GOVERNOR_DAMPING; its integral, bounded, stays: removing it at once let a passive arm's
+      wrist spring back past the velocity limit).
 
     Returns True when the strap force has been over STRAP_FAULT_FACTOR x ``limit_n`` for
     STRAP_FAULT_S (the backstop).
-    s: [governor, seconds since released, strap force (N), goal valid, refused ticks, share,
-    seconds over the backstop]."""
+    s: [governor, seconds since released, strap force (N), goal valid, refused ticks, seconds over
+    the backstop]."""
     n = q.shape[0]
     if leader_moving and status == 0:
         for j in range(n):
@@ -112,12 +112,11 @@ def follow_kernel(status, leader_moving, q_new, peer_q, peer_qd, wrench_world, q
         if f > strap:
             strap = f
     s[S_STRAP] = strap
-    room = (GOVERNOR_ZERO * limit_n - strap) / ((GOVERNOR_ZERO - GOVERNOR_SOFT) * limit_n)
+    room = (limit_n - strap) / ((1.0 - GOVERNOR_SOFT) * limit_n)
     g = s[S_GOVERNOR]
     s[S_GOVERNOR] = max(0.0, g - dt_s / GOVERNOR_EASE_S, min(room, g + dt_s / GOVERNOR_RECOVER_S, 1.0))
     s[S_RELEASED] += dt_s
     share = s[S_GOVERNOR] * min(1.0, s[S_RELEASED] / SOFT_START_S)
-    s[S_SHARE] = share
     for j in range(n):
         q_des[j] = q[j] + share * (q_target[j] - q[j])
         qd_des[j] = qd[j] + share * (qd_target[j] - qd[j]) - (1.0 - share) * GOVERNOR_DAMPING * qd[j]
@@ -145,7 +144,7 @@ class _Follower:
     def restart(self, est) -> None:
         self.q_target[:] = est.q
         self.qd_target[:] = 0.0
-        self.s[S_RELEASED] = self.s[S_VALID] = self.s[S_SHARE] = self.s[S_OVER] = 0.0
+        self.s[S_RELEASED] = self.s[S_VALID] = self.s[S_OVER] = 0.0
 
     @property
     def refused_ticks(self) -> int:
