@@ -39,6 +39,7 @@ __all__ = ["MockDevice", "Move", "Plate", "DeviceParams", "MOTOR_TORQUE_LIMIT_NM
 
 
 DRIFT_N_PER_S = 100.0  # an injected drift: slower than the supervisor's jump check sees, saturating in seconds
+SPIKE_N = 100.0  # an injected spike: past the jump check (60 N along z), inside the range (240 N)
 
 
 @dataclass
@@ -49,6 +50,9 @@ class _Faults:
     saturate_sensor: int | None = None
     drift_sensor: int | None = None  # its force reads more by DRIFT_N_PER_S along its z axis from drift_from_s
     drift_from_s: float = 0.0
+    stuck: np.ndarray | None = None  # every sensor's reading frozen at these values (the sensor board hung)
+    spike_sensor: int | None = None  # SPIKE_N along its z axis on every other sample (interference)
+    nan_angle: int | None = None  # this joint's encoder reads NaN
 
 
 class MockDevice:
@@ -99,6 +103,7 @@ class MockDevice:
         self._emg_chunks: list[np.ndarray] = []
         self._emg_per_step = int(round(self.emg.rate_hz * DT_S)) if self.patient is not None else 0
         self._last: Sample | None = None
+        self._last_wrench = np.zeros((4, 6))  # the sensors' last published reading (what a hung board repeats)
         self._out = self.world.outputs_view()
         self.world.drive[:7] = self.decoupler.torque
         self._stepped = False
@@ -227,6 +232,13 @@ class MockDevice:
             wrenches[self.faults.saturate_sensor] = 1e4
         if self.faults.drift_sensor is not None:  # a sensor lying slowly: no jump, no saturation for seconds
             wrenches[self.faults.drift_sensor, 2] += DRIFT_N_PER_S * (self.t - self.faults.drift_from_s)
+        if self.faults.spike_sensor is not None and self.seq % 2:
+            wrenches[self.faults.spike_sensor, 2] += SPIKE_N
+        if self.faults.stuck is not None:
+            wrenches = self.faults.stuck.copy()
+        if self.faults.nan_angle is not None:
+            angle_motor[self.faults.nan_angle] = np.nan
+        self._last_wrench = wrenches
         status = _ENABLED_STATUS.copy()
         if self.commands_lost or self.faults.drive:
             for j in (range(7) if self.commands_lost else self.faults.drive):
@@ -266,10 +278,12 @@ class MockDevice:
 
     def inject(self, kind: str, index: int | None = None) -> None:
         """Fault injection: ``drive_fault`` (joint index), ``stale`` (feedback freezes),
-        ``nan_wrench`` / ``saturated_wrench`` / ``drifting_wrench`` (sensor index; the drift is
-        DRIFT_N_PER_S along the sensor's z axis from now), ``clear``."""
+        ``nan_wrench`` / ``saturated_wrench`` / ``drifting_wrench`` / ``spiking_wrench`` (sensor
+        index; the drift is DRIFT_N_PER_S along the sensor's z axis from now, the spike SPIKE_N on
+        every other sample), ``stuck_wrench`` (every sensor frozen at its reading now),
+        ``nan_angle`` (joint index), ``clear``."""
         validate.choice(kind, "kind", ("drive_fault", "stale", "nan_wrench", "saturated_wrench", "drifting_wrench",
-                                       "clear"))
+                                       "spiking_wrench", "stuck_wrench", "nan_angle", "clear"))
         if kind == "drive_fault":
             self.faults.drive.add(int(index))
             self.world.drive[8, int(index)] = 0.0  # its power stage off
@@ -281,6 +295,12 @@ class MockDevice:
             self.faults.saturate_sensor = int(index)
         elif kind == "drifting_wrench":
             self.faults.drift_sensor, self.faults.drift_from_s = int(index), self.t
+        elif kind == "spiking_wrench":
+            self.faults.spike_sensor = int(index)
+        elif kind == "stuck_wrench":
+            self.faults.stuck = self._last_wrench.copy()
+        elif kind == "nan_angle":
+            self.faults.nan_angle = int(index)
         else:
             self.faults = _Faults(drive=set())
             self.world.drive[8] = 1.0

@@ -82,6 +82,12 @@ def _overruns(r, d):
         core.tick(d.read(), period_s=0.002)
 
 
+def _server_silent(r, d):
+    """The server's heartbeat a second old in one tick (the server hung; the loop's own watchdog)."""
+    r.clock.advance(r.core.dt)
+    r.core.tick(d.read(), period_s=r.core.dt, server_age_s=1.0)
+
+
 FAULTS = [
     Fault("e-stop", "estop", lambda r, d: r.send(EStop("matrix")), _nothing),
     Fault("drive 1 faults", "drive", _injected("drive_fault", 0), _clear),
@@ -100,6 +106,10 @@ FAULTS = [
     Fault("elbow past its limit", "joint_position", *_past_limit(3)),
     Fault("wrist past its limit", "joint_position", *_past_limit(6)),
     Fault("burst of overruns", "loop_overrun", _overruns, _nothing, ticks=1),
+    Fault("server heartbeat lost", "server_watchdog", _server_silent, _nothing, ticks=1),
+    Fault("force sensors stuck", "sensor_stuck", _injected("stuck_wrench"), _clear, ticks=100 + 3),
+    Fault("forearm sensor spiking", "sensor_jump", _injected("spiking_wrench", 1), _clear),
+    Fault("elbow encoder NaN", "angle_nan", _injected("nan_angle", 3), _clear),
     # a sensor lying slowly (no jump, no saturation) at 100 N/s: the strap force limit (150 N) after
     # 1.6 s in manual and gravity; the admittance modes move with the phantom force and null part of
     # it (the patient then feels up to 62 N), 0.35 s later; the mirror's own backstop trips at 62.5 N.
@@ -172,5 +182,5 @@ def test_each_fault_in_each_mode_and_moment_is_safe_latched_recorded_and_recover
 
 
 def test_the_matrix_covers_every_mode_and_every_moment():
-    assert len({f.name for f in FAULTS}) >= 18
+    assert len({f.name for f in FAULTS}) >= 20  # the issue's bar
     assert {m for _, m, _ in CASES} == set(MODES) and {w for _, _, w in CASES} == set(MOMENTS)

@@ -49,11 +49,15 @@ def _latched(runner, side: str, code: str) -> bool:
 
 def _cause(fault: Fault, runner, dev, side: str):
     """The one-arm matrix's causes act on one arm's mock; the overrun burst on the loop's ticks."""
+    core = runner.core
     if fault.code == "loop_overrun":
-        core = runner.core
         for _ in range(core.config.limits.overrun_burst + 1):
             runner.clock.advance(core.dt)
             core.tick(dev.read(), period_s=0.002)
+        return
+    if fault.code == "server_watchdog":
+        runner.clock.advance(core.dt)
+        core.tick(dev.read(), period_s=core.dt, server_age_s=1.0)
         return
     fault.cause(runner, dev.devices[side])
 
@@ -68,7 +72,7 @@ def test_each_fault_on_either_arm_makes_both_safe_latched_recorded_and_recovers(
     assert not _safe(runner), "both arms under power before the fault"
     _cause(fault, runner, dev, side)
     # the fault's own arm for the device's faults; every arm for the loop's (e-stop, overruns)
-    where = side if fault.code not in ("estop", "loop_overrun") else SIDES[0]
+    where = side if fault.code not in ("estop", "loop_overrun", "server_watchdog") else SIDES[0]
     for _ in range(fault.ticks):
         if _safe(runner) and _latched(runner, where, fault.code):
             break
