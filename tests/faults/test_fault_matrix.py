@@ -6,6 +6,8 @@ is present, and recovers after a deliberate reset once it is gone. The CAN path'
 EMCY, feedback stopping, bad frames, a silent master) are in tests/server/test_can.py, the dead or
 hung loop process in tests/server/test_mock_watchdog.py; docs/safety.md lists them all."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -35,8 +37,9 @@ MOMENTS = ("rest", "mid-reach", "mode-switch")
 class Fault:
     """One fault: how it is caused, how its cause is removed, its code, its reaction time (ticks)."""
 
-    def __init__(self, name, code, cause, clear, ticks=2, not_in=()):
+    def __init__(self, name, code, cause, clear, ticks=2, not_in=(), row=""):
         self.name, self.code, self.cause, self.clear, self.ticks = name, code, cause, clear, ticks
+        self.row = row  # its hazard in docs/safety.md's table
         self.not_in = not_in  # modes where another fault comes first (said where the fault is listed)
 
     def __repr__(self):
@@ -89,34 +92,41 @@ def _server_silent(r, d):
 
 
 FAULTS = [
-    Fault("e-stop", "estop", lambda r, d: r.send(EStop("matrix")), _nothing),
-    Fault("drive 1 faults", "drive", _injected("drive_fault", 0), _clear),
-    Fault("drive 4 faults", "drive", _injected("drive_fault", 3), _clear),
-    Fault("drive 7 faults", "drive", _injected("drive_fault", 6), _clear),
-    Fault("upper-arm sensor NaN", "sensor_nan", _injected("nan_wrench", 0), _clear),
-    Fault("forearm sensor NaN", "sensor_nan", _injected("nan_wrench", 1), _clear),
-    Fault("handle sensor NaN", "sensor_nan", _injected("nan_wrench", 2), _clear),
-    Fault("tip sensor NaN", "sensor_nan", _injected("nan_wrench", 3), _clear),
-    Fault("upper-arm sensor saturated", "sensor_saturated", _injected("saturated_wrench", 0), _clear),
-    Fault("forearm sensor saturated", "sensor_saturated", _injected("saturated_wrench", 1), _clear),
-    Fault("handle sensor saturated", "sensor_saturated", _injected("saturated_wrench", 2), _clear),
-    Fault("tip sensor saturated", "sensor_saturated", _injected("saturated_wrench", 3), _clear),
-    Fault("feedback stale", "stale_feedback", _injected("stale"), _clear, ticks=3 + 2),
-    Fault("elbow runaway", "joint_velocity", _velocity, _nothing),
-    Fault("elbow past its limit", "joint_position", *_past_limit(3)),
-    Fault("wrist past its limit", "joint_position", *_past_limit(6)),
-    Fault("burst of overruns", "loop_overrun", _overruns, _nothing, ticks=1),
-    Fault("server heartbeat lost", "server_watchdog", _server_silent, _nothing, ticks=1),
-    Fault("force sensors stuck", "sensor_stuck", _injected("stuck_wrench"), _clear, ticks=100 + 3),
-    Fault("forearm sensor spiking", "sensor_jump", _injected("spiking_wrench", 1), _clear),
-    Fault("elbow encoder NaN", "angle_nan", _injected("nan_angle", 3), _clear),
+    Fault("e-stop", "estop", lambda r, d: r.send(EStop("matrix")), _nothing, row="the E-STOP not seen"),
+    Fault("drive 1 faults", "drive", _injected("drive_fault", 0), _clear, row="loss of a drive"),
+    Fault("drive 4 faults", "drive", _injected("drive_fault", 3), _clear, row="loss of a drive"),
+    Fault("drive 7 faults", "drive", _injected("drive_fault", 6), _clear, row="loss of a drive"),
+    Fault("upper-arm sensor NaN", "sensor_nan", _injected("nan_wrench", 0), _clear, row="a sensor lying"),
+    Fault("forearm sensor NaN", "sensor_nan", _injected("nan_wrench", 1), _clear, row="a sensor lying"),
+    Fault("handle sensor NaN", "sensor_nan", _injected("nan_wrench", 2), _clear, row="a sensor lying"),
+    Fault("tip sensor NaN", "sensor_nan", _injected("nan_wrench", 3), _clear, row="a sensor lying"),
+    Fault("upper-arm sensor saturated", "sensor_saturated", _injected("saturated_wrench", 0), _clear,
+          row="a sensor lying"),
+    Fault("forearm sensor saturated", "sensor_saturated", _injected("saturated_wrench", 1), _clear,
+          row="a sensor lying"),
+    Fault("handle sensor saturated", "sensor_saturated", _injected("saturated_wrench", 2), _clear,
+          row="a sensor lying"),
+    Fault("tip sensor saturated", "sensor_saturated", _injected("saturated_wrench", 3), _clear,
+          row="a sensor lying"),
+    Fault("feedback stale", "stale_feedback", _injected("stale"), _clear, ticks=3 + 2, row="loss of feedback"),
+    Fault("elbow runaway", "joint_velocity", _velocity, _nothing, row="excessive speed"),
+    Fault("elbow past its limit", "joint_position", *_past_limit(3), row="joint-limit violation"),
+    Fault("wrist past its limit", "joint_position", *_past_limit(6), row="joint-limit violation"),
+    Fault("burst of overruns", "loop_overrun", _overruns, _nothing, ticks=1, row="loss of the loop's timing"),
+    Fault("server heartbeat lost", "server_watchdog", _server_silent, _nothing, ticks=1,
+          row="loss of the server"),
+    Fault("force sensors stuck", "sensor_stuck", _injected("stuck_wrench"), _clear, ticks=100 + 3,
+          row="a sensor lying"),
+    Fault("forearm sensor spiking", "sensor_jump", _injected("spiking_wrench", 1), _clear, row="a sensor lying"),
+    Fault("elbow encoder NaN", "angle_nan", _injected("nan_angle", 3), _clear, row="a sensor lying"),
     # a sensor lying slowly (no jump, no saturation) at 100 N/s: the strap force limit (150 N) after
     # 1.6 s in manual and gravity; the admittance modes move with the phantom force and null part of
     # it (the patient then feels up to 62 N), 0.35 s later; the mirror's own backstop trips at 62.5 N.
     # In hold and handle-admittance the patient's own reach against the mode saturates the upper-arm
     # sensor first (80 N, 0.8-1.0 s: measured, docs/safety.md)
     Fault("forearm cuff sensor drifting", "strap_force", _injected("drifting_wrench", 1), _clear,
-          ticks=int((SafetyLimits.strap_force_n + 60.0) / DRIFT_N_PER_S * 1000), not_in=("hold", "handle-admittance")),
+          ticks=int((SafetyLimits.strap_force_n + 60.0) / DRIFT_N_PER_S * 1000), not_in=("hold", "handle-admittance"),
+          row="a sensor drifting in an admittance mode"),
 ]
 
 
@@ -179,6 +189,25 @@ def test_each_fault_in_each_mode_and_moment_is_safe_latched_recorded_and_recover
     runner.run(0.2)
     assert int(runner.latest[SL["faults"]]) == 0, "a deliberate reset after the cause is gone recovers"
     assert not _safe(runner.latest)  # under power again (the enable button held)
+
+
+def _hazards() -> list[tuple[str, str]]:
+    """docs/safety.md's hazard table: (hazard, test) per row."""
+    from pathlib import Path
+
+    text = (Path(__file__).parents[2] / "docs" / "safety.md").read_text()
+    table = text[text.index("| hazard | cause |"):].split("\n\n")[0].splitlines()[2:]
+    return [(cells[1].strip(), cells[4].strip()) for cells in (re.split(r"(?<!\\)\|", row) for row in table)]
+
+
+def test_every_fault_names_its_hazard_row_and_every_row_names_its_test():
+    hazards = _hazards()
+    assert len(hazards) >= 20  # the table was read (its rows, not its end)
+    names = {h for h, _ in hazards}
+    for f in FAULTS:
+        assert f.row in names, f"{f.name}: no hazard row {f.row!r} in docs/safety.md"
+    for h, test in hazards:
+        assert "test" in test or "bench/" in test, f"the hazard row {h!r} names no test"
 
 
 def test_the_matrix_covers_every_mode_and_every_moment():
