@@ -47,19 +47,12 @@ def _latched(runner, side: str, code: str) -> bool:
     return bool(int(runner.latest[runner.core.layout.slices[f"{side}.faults"]]) & FAULT_BIT[code])
 
 
+LOOP_FAULTS = ("estop", "loop_overrun", "server_watchdog")  # the loop's own: every arm at once
+
+
 def _cause(fault: Fault, runner, dev, side: str):
-    """The one-arm matrix's causes act on one arm's mock; the overrun burst on the loop's ticks."""
-    core = runner.core
-    if fault.code == "loop_overrun":
-        for _ in range(core.config.limits.overrun_burst + 1):
-            runner.clock.advance(core.dt)
-            core.tick(dev.read(), period_s=0.002)
-        return
-    if fault.code == "server_watchdog":
-        runner.clock.advance(core.dt)
-        core.tick(dev.read(), period_s=core.dt, server_age_s=1.0)
-        return
-    fault.cause(runner, dev.devices[side])
+    """A device fault on one arm's mock; the loop's own (the one-arm matrix's causes) on the pair."""
+    fault.cause(runner, dev if fault.code in LOOP_FAULTS else dev.devices[side])
 
 
 CASES = [(f, side, "mid-reach") for f in FAULTS for side in SIDES] + \
@@ -72,7 +65,7 @@ def test_each_fault_on_either_arm_makes_both_safe_latched_recorded_and_recovers(
     assert not _safe(runner), "both arms under power before the fault"
     _cause(fault, runner, dev, side)
     # the fault's own arm for the device's faults; every arm for the loop's (e-stop, overruns)
-    where = side if fault.code not in ("estop", "loop_overrun", "server_watchdog") else SIDES[0]
+    where = side if fault.code not in LOOP_FAULTS else SIDES[0]
     for _ in range(fault.ticks):
         if _safe(runner) and _latched(runner, where, fault.code):
             break
