@@ -269,7 +269,11 @@ class Problem:
         self._restart = np.asarray(d.restart[self.rows]) | _first_of_stretch(self.rows)
         self._tau = d.known_torques(self.rows)
         self._design = d.design(self.rows)
-        self.zero_cost = _fit_linear(np.zeros_like(self._tau), self._tau, self._design)[0]
+        # the linear terms' least squares, factored once: the design does not change between evaluations
+        self._w = np.sqrt(JOINT_WEIGHTS)
+        self._x = (self._design * self._w[None, :, None]).reshape(-1, self._design.shape[2])
+        self._x_pinv = np.linalg.pinv(self._x)
+        self.zero_cost = self.linear_cost(np.zeros_like(self._tau))
         self.evaluations = 0
         self._lock = threading.Lock()
 
@@ -286,8 +290,14 @@ class Problem:
         p = self.params(u)
         if np.any(validity_margins(p[:, :9]) <= 0.0):
             return INVALID_COST_FACTOR * self.zero_cost
-        cost, _ = _fit_linear(self.model_torques(p), self._tau, self._design)
+        cost = self.linear_cost(self.model_torques(p))
         return cost if math.isfinite(cost) else INVALID_COST_FACTOR * self.zero_cost
+
+    def linear_cost(self, tau_model: np.ndarray) -> float:
+        """``_fit_linear``'s cost through the factored design (equal to 1e-9, tested)."""
+        y = ((tau_model - self._tau) * self._w).reshape(-1)
+        res = y - self._x @ (self._x_pinv @ y)
+        return float(res @ res)
 
 
 def _first_of_stretch(rows: np.ndarray) -> np.ndarray:

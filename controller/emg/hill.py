@@ -17,10 +17,14 @@ Curves, all lengths in metres and forces in newtons (the reduced parameters of e
   zero at the slack length and does not match eq. 6.5 (whose reduction it is) nor eq. 6.18
   (its inverse, up to that equation's own sign slip: L_SE = A3 + ln(F / A1 + 1) / A2).
 
-The CE's length is found each step (eq. 6.10: the velocity as the finite difference of L_CE) by
-bisection on g(L_CE) = F_SE(L - L_CE) - a f_l(L_CE) f_v((L_CE - L_CE[n-1]) / dt): g > 0 where the
+The CE's length is found each step (eq. 6.10: the velocity as the finite difference of L_CE) as
+the root of g(L_CE) = F_SE(L - L_CE) - a f_l(L_CE) f_v((L_CE - L_CE[n-1]) / dt): g > 0 where the
 tendon is stretched beyond what the CE can hold, g <= 0 at a slack tendon, so the bracket is
-known and ``BISECTIONS`` halvings give a stated precision (``length_tolerance``).
+known, and ``BISECTIONS`` halvings of it give a stated precision (``length_tolerance``). The
+search (``ce_step``) keeps that bracket and that precision but takes Newton's step inside it
+where it can (a halving where it cannot), stopping at a bracket no wider than the halvings'
+would be: the same answer to the stated precision in about a third of the evaluations
+(docs/decisions.md; the fit's cost fell from 12.7 to 3.2 ms an evaluation).
 
 ``valid`` is section 6.2.2 step 6: the CE and SE curves cross once at every muscle length and
 activation. Both fall with L_CE on the CE's descending limb, so they cross once for every slack
@@ -121,22 +125,61 @@ def ce_length(l_mt_m: float, a: float, l_ce_prev_m: float, dt_s: float, p: HillP
 
 
 @jit.inline
+def _g_and_slope(m, l_mt, a, l_ce_prev, k, c1, c2, c3, a1, a2, a3):
+    """g(L_CE) = F_SE(L - L_CE) - a f_l(L_CE) f_v and dg/dL_CE; ``k`` = d(f_v's argument)/dL_CE."""
+    e_se = math.exp(a2 * max(l_mt - m - a3, 0.0))
+    u = (m - c3) / c2
+    gauss = math.exp(-0.5 * u * u)
+    x = k * (m - l_ce_prev) + FV_E
+    dx = k
+    if x > FV_ARG_LIMIT or x < -FV_ARG_LIMIT:
+        x, dx = min(max(x, -FV_ARG_LIMIT), FV_ARG_LIMIT), 0.0
+    ex = math.exp(x)
+    w = math.exp(-FV_C * 0.5 * (ex - 1.0 / ex))
+    fv = FV_A / (FV_B + w)
+    dfv = FV_A * FV_C * 0.5 * (ex + 1.0 / ex) * w / ((FV_B + w) * (FV_B + w))
+    g = a1 * (e_se - 1.0) - a * c1 * gauss * fv
+    slope = -a1 * a2 * e_se - a * c1 * gauss * (-u / c2 * fv + dfv * dx)
+    return g, slope
+
+
+@jit.inline
 def ce_step(l_mt, a, l_ce_prev, dt, v, bisections):
-    """``ce_length`` on the parameter vector ``v`` (``PARAMS`` order, then v_max) with a given
-    number of halvings: the one implementation the scalar and the batch paths run."""
+    """``ce_length`` on the parameter vector ``v`` (``PARAMS`` order, then v_max) to the precision
+    of ``bisections`` halvings of the bracket: the one implementation the scalar and the batch
+    paths run. A bracketed Newton search: each step is Newton's where it stays inside the bracket,
+    a halving where it does not, and the bracket shrinks at every evaluation; once Newton's step is
+    below the precision a probe just past it closes the bracket. It stops at a bracket no wider
+    than the halvings' own, so the answer (its midpoint) has bisection's stated precision, in
+    about 4-6 evaluations instead of ``bisections``."""
     c1, c2, c3, a1, a2, a3, v_max = v[0], v[1], v[2], v[3], v[4], v[5], v[9]
     hi = l_mt - a3
     lo = l_mt - (a3 + math.log1p(1.01 * FV_MAX * c1 / a1) / a2)
-    v0 = 0.5 * (a + 1.0) * v_max
-    for _ in range(bisections):
-        mid = 0.5 * (lo + hi)
-        f_se = a1 * math.expm1(a2 * max(l_mt - mid - a3, 0.0))
-        x = min(max(FV_D * (mid - l_ce_prev) / (dt * v0) + FV_E, -FV_ARG_LIMIT), FV_ARG_LIMIT)
-        f_ce = a * c1 * math.exp(-0.5 * ((mid - c3) / c2) ** 2) * FV_A / (FV_B + math.exp(-FV_C * math.sinh(x)))
-        if f_se - f_ce > 0.0:
-            lo = mid
+    tol = (hi - lo) / 2.0 ** bisections
+    k = FV_D / (dt * 0.5 * (a + 1.0) * v_max)
+    m = l_ce_prev if lo < l_ce_prev < hi else 0.5 * (lo + hi)
+    for _ in range(2 * bisections + 2):
+        g, slope = _g_and_slope(m, l_mt, a, l_ce_prev, k, c1, c2, c3, a1, a2, a3)
+        if g > 0.0:
+            lo = m
         else:
-            hi = mid
+            hi = m
+        if hi - lo <= tol:
+            break
+        step = -g / slope if slope < 0.0 else 0.0
+        nxt = m + step
+        if slope >= 0.0 or not (lo < nxt < hi):
+            m = 0.5 * (lo + hi)
+        elif abs(step) < 0.5 * tol:  # Newton has converged: probe just past it to close the bracket
+            m = min(max(nxt + (0.5 * tol if step > 0.0 else -0.5 * tol), lo + 0.25 * tol), hi - 0.25 * tol)
+        else:
+            m = nxt
+    while hi - lo > tol:  # a slow case: the halvings finish it
+        m = 0.5 * (lo + hi)
+        if _g_and_slope(m, l_mt, a, l_ce_prev, k, c1, c2, c3, a1, a2, a3)[0] > 0.0:
+            lo = m
+        else:
+            hi = m
     return 0.5 * (lo + hi)
 
 

@@ -24,7 +24,10 @@ class Muscle:
     """Ground truth of one muscle (the patient's own model, ``muscles.py``).
 
     moment_arm_shoulder_m: anatomical moment arms (flexion about +x, abduction, internal rotation
-    about the humerus), mirrored for the left arm. elbow_moment_arm_m: (a, b): r = a + b sin(q4).
+    about the humerus) at the mid posture (``muscles.MID_POSTURE_RAD``), mirrored for the left arm.
+    shoulder_arm_gradient_m: how the moment arms about joints 1-3 change with those joints' angles
+    there, d r_j / d q_k (m/rad), the upper triangle of the symmetric 3 x 3 (H11 H12 H13 H22 H23
+    H33; symmetric, so the length stays one function of q). elbow_moment_arm_m: (a, b): r = a + b sin(q4).
     """
 
     name: str
@@ -36,6 +39,7 @@ class Muscle:
     elbow_moment_arm_m: tuple
     emg_mvc_v: float  # amplifier output at full activation (RMS, V)
     electrode_impedance_kohm: float
+    shoulder_arm_gradient_m: tuple = (0.0,) * 6
 
 
 SWIVEL_HABITS = ("mouth", "constant", "elbow-low")
@@ -110,7 +114,7 @@ SECTION_KEYS = {  # a key a table does not know is refused (a misspelt one was s
                "grip_stiffness_n_per_m", "grip_rot_stiffness_nm_per_rad"),
     "sensors": ("force_noise_n", "torque_noise_nm", "force_bias_n", "torque_bias_nm"),
     "muscle": ("f_max_n", "optimal_fiber_m", "tendon_slack_m", "v_max_per_s", "moment_arm_shoulder_m",
-               "elbow_moment_arm_m", "emg_mvc_v", "electrode_impedance_kohm"),
+               "shoulder_arm_gradient_m", "elbow_moment_arm_m", "emg_mvc_v", "electrode_impedance_kohm"),
 }
 
 
@@ -152,6 +156,8 @@ def parse(doc: dict, source: str = "") -> PatientConfig:
             elbow_moment_arm_m=_vec(m, "elbow_moment_arm_m", where, 2, -0.08, 0.08),
             emg_mvc_v=_get(m, "emg_mvc_v", where, 0.01, 5, " V"),
             electrode_impedance_kohm=_get(m, "electrode_impedance_kohm", where, 0.1, 200, " kOhm"),
+            shoulder_arm_gradient_m=_vec(m, "shoulder_arm_gradient_m", where, 6, -0.1, 0.1)
+            if "shoulder_arm_gradient_m" in m else (0.0,) * 6,
         ))
     extra = set(mus) - set(MUSCLES)
     if extra:

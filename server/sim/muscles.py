@@ -4,12 +4,16 @@ This is the mock patient's ground truth, deliberately simpler than (and differen
 controller's chapter-6 model, so that fitting the controller's model to the patient's EMG and
 torques is a real test (docs/mock-device.md, "Muscles"):
 
-- Geometry: moment arms about the patient's joints 1-3 are constant, the projections of each
-  muscle's anatomical moment arms (flexion about +x, abduction, internal rotation, right arm) on
-  those joints' axes at q = 0; the elbow's is r4 = a + b sin(q4). Muscle-tendon length is their
-  integral, L(q) = L_slack + L_opt - sum_j int r_j dq_j, measured from a mid-range posture, so
-  length, velocity and moment arm obey virtual work exactly. Mirrored arms give the same joint
-  moment arms, so the side needs no special case.
+- Geometry: each muscle's length is a quadratic in the shoulder's joints 1-3 about a mid-range
+  posture (``MID_POSTURE_RAD``), L(q) = L_slack + L_opt - r0 . dq - dq^T H dq / 2 - elbow(q4), so
+  the moment arms about joints 1-3 are r(q) = r0 + H dq: r0 the projections of each muscle's
+  anatomical moment arms (flexion about +x, abduction, internal rotation, right arm) on those
+  joints' axes, H (symmetric) how they change with the posture (the deltoid's about joint 1
+  changes sign with elevation); the elbow's is r4 = a + b sin(q4). Both are least-squares fits of
+  the published anatomy's (DAS4) over the joint ranges, scaled to the patient
+  (scripts/patient_moment_arms.py): the same anatomy as the fit's model to first order, not its
+  paths. Length, velocity and moment arm obey virtual work exactly. Mirrored arms give the same
+  joint moment arms, so the side needs no special case.
 - Hill model with a rigid tendon: F = F_max (a f_l(l) f_v(v) + f_pe(l)), fibre length
   l = (L - L_slack) / L_opt; Thelen-style curves (gamma = 0.45, k_PE = 5, eps0 = 0.6).
 """
@@ -38,6 +42,7 @@ class MuscleSet:
         # torque vector per unit force, right arm: flexion +x, abduction -y, internal rotation +z
         vec = np.column_stack([anat[:, 0], -anat[:, 1], anat[:, 2]])
         self.shoulder_arm_m = vec @ right_axes[:3].T  # (n, 3): r_mj for joints 1-3
+        self.shoulder_gradient_m = np.array([_symmetric(m.shoulder_arm_gradient_m) for m in cfg.muscles])  # (n, 3, 3)
         self.elbow_ab_m = np.array([m.elbow_moment_arm_m for m in cfg.muscles])  # (n, 2)
         self.f_max_n = np.array([m.f_max_n for m in cfg.muscles])
         self.l_opt_m = np.array([m.optimal_fiber_m for m in cfg.muscles])
@@ -46,13 +51,14 @@ class MuscleSet:
         self._mid = jit.buffer(MID_POSTURE_RAD)
         self.n = n
         self._geometry = np.ascontiguousarray(np.column_stack([
-            self.shoulder_arm_m, self.elbow_ab_m, self.f_max_n, self.l_opt_m, self.l_slack_m, self.v_max_mps]))
+            self.shoulder_arm_m, self.elbow_ab_m, self.f_max_n, self.l_opt_m, self.l_slack_m, self.v_max_mps,
+            self.shoulder_gradient_m.reshape(n, 9)]))
         self._work = np.zeros((n, 6))
 
     def moment_arms(self, q: np.ndarray) -> np.ndarray:
         """(n, 4): r_mj = -dL_m/dq_j for joints 1-4."""
         r = np.empty((self.n, N_MUSCLE_JOINTS))
-        r[:, :3] = self.shoulder_arm_m
+        r[:, :3] = self.shoulder_arm_m + self.shoulder_gradient_m @ (q[:3] - self._mid[:3])
         r[:, 3] = self.elbow_ab_m[:, 0] + self.elbow_ab_m[:, 1] * math.sin(q[3])
         return r
 
@@ -61,7 +67,8 @@ class MuscleSet:
         dq = q[:3] - self._mid[:3]
         a, b = self.elbow_ab_m[:, 0], self.elbow_ab_m[:, 1]
         elbow = a * (q[3] - self._mid[3]) - b * (math.cos(q[3]) - math.cos(self._mid[3]))
-        return self.l_slack_m + self.l_opt_m - self.shoulder_arm_m @ dq - elbow
+        quadratic = 0.5 * np.einsum("j,mjk,k->m", dq, self.shoulder_gradient_m, dq)
+        return self.l_slack_m + self.l_opt_m - self.shoulder_arm_m @ dq - quadratic - elbow
 
     def curves(self, q: np.ndarray, qd: np.ndarray):
         """Active factor f_l f_v and passive factor f_pe per muscle, and the moment arms."""
@@ -95,15 +102,21 @@ class MuscleSet:
 @jit.kernel
 def curves_kernel(geometry, mid, q, qd, active, passive, r) -> None:
     """Per muscle: the moment arms r (n, 4), the active factor f_l f_v and the passive f_pe.
-    ``geometry`` (n, 9): shoulder moment arms (3), elbow a, b, F_max, l_opt, l_slack, v_max."""
+    ``geometry`` (n, 18): shoulder moment arms r0 (3), elbow a, b, F_max, l_opt, l_slack, v_max,
+    the shoulder's gradient H (3 x 3, row-major)."""
     pe_scale = 1.0 / (math.exp(_KPE) - 1.0)
+    d0, d1, d2 = q[0] - mid[0], q[1] - mid[1], q[2] - mid[2]
     for m in range(geometry.shape[0]):
         g = geometry[m]
         a, b = g[3], g[4]
-        r[m, 0], r[m, 1], r[m, 2] = g[0], g[1], g[2]
+        r[m, 0] = g[0] + g[9] * d0 + g[10] * d1 + g[11] * d2
+        r[m, 1] = g[1] + g[12] * d0 + g[13] * d1 + g[14] * d2
+        r[m, 2] = g[2] + g[15] * d0 + g[16] * d1 + g[17] * d2
         r[m, 3] = a + b * math.sin(q[3])
         elbow = a * (q[3] - mid[3]) - b * (math.cos(q[3]) - math.cos(mid[3]))
-        length = g[7] + g[6] - (g[0] * (q[0] - mid[0]) + g[1] * (q[1] - mid[1]) + g[2] * (q[2] - mid[2])) - elbow
+        # r . dq - dq^T H dq / 2 = (r0 + H dq / 2) . dq: the quadratic length's shoulder part
+        shoulder = (g[0] + r[m, 0]) * 0.5 * d0 + (g[1] + r[m, 1]) * 0.5 * d1 + (g[2] + r[m, 2]) * 0.5 * d2
+        length = g[7] + g[6] - shoulder - elbow
         fibre = (length - g[7]) / g[6]
         v = -(r[m, 0] * qd[0] + r[m, 1] * qd[1] + r[m, 2] * qd[2] + r[m, 3] * qd[3]) / g[8]
         f_l = math.exp(-((fibre - 1.0) ** 2) / _GAMMA)
@@ -235,7 +248,7 @@ def box_least_squares(a, b, reg, upper, start, iterations, x) -> None:
 
 @jit.warms
 def _warm() -> None:
-    g = np.ones((2, 9))
+    g = np.ones((2, 18))
     z = np.zeros(4)
     torques_kernel(g, z, np.zeros(2), z, z, np.zeros((2, 6)), np.zeros(4))
     curves_kernel(g, z, z, z, np.zeros(2), np.zeros(2), np.zeros((2, 4)))
@@ -254,6 +267,12 @@ def ceiling_torques(cfg: PatientConfig, q_rad: np.ndarray, qd_radps: np.ndarray,
     q = np.ascontiguousarray(q_rad, dtype=np.float64)
     qd = np.ascontiguousarray(qd_radps, dtype=np.float64)
     return np.array([muscles.joint_torques(act[i], q[i, :4], qd[i, :4]) for i in range(len(q))])
+
+
+def _symmetric(upper: tuple) -> np.ndarray:
+    """The 3 x 3 symmetric matrix from its upper triangle (H11 H12 H13 H22 H23 H33)."""
+    h11, h12, h13, h22, h23, h33 = upper
+    return np.array([[h11, h12, h13], [h12, h22, h23], [h13, h23, h33]])
 
 
 def model_axes_right() -> np.ndarray:

@@ -402,7 +402,7 @@ class VirtualPatient:
             "upper_arm_m": self.cfg.upper_arm_m, "forearm_m": self.cfg.forearm_m,
             "misalignment_m": list(self.cfg.misalignment_m), "strength": list(self.cfg.strength),
             "muscles": [m.__dict__ for m in self.cfg.muscles],
-            "muscle_model": "rigid-tendon Hill, constant shoulder moment arms (server/sim/muscles.py)",
+            "muscle_model": "rigid-tendon Hill, shoulder moment arms linear in joints 1-3 (server/sim/muscles.py)",
         }
 
 

@@ -156,6 +156,18 @@ def test_the_fit_recovers_the_torques_of_a_model_it_generated():
     assert [c for _, c in result.history] == sorted((c for _, c in result.history), reverse=True)
 
 
+def test_the_factored_linear_solve_is_the_least_squares_one():
+    """Each evaluation solves the linear terms through the design's pseudo-inverse, factored once;
+    its cost is ``_fit_linear``'s (numpy's lstsq) for any model torque."""
+    data, _ = _synthetic(7)
+    prob = FT.Problem(data, FT.split(data)[0])
+    rng = np.random.default_rng(0)
+    for scale in (0.0, 1.0, 30.0):
+        tau = scale * rng.normal(size=prob._tau.shape)
+        ref, _ = FT._fit_linear(tau, prob._tau, prob._design)
+        assert prob.linear_cost(tau) == pytest.approx(ref, rel=1e-9)
+
+
 def test_the_methods_and_their_bounds_are_checked_by_name():
     data, _ = _synthetic(6, n_trials=4)
     with pytest.raises(InputError, match="method"):

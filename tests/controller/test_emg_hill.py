@@ -79,6 +79,41 @@ def test_the_bisection_meets_its_stated_precision_against_an_independent_root_fi
     assert tol < 1e-12 and worst < 1e-12
 
 
+def test_the_search_meets_the_halvings_precision_across_the_fits_parameter_box():
+    """The bracketed Newton search stops at a bracket no wider than ``bisections`` halvings', so it
+    meets their precision (half that width, about the midpoint) wherever the fit searches: random
+    valid sets of the fit's box, at rest, in slow and in clamped fast motion, and isometric
+    (dt = inf); activation 0 and 1 included."""
+    from controller.emg import fitting
+
+    start, lo_box, hi_box = fitting.parameter_box()
+    rng = np.random.default_rng(11)
+    cases = 0
+    for _ in range(30):
+        u = np.clip(fitting.to_unit(start, lo_box, hi_box) + rng.normal(0.0, 0.2, start.shape), 0.0, 1.0)
+        params = fitting.full_params(fitting.from_unit(u, lo_box, hi_box))
+        for v in params:
+            p = H.HillParams(*v)
+            if not H.valid(p):
+                continue
+            for _ in range(12):
+                l_mt = p.se_a3_m + p.c3_m * rng.uniform(0.5, 1.5)
+                a = float(rng.choice([0.0, 1.0, rng.uniform(0.0, 1.0)]))
+                dt = float(rng.choice([math.inf, 0.04, 1e-3]))
+                prev = float(H.static_ce_length(l_mt, a, p)) + rng.normal(0.0, 0.004)
+                bisections = int(rng.choice([14, 40]))
+                lo, hi = H._bracket(l_mt, p)
+                got = float(H.ce_step(l_mt, a, prev, dt, v, bisections))
+                g = (lambda x: _g(x, l_mt, a, prev, dt, p)) if math.isfinite(dt) else \
+                    (lambda x: _g(x, l_mt, a, x, 1.0, p))  # isometric: f_v at zero speed
+                if not g(lo) > 0 >= g(hi):
+                    continue
+                ref = optimize.brentq(g, lo, hi, xtol=1e-15, rtol=4 * np.finfo(float).eps)
+                assert abs(got - ref) <= 0.5 * (hi - lo) / 2.0 ** bisections + 1e-15, (v, l_mt, a, dt, prev)
+                cases += 1
+    assert cases > 1000, cases
+
+
 def _crossings(l_mt, a, p, n=20000):
     """Sign changes of the isometric F_SE - a f_v(0) f_l over the whole bracket: the CE/SE crossings."""
     lo, hi = H._bracket(l_mt, p)
