@@ -3,12 +3,13 @@
     python bench/emg_fit.py --json [--patients p01_mild,p02_moderate] [--baselines p01_mild]
                             [--evaluations 6000] [--baseline-evaluations 60000]
 
-Per patient: the emg-training protocol recorded on the mock, then the default fit (CMA-ES): its
-wall time, evaluations, held-out R^2 per joint and, beside it, the ceiling (the patient's own
-muscles from the same EMG, ``server.app.emg_fit.ceiling``) and the ratio on joints 1, 2 and 4.
-On the baseline patients the dissertation's genetic algorithm and simulated annealing run too,
-each with ``--baseline-evaluations``; ``cma_evaluations_to_better_baseline`` is how many of the
-default's evaluations reached the better baseline's final cost (the acceptance: at most a tenth).
+Per patient: the emg-training protocol recorded on the mock, then the default fit (``lbfgs``, a
+gradient method): its wall time, evaluations, held-out R^2 per joint and, beside it, the ceiling
+(the patient's own muscles from the same EMG, ``server.app.emg_fit.ceiling``) and the ratio on
+joints 1, 2 and 4. On the baseline patients the dissertation's genetic algorithm and simulated
+annealing run too, each with ``--baseline-evaluations``, and CMA-ES with the default's budget;
+``default_evaluations_to_better_baseline`` is how many of the default's evaluations reached the
+better baseline's final cost (the acceptance: at most a tenth of the baselines').
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--patients", default="p01_mild,p02_moderate,p03_left_small,p04_constant_swivel,p05_elbow_low")
     p.add_argument("--baselines", default="p01_mild", help="patients on which the baselines run too ('' for none)")
-    p.add_argument("--evaluations", type=int, default=fitting.DEFAULT_EVALUATIONS["cma"])
+    p.add_argument("--evaluations", type=int, default=fitting.DEFAULT_EVALUATIONS["lbfgs"])
     p.add_argument("--baseline-evaluations", type=int, default=fitting.DEFAULT_EVALUATIONS["ga"])
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true")
@@ -48,20 +49,21 @@ def main() -> None:
         for patient in [x for x in args.patients.split(",") if x]:
             session = emg_fit.record_training(tmp, patient, args.seed)
             data, _, truth = emg_fit.training_data(tmp, session)
-            cma = fitting.fit(data, "cma", args.seed, max_evaluations=args.evaluations)
+            default = fitting.fit(data, "lbfgs", args.seed, max_evaluations=args.evaluations)
             ceiling = emg_fit.ceiling(data, truth)["r2_held_out"]
-            row = {"samples": int(len(data.t_s)), "cma": _row(cma), "ceiling_r2_held_out": ceiling,
-                   "ratio_to_ceiling": [round(cma.r2_held_out[j] / ceiling[j], 3) for j in JOINTS]}
+            row = {"samples": int(len(data.t_s)), "lbfgs": _row(default), "ceiling_r2_held_out": ceiling,
+                   "ratio_to_ceiling": [round(default.r2_held_out[j] / ceiling[j], 3) for j in JOINTS]}
             if patient in args.baselines.split(","):
+                row["cma"] = _row(fitting.fit(data, "cma", args.seed, max_evaluations=args.evaluations))
                 finals = {}
                 for method in ("ga", "anneal"):
                     r = fitting.fit(data, method, args.seed, max_evaluations=args.baseline_evaluations)
                     row[method] = _row(r)
                     finals[method] = r.cost
                 better = min(finals.values())
-                reached = next((e for e, c in cma.history if c <= better), None)
+                reached = next((e for e, c in default.history if c <= better), None)
                 row["better_baseline_cost"] = round(better, 1)
-                row["cma_evaluations_to_better_baseline"] = reached
+                row["default_evaluations_to_better_baseline"] = reached
             out["patients"][patient] = row
             if not args.json:
                 print(patient, json.dumps(row), flush=True)

@@ -585,6 +585,9 @@ class ClinicUI:
                      + (f" - **{html.escape(r.pause_reason)}**" if r.state == "paused" and r.pause_reason else "")
                      + (f"; now target {trial.get('target')} in {trial.get('mode')}: {html.escape(trial.get('instruction', ''))}"
                         if trial else "") + (f"; unavailable: {', '.join(r.unavailable)}" if r.unavailable else ""))
+            if r.results:
+                last = r.results[-1]
+                proto += "\n\n" + words.trial_result_md(last, r.mode_means(last["mode"]))
         if time.monotonic() - self._patients_t > PATIENTS_REFRESH_S:
             self._refresh_patients()
         holder = self.access.controller_name()

@@ -203,7 +203,7 @@ def emg_fits(ui, c: Client, g, patient_id, listed) -> None:
     g.add_markdown("**EMG model (chapter 6)**: the seven muscles' parameters for this patient, fitted from an "
                    "ended session of the *EMG training* protocol (Protocol page) and scored on its last "
                    "repetition, which the fit does not see; an accepted fit drives EMG + admittance.")
-    c.handles["emg_evals"] = evals = g.add_text("EMG fit evaluations", str(DEFAULT_EVALUATIONS["cma"]))
+    c.handles["emg_evals"] = evals = g.add_text("EMG fit evaluations", str(DEFAULT_EVALUATIONS["lbfgs"]))
     run = g.add_button("Fit the EMG model from the last training session")
     c.handles["emg_bar"] = bar = g.add_progress_bar(0.0, visible=False)
     c.handles["emg_cost"] = cost = g.add_uplot(

@@ -128,3 +128,20 @@ def switches_line(snap: dict, sides: tuple = ()) -> str:
     enable = ", ".join(f"{s} {'pressed' if snap.get(f'{s}.enable') else 'released'}" for s in sides)
     brakes = ", ".join(f"{s} {'on' if snap.get(f'{s}.brakes') else 'off'}" for s in sides)
     return f" &nbsp;|&nbsp; **Enable** {enable} &nbsp;|&nbsp; **Brakes** {brakes}"
+
+
+def trial_result_md(result: dict | None, means: dict | None) -> str:
+    """The Protocol page's line on the trial that just ended (``ProtocolRunner.results``): its
+    strap force, interaction energy and time, beside its mode's running mean over the complete
+    trials so far (``ProtocolRunner.mode_means``)."""
+    if not result:
+        return ""
+    status = "" if result["status"] == "complete" else f" ({html.escape(str(result['status']))}: not in the mean)"
+    line = (f"**Last trial**, target {html.escape(str(result['target']))} in {html.escape(str(result['mode']))}{status}: "
+            f"strap force {result['force_mean_n']:.1f} N, energy {result['energy_j']:.2f} J "
+            f"(+{result['energy_pos_j']:.2f} / {result['energy_neg_j']:.2f}), {result['duration_s']:.2f} s")
+    if means:
+        line += (f". **{html.escape(str(result['mode']))}, mean of {means['trials']} trial"
+                 f"{'s' if means['trials'] != 1 else ''}**: {means['force_mean_n']:.1f} N, {means['energy_j']:.2f} J "
+                 f"(+{means['energy_pos_j']:.2f} / {means['energy_neg_j']:.2f}), {means['duration_s']:.2f} s")
+    return line

@@ -20,7 +20,7 @@ from server.app.emg_fit import fit_emg
 from server.app.headless import run_protocol
 
 PATIENTS = ("p01_mild", "p02_moderate", "p03_left_small", "p04_constant_swivel", "p05_elbow_low")
-BAD_EVALUATIONS = 60  # a few CMA-ES generations: far from converged (its held-out R^2 is reported)
+BAD_EVALUATIONS = 60  # a few steps of the default method: far from converged (its held-out R^2 is reported)
 MEASURES = {"duration_s": "completion time (s)", "energy_pos_j": "positive energy (J)",
             "energy_neg_j": "negative energy (J)", "path_tip_m": "path length (m)"}
 # tables 6.2-6.5, "Subject average": (joint space control, EMG control), mean and 95 % CI

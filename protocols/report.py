@@ -1,7 +1,8 @@
 """Reports a therapist reads at a glance: per session and per patient over time.
 
 ``summarise`` turns a ``SessionAnalysis`` into numbers (per mode mean, 95 % CI and max of every
-measure, ANOVA and Tukey comparisons between modes, data-quality issues): the CLI prints exactly
+measure, the main-effects ANOVA and the multiple comparison of the modes on the model's marginal
+means, data-quality issues): the CLI prints exactly
 this as JSON and the report shows exactly this. ``write_session_report`` writes a self-contained
 HTML file (plots as inline SVG), a PDF (same plots and tables, matplotlib) and the tables as CSV.
 ``write_progress_report`` does the same across a patient's sessions.
@@ -73,8 +74,7 @@ def summarise(a: SessionAnalysis) -> dict:
             if len({t.target for t in complete}) > 1:
                 factors["target"] = [t.target for t in complete]
             comparisons[key] = {"anova": stats.anova(vals, factors),
-                                "tukey": stats.tukey({m: [t.scalars()[key] for t in complete if t.mode == m]
-                                                      for m in modes})}
+                                "multiple": stats.marginal_comparison(vals, factors, "mode")}
     rows = trial_rows(a)
     return {"session": a.session, "protocol": (a.protocol or {}).get("protocol"),
             "seed": (a.protocol or {}).get("seed"), "modes": per_mode, "unavailable_modes": a.unavailable_modes,
@@ -233,8 +233,9 @@ def comparison_absent(summary: dict) -> str:
 
 
 def comparison_pairs(c: dict) -> str:
-    """A comparison's Tukey pairs in one line: "manual vs gravity: p = 0.03 *" (* p < 0.05)."""
-    return "; ".join(f"{k}: p = {_fmt(v['p'])}{' *' if v['significant'] else ''}" for k, v in c["tukey"].items())
+    """A comparison's pairs of modes (Tukey-Kramer on the ANOVA model's marginal means) in one
+    line: "manual vs gravity: p = 0.03 *" (* p < 0.05)."""
+    return "; ".join(f"{k}: p = {_fmt(v['p'])}{' *' if v['significant'] else ''}" for k, v in c["multiple"]["pairs"].items())
 
 
 def _html_comparisons(summary: dict) -> str:
@@ -246,7 +247,7 @@ def _html_comparisons(summary: dict) -> str:
         pairs = comparison_pairs(c)
         rows.append(f"<tr><th>{html.escape(LABELS.get(key, key))}</th><td>F = {_fmt(a.get('F'))}, p = {_fmt(a.get('p'))}</td>"
                     f"<td>{html.escape(pairs)}</td></tr>")
-    return ("<table class='metrics'><tr><th>measure</th><th>ANOVA, mode</th><th>Tukey HSD (* p &lt; 0.05)</th></tr>"
+    return ("<table class='metrics'><tr><th>measure</th><th>ANOVA, mode</th><th>modes compared on the model's marginal means (Tukey-Kramer, * p &lt; 0.05)</th></tr>"
             + "".join(rows) + "</table>")
 
 

@@ -111,7 +111,7 @@ def _first_pages(pdf: PdfPages, summary: dict) -> None:
     for key, c in summary["comparisons"].items():
         a = c["anova"].get("mode", {})
         f.text(f"{R.LABELS.get(key, key)}: ANOVA F = {R._fmt(a.get('F'))}, p = {R._fmt(a.get('p'))}; "
-               f"Tukey HSD {R.comparison_pairs(c)}",
+               f"modes (marginal means, Tukey-Kramer) {R.comparison_pairs(c)}",
                bullet=True)
     f.close()
 

@@ -7,6 +7,11 @@ step is an event in the recording (protocol_start, mode, trial_start, press, rel
 trial_end, protocol_end), so the metrics need the recording alone. A mode the server does not
 have is reported as unavailable, never faked. ``pause``, ``resume`` and ``abort`` act between
 trials (a trial in progress is finished or, on abort, ended and marked aborted).
+
+While a trial's switch is held the runner keeps its ticks (the treated arm's time, joint angles
+and wrenches) and measures the trial as the report will (``metrics.trial_metrics``), so the
+therapist sees each trial's strap force and interaction energy as it ends, beside its mode's
+running mean (``results``, ``mode_means``); the report, from the recording, stays the record.
 """
 
 from __future__ import annotations
@@ -15,11 +20,13 @@ import asyncio
 
 import numpy as np
 
+from controller import model
 from controller import modes as M
 from controller.emg.activation import CHECK_WINDOW_S
 from controller.errors import InputError
 from protocols.spec import Protocol
 from controller.trial import Move
+from protocols.metrics import trial_metrics
 
 PRESS_TIMEOUT_S = 15.0
 RELEASE_TIMEOUT_S = 60.0
@@ -37,6 +44,7 @@ class ProtocolRunner:
         self.seed = int(seed)
         self.rng = np.random.default_rng(self.seed)
         self.height = device_height_m
+        self.treated_side = side  # the patient's treated arm, whose trials are measured (as the report does)
         self.side = side  # the arm the targets are for: the unaffected one in a bilateral protocol
         if protocol.bilateral:
             self.side = "left" if side == "right" else "right"
@@ -53,6 +61,8 @@ class ProtocolRunner:
         # a protocol belongs to the session it started in (one patient per session)
         self.session_id = getattr(server, "session_id", None)
         self.patient_id = getattr(server, "patient_id", None)
+        self.results: list[dict] = []  # per measured trial: RESULT_KEYS (``trial_result``)
+        self._rows: list | None = None  # the running trial's ticks while its switch is held
 
     @property
     def active(self) -> bool:
@@ -111,9 +121,47 @@ class ProtocolRunner:
         pose = t.pose(self.height, self.side) if depth is None else t.pose(self.height, self.side, depth)
         return pose[:3, 3].tolist()
 
+    def _params(self, mode: str) -> dict:
+        """The gains the therapist last applied for ``mode`` in this session (the mode's defaults if none)."""
+        return dict(getattr(self.server, "mode_params", {}).get(mode, {}))
+
+    def mode_means(self, mode: str) -> dict | None:
+        """The running mean of each measure over the complete trials of ``mode`` so far (and their count)."""
+        done = [r for r in self.results if r["mode"] == mode and r["status"] == "complete"]
+        if not done:
+            return None
+        return {"trials": len(done), **{k: float(np.mean([r[k] for r in done])) for k in RESULT_MEASURES}}
+
+    def _keep_tick(self, row) -> None:
+        if self._rows is not None and row[self._enable] > 0.5:
+            self._rows.append(row)
+
+    def _measure(self, labels: dict) -> None:
+        rows, self._rows = self._rows, None
+        if not rows or len(rows) < 3:
+            return
+        a = np.stack(rows)
+        t = a[:, self._t]
+        labels["duration_s"] = float(t[-1] - t[0] + np.median(np.diff(t)))  # press to release, as the report counts it
+        m = trial_metrics(self._arm, t, a[:, self._q], a[:, self._w].reshape(-1, 4, 6), labels)
+        self.results.append(trial_result(m))
+
     async def run(self) -> dict:
         p, srv = self.protocol, self.server
         self.state = "running"
+        layout = srv.layout
+        sides = list(layout.sides)
+        fields = layout.arm(sides.index(self.treated_side) if self.treated_side in sides else 0)
+        self._arm = model.arm(self.treated_side if self.treated_side in sides else sides[0])
+        self._t, self._enable, self._q, self._w = layout.slices["t_s"], fields["enable"], fields["q_rad"], fields["wrench"]
+        srv.tick_hooks.append(self._keep_tick)
+        try:
+            return await self._run(p, srv)
+        finally:
+            srv.tick_hooks.remove(self._keep_tick)
+            self._rows = None
+
+    async def _run(self, p: Protocol, srv) -> dict:
         srv.event("protocol_start", protocol=p.name, seed=self.seed, modes=list(p.modes), repetitions=p.repetitions,
                   targets=[t.name for t in p.targets], protocol_kind=p.kind, instructions=list(p.instructions))
         mock = srv.config.device in ("mock", "mock-bilateral")
@@ -131,7 +179,7 @@ class ProtocolRunner:
                 reason = "not built in this version" if mode not in M.REGISTRY else None
                 if reason is None:
                     try:
-                        srv.set_mode(mode)
+                        srv.set_mode(mode, **self._params(mode))
                     except InputError as e:  # e.g. the EMG mode without an accepted fit for this patient
                         reason = str(e)
                 if reason is not None:
@@ -159,14 +207,16 @@ class ProtocolRunner:
         if self.protocol.kind == "peg":  # what the metrics need to tell whether the peg went in
             self.trial["hole_center_m"], self.trial["hole_axis"] = self.hole(name)
         if any(d.name == "target_m" for d in M.get(mode).data):  # a mode that schedules on the target
-            srv.set_mode(mode, data={"target_m": self.target_point(name)})
+            srv.set_mode(mode, data={"target_m": self.target_point(name)}, **self._params(mode))
         srv.event("trial_start", **self.trial)
         if mock:
             srv.device_call("perform", self.moves(name))
         await self._clear_faults()
+        self._rows = []
         pressed = await srv.run_until(lambda s: s.get("enable") == 1.0, PRESS_TIMEOUT_S)
         if not pressed:
             srv.event("trial_end", target=name, mode=mode, repetition=rep, status="no_press")
+            self._rows = None
             self.done_trials += 1
             return
         srv.event("press", target=name)
@@ -175,8 +225,9 @@ class ProtocolRunner:
         if ok:
             srv.event("release", target=name)
         faulted = bool(srv.snapshot().get("faults"))
-        srv.event("trial_end", target=name, mode=mode, repetition=rep,
-                  status="fault" if faulted else "complete" if ok else ("aborted" if self._abort else "no_release"))
+        status = "fault" if faulted else "complete" if ok else ("aborted" if self._abort else "no_release")
+        srv.event("trial_end", target=name, mode=mode, repetition=rep, status=status)
+        self._measure({"mode": mode, "target": name, "repetition": rep, "status": status})
         self.done_trials += 1
         self.trial = None
         if faulted:
@@ -201,3 +252,17 @@ class ProtocolRunner:
         srv.event("auto_reset", faults=srv.snapshot().get("faults"))
         srv.reset()
         await srv.run_for(0.1)
+
+
+RESULT_MEASURES = ("force_mean_n", "energy_pos_j", "energy_neg_j", "energy_j", "duration_s")
+
+
+def trial_result(m) -> dict:
+    """What the Protocol page shows of a measured trial (``metrics.TrialMetrics``): the mean
+    aggregate strap force (the two cuffs' and the handle's sensors, N, the report's "all"), the
+    task's interaction energy (positive, negative and overall, J) and the time the switch was held."""
+    pos, neg = m.energy_pos_j.get("total", float("nan")), m.energy_neg_j.get("total", float("nan"))
+    t = m.duration_s if m.duration_s is not None else float("nan")
+    return {"mode": m.mode, "target": m.target, "repetition": m.repetition, "status": m.status,
+            "force_mean_n": m.force_mean_n["all"], "energy_pos_j": pos, "energy_neg_j": neg, "energy_j": pos + neg,
+            "duration_s": t}

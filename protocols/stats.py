@@ -5,6 +5,11 @@
   each factor's sum of squares from the residual increase when it is dropped (type II for main
   effects); F and p from scipy.stats.
 - ``tukey``: pairwise comparisons between the levels of one factor (scipy.stats.tukey_hsd).
+- ``marginal_comparison``: multcompare on anovan's model: one factor's population marginal means
+  (each level's prediction averaged over the other factors' levels with equal weights), their
+  pairwise differences with the model's residual variance, Tukey-Kramer p and 95 % CIs
+  (scipy.stats.studentized_range). With subject and target in the model a subject who did more
+  of one mode's trials does not bias that mode's mean, as it does the raw means Tukey compares.
 """
 
 from __future__ import annotations
@@ -86,3 +91,50 @@ def tukey(groups: dict) -> dict:
                                       "p": float(res.pvalue[i, j]), "ci95": [float(ci.low[i, j]), float(ci.high[i, j])],
                                       "significant": bool(res.pvalue[i, j] < 0.05)}
     return out
+
+
+def _levels(labels) -> list:
+    return sorted(set(labels), key=str)
+
+
+def marginal_comparison(values, factors: dict, factor: str) -> dict:
+    """Population marginal means of ``factor``'s levels under the main-effects model of ``anova``
+    and their pairwise Tukey-Kramer comparisons: {"means": level -> {mean, se}, "pairs": "a vs b"
+    -> {difference, se, p, ci95, significant}, "df": residual df}."""
+    y = np.asarray(values, dtype=float)
+    if factor not in factors:
+        raise InputError("factor", f"is {factor!r}", ", ".join(factors))
+    keep = np.isfinite(y)
+    y = y[keep]
+    factors = {k: [lab for lab, ok in zip(v, keep) if ok] for k, v in factors.items()}
+    x = _design(factors)
+    beta, _, rank, _ = np.linalg.lstsq(x, y, rcond=None)
+    df = len(y) - int(rank)
+    if df <= 0:
+        return {"means": {}, "pairs": {}, "df": df}
+    resid = y - x @ beta
+    cov = float(resid @ resid) / df * np.linalg.pinv(x.T @ x)
+    coef = {}  # each level's contrast row: intercept, the level's own column, the others' averaged
+    for lv in _levels(factors[factor]):
+        c, col = np.zeros(x.shape[1]), 1
+        c[0] = 1.0
+        for name, labels in factors.items():
+            levels = _levels(labels)
+            for other in levels[1:]:
+                c[col] = (1.0 if other == lv else 0.0) if name == factor else 1.0 / len(levels)
+                col += 1
+        coef[lv] = c
+    means = {str(lv): {"mean": float(c @ beta), "se": float(math.sqrt(max(c @ cov @ c, 0.0)))} for lv, c in coef.items()}
+    k = len(coef)
+    pairs = {}
+    names = list(coef)
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            d = coef[a] - coef[b]
+            diff, se = float(d @ beta), float(math.sqrt(max(d @ cov @ d, 0.0)))
+            q = abs(diff) / se * math.sqrt(2.0) if se > 0 else math.inf
+            p = float(stats.studentized_range.sf(q, k, df)) if k >= 2 else 1.0
+            half = float(stats.studentized_range.ppf(0.95, k, df)) / math.sqrt(2.0) * se
+            pairs[f"{a} vs {b}"] = {"difference": diff, "se": se, "p": p, "ci95": [diff - half, diff + half],
+                                    "significant": bool(p < 0.05)}
+    return {"means": means, "pairs": pairs, "df": df}

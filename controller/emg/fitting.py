@@ -20,7 +20,9 @@ muscles"), so that its torque does not pull the fit; its R^2 is still reported. 
 searched in a box around the DAS4 model's own values (``parameter_box``), mapped to [0, 1] (log
 scale for the scale-like ones). A set that fails step 6's validity check costs ``INVALID_COST``.
 
-Methods: ``cma`` (the default, CMA-ES from the ``cma`` package), ``ga`` (the dissertation's steps
+Methods: ``lbfgs`` (the default: L-BFGS-B, scipy's, on the gradient by finite differences, each
+probe recomputing only the muscle its parameter belongs to: ``Problem.value_and_gradient``),
+``cma`` (CMA-ES from the ``cma`` package), ``ga`` (the dissertation's steps
 4-8: every parameter moved by (rand - 0.5) * Span, the move kept if the cost falls), ``anneal``
 (``scipy.optimize.dual_annealing``, CEINMS's calibration method). Held-out validation (step 10):
 the fit sees the first repetitions' trials and is scored on the last repetition's.
@@ -46,13 +48,14 @@ from controller.errors import InputError
 
 FIT_RATE_HZ = 25.0  # the activations' 5 Hz envelope sampled at 2.5 times its Nyquist rate
 FIT_BISECTIONS = 14  # L_CE to (bracket, about 1 cm) / 2^14, below 1 um: a force error below 0.3 N
-METHODS = ("cma", "ga", "anneal")
+METHODS = ("lbfgs", "cma", "ga", "anneal")
 INVALID_COST_FACTOR = 10.0  # an invalid set costs this many times the cost of predicting zero torque
 V_MAX_PER_S = 10.0  # the CE's maximal speed, optimal lengths per second (not fitted)
 GA_SPAN = 0.1  # step 4's Span, in the unit box
 CMA_SIGMA0 = 0.15
+FD_STEP = 1e-4  # the gradient's finite-difference step in the unit box (the CE search's precision is 1e-6 of its bracket)
 JOINT_WEIGHTS = np.array([1.0, 1.0, 0.0, 1.0])
-DEFAULT_EVALUATIONS = {"cma": 6000, "ga": 60000, "anneal": 60000}
+DEFAULT_EVALUATIONS = {"lbfgs": 6000, "cma": 6000, "ga": 60000, "anneal": 60000}
 GRAVITY_MPS2 = np.array([0.0, 0.0, -model.GRAVITY_MPS2])
 
 
@@ -274,8 +277,11 @@ class Problem:
         self._x = (self._design * self._w[None, :, None]).reshape(-1, self._design.shape[2])
         self._x_pinv = np.linalg.pinv(self._x)
         self.zero_cost = self.linear_cost(np.zeros_like(self._tau))
-        self.evaluations = 0
+        self.evaluations = 0.0  # full-model evaluations (a gradient's one-muscle probes count as their share)
         self._lock = threading.Lock()
+        m = self.start.shape[0]
+        self._len_m = [np.ascontiguousarray(self._len[:, k:k + 1]) for k in range(m)]
+        self._act_m = [np.ascontiguousarray(self._act[:, k:k + 1]) for k in range(m)]
 
     def params(self, u: np.ndarray) -> np.ndarray:
         return full_params(from_unit(np.asarray(u).reshape(self.start.shape), self.lo, self.hi))
@@ -292,6 +298,41 @@ class Problem:
             return INVALID_COST_FACTOR * self.zero_cost
         cost = self.linear_cost(self.model_torques(p))
         return cost if math.isfinite(cost) else INVALID_COST_FACTOR * self.zero_cost
+
+    def value_and_gradient(self, u, pool=None, step: float = FD_STEP) -> tuple[float, np.ndarray]:
+        """The cost and its gradient in the unit box by forward differences (backward at the upper
+        bound). A parameter moves one muscle's force only, so each probe recomputes that muscle
+        alone (a seventh of an evaluation) and the others' torque is reused; a probe that leaves
+        the valid region gives that coordinate no slope. Probes run on ``pool``."""
+        u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
+        p = self.params(u)
+        n_m = p.shape[0]
+        with self._lock:
+            self.evaluations += 1.0 + u.size / n_m
+        if np.any(validity_margins(p[:, :9]) <= 0.0):
+            return INVALID_COST_FACTOR * self.zero_cost, np.zeros(u.size)
+        force, _ = hill.forces(p, self._len, self._act, self.data.dt_s, self.bisections, self._restart)
+        tau = joint_torques(force, self._arms)
+        cost = self.linear_cost(tau)
+        if not math.isfinite(cost):
+            return INVALID_COST_FACTOR * self.zero_cost, np.zeros(u.size)
+        per = self.start.shape[1]
+
+        def probe(k: int) -> float:
+            m = k // per
+            du = step if u[k] + step <= 1.0 else -step
+            uk = u.copy()
+            uk[k] += du
+            pm = full_params(from_unit(uk.reshape(self.start.shape)[m:m + 1], self.lo[m:m + 1], self.hi[m:m + 1]))
+            if validity_margins(pm[:, :9])[0] <= 0.0:
+                return 0.0
+            fm, _ = hill.forces(pm, self._len_m[m], self._act_m[m], self.data.dt_s, self.bisections, self._restart)
+            t2 = tau + (fm[:, 0] - force[:, m])[:, None] * self._arms[:, m, :]
+            c2 = self.linear_cost(t2)
+            return (c2 - cost) / du if math.isfinite(c2) else 0.0
+
+        grad = np.array(list(pool.map(probe, range(u.size))) if pool is not None else [probe(k) for k in range(u.size)])
+        return cost, grad
 
     def linear_cost(self, tau_model: np.ndarray) -> float:
         """``_fit_linear``'s cost through the factored design (equal to 1e-9, tested)."""
@@ -382,7 +423,7 @@ def workers() -> int:
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
 
 
-def fit(data: TrainingData, method: str = "cma", seed: int = 0, max_evaluations: int | None = None,
+def fit(data: TrainingData, method: str = "lbfgs", seed: int = 0, max_evaluations: int | None = None,
         target_cost: float | None = None, progress=None, threads: int | None = None) -> FitResult:
     """Fit the seven muscles' parameters on the training rows (``split``) and score them on the
     held-out ones. ``progress(evaluations, best_cost)`` is called as the fit goes; ``target_cost``
@@ -397,16 +438,16 @@ def fit(data: TrainingData, method: str = "cma", seed: int = 0, max_evaluations:
     rng = np.random.default_rng(seed)
     t0 = time.perf_counter()
     best = {"u": prob.u0.copy(), "cost": prob(prob.u0)}
-    history = [(prob.evaluations, best["cost"])]
+    history = [(int(round(prob.evaluations)), best["cost"])]
 
     def seen(u, cost):
         if cost < best["cost"]:
             best["u"], best["cost"] = np.array(u, dtype=float), float(cost)
         if prob.evaluations % 50 == 0 or cost <= best["cost"]:
             if not history or history[-1][1] != best["cost"] or prob.evaluations % 50 == 0:
-                history.append((prob.evaluations, best["cost"]))
+                history.append((int(round(prob.evaluations)), best["cost"]))
                 if progress is not None:
-                    progress(prob.evaluations, best["cost"])
+                    progress(int(round(prob.evaluations)), best["cost"])
         return target_cost is not None and best["cost"] <= target_cost
 
     if method == "cma":
@@ -422,6 +463,26 @@ def fit(data: TrainingData, method: str = "cma", seed: int = 0, max_evaluations:
                 for x, c in zip(xs, costs):
                     done = seen(x, c) or done
                 es.tell(xs, costs)
+    elif method == "lbfgs":
+        from scipy import optimize
+
+        class _Budget(Exception):
+            pass
+
+        with ThreadPoolExecutor(max_workers=threads or workers()) as pool:
+            def f(u):
+                if prob.evaluations >= budget:
+                    raise _Budget
+                c, g = prob.value_and_gradient(u, pool)
+                if seen(u, c):
+                    raise _Budget
+                return c, g
+
+            try:
+                optimize.minimize(f, prob.u0, jac=True, method="L-BFGS-B", bounds=[(0.0, 1.0)] * prob.dim,
+                                  options={"maxiter": 1_000_000, "maxfun": 1_000_000})
+            except _Budget:
+                pass
     elif method == "ga":
         current_u, current = prob.u0.copy(), best["cost"]
         while prob.evaluations < budget:
@@ -450,9 +511,9 @@ def fit(data: TrainingData, method: str = "cma", seed: int = 0, max_evaluations:
         except _Stop:
             pass
     wall = time.perf_counter() - t0
-    history.append((prob.evaluations, best["cost"]))
+    history.append((int(round(prob.evaluations)), best["cost"]))
     params = prob.params(best["u"])
-    result = FitResult(method=method, seed=seed, params=params, cost=best["cost"], evaluations=prob.evaluations,
+    result = FitResult(method=method, seed=seed, params=params, cost=best["cost"], evaluations=int(round(prob.evaluations)),
                        wall_s=wall, history=history)
     score(result, data, train, held)
     return result

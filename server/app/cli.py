@@ -50,11 +50,20 @@ def _cmd_experiment(args) -> int:
         from protocols import swivel_mocap as ex
 
         result = ex.run()
+    elif args.name == "chapter4":
+        from protocols import chapter4 as ex
+
+        subjects = tuple(int(validate.integer(v, "--subjects", 1, 6)) for v in args.subjects.split(",")) \
+            if args.subjects else ex.SUBJECTS
+        targets = tuple(args.targets.split(",")) if args.targets else None
+        result = ex.run(subjects, repetitions=4 if args.repetitions is None else args.repetitions, seed=args.seed,
+                        targets=targets, data_dir=args.out)
     else:
         from protocols import emg_experiment as ex
 
         patients = tuple(args.patients.split(",")) if args.patients else ex.PATIENTS
-        result = ex.run(patients, repetitions=args.repetitions, seed=args.seed, evaluations=args.evaluations,
+        result = ex.run(patients, repetitions=25 if args.repetitions is None else args.repetitions, seed=args.seed,
+                        evaluations=args.evaluations,
                         data_dir=args.out)
     print(json.dumps(result) if args.json else ex.table(result))
     return EXIT_OK
@@ -365,8 +374,8 @@ def build_parser() -> argparse.ArgumentParser:
     ef.add_argument("--device", default="mock", choices=["mock"], help="with --patient: record the training on the mock")
     ef.add_argument("--patient", help="a virtual patient: run the emg-training protocol on the mock, then fit")
     ef.add_argument("--session", type=int, help="fit from this stored training session instead")
-    ef.add_argument("--method", default="cma", choices=["cma", "ga", "anneal"],
-                    help="cma (default), ga (the dissertation's), anneal (simulated annealing)")
+    ef.add_argument("--method", default="lbfgs", choices=["lbfgs", "cma", "ga", "anneal"],
+                    help="lbfgs (default: a gradient method), cma (CMA-ES), ga (the dissertation's), anneal (simulated annealing)")
     ef.add_argument("--seed", type=int, default=0)
     ef.add_argument("--evaluations", type=int, help="the cost evaluations allowed (default per method)")
     ef.add_argument("--progress", action="store_true", help="print the best cost as the fit goes (JSON lines)")
@@ -380,14 +389,18 @@ def build_parser() -> argparse.ArgumentParser:
     ec.set_defaults(func=_cmd_emg_check)
 
     ex = sub.add_parser("experiment", help="reproduce one of the dissertation's experiments (headless)")
-    ex.add_argument("name", choices=["swivel-mocap", "emg-reach"],
-                    help="swivel-mocap: chapter 5's swivel estimation on the real recordings (table 5.1); "
+    ex.add_argument("name", choices=["chapter4", "swivel-mocap", "emg-reach"],
+                    help="chapter4: chapter 4's peg-in-hole on the virtual cohort of table 4.1 (tables 4.2-4.5); "
+                         "swivel-mocap: chapter 5's swivel estimation on the real recordings (table 5.1); "
                          "emg-reach: chapter 6's experiment on the mock's patients (tables 6.2-6.5)")
     ex.add_argument("--patients", help="emg-reach: virtual patients, comma-separated (default all five)")
-    ex.add_argument("--repetitions", type=int, default=25, help="emg-reach: repetitions (default 25, as in 6.2.3)")
-    ex.add_argument("--evaluations", type=int, help="emg-reach: the good fit's evaluations (default CMA-ES's)")
+    ex.add_argument("--subjects", help="chapter4: subjects of table 4.1, comma-separated (default 1-6)")
+    ex.add_argument("--targets", help="chapter4: targets, comma-separated (default all six)")
+    ex.add_argument("--repetitions", type=int, help="repetitions (default 4 for chapter4, as in 4.2; 25 for "
+                                                    "emg-reach, as in 6.2.3)")
+    ex.add_argument("--evaluations", type=int, help="emg-reach: the good fit's evaluations (default the default method's)")
     ex.add_argument("--seed", type=int, default=0)
-    ex.add_argument("--out", help="emg-reach: keep each patient's store and recordings in OUT/PATIENT")
+    ex.add_argument("--out", help="chapter4, emg-reach: keep each subject's store and recordings in OUT/SUBJECT")
     ex.add_argument("--json", action="store_true")
     ex.set_defaults(func=_cmd_experiment)
 

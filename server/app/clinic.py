@@ -135,6 +135,7 @@ class ClinicServer:
         self.events: list[dict] = []  # the most recent events, for the UI
         self.listeners: list = []
         self.tick_hooks: list = []  # callables(row) on every tick row (protocol runners)
+        self.mode_params: dict = {}  # per mode, the parameters last applied in this session (a protocol runs with them)
         self.patient_truth: dict | None = None
         self.layout: TickLayout = TICK_LAYOUT  # the loop's row layout (from the loop at start)
         self.record_info: dict | None = None  # the loop's layout, arms and mode names, for recordings
@@ -445,6 +446,7 @@ class ClinicServer:
                            "free disk space or fix the folder's permissions, then start the session again") from None
         self.patient_id = patient.id
         self.recording_error = None
+        self.mode_params = {}  # one patient's gains are not the next one's
         self._session_protocols = []  # the protocols run in it, in the store's summary (the Fits page finds training)
         self._record(np.zeros((0, self.layout.size)), [], [{"t_s": self._t(), "kind": "session_start",
                                                             "session_id": self.session_id, "patient_id": patient.id}])
@@ -524,6 +526,7 @@ class ClinicServer:
                 raise InputError("EMG", "; ".join(f"channel {c['channel']}: {', '.join(c['problems'])}" for c in bad),
                                  f"every electrode passing the check before {name} starts")
         self.runner.send(SetMode(name, checked, mode_data))
+        self.mode_params[name] = dict(checked)
         return checked
 
     def estop(self, source: str = "ui") -> None:

@@ -96,7 +96,7 @@ def training_data(data_dir: str | Path, session_id: int):
     return data, s["patient_id"], _truth(rec)
 
 
-def fit_emg(data_dir: str | Path, patient: str | None = None, session_id: int | None = None, method: str = "cma",
+def fit_emg(data_dir: str | Path, patient: str | None = None, session_id: int | None = None, method: str = "lbfgs",
             seed: int = 0, max_evaluations: int | None = None, device: str = "mock", progress=None,
             accept: bool = False) -> dict:
     """Fit one patient's muscle model; returns the command's JSON (see the module docstring).

@@ -24,6 +24,7 @@ from controller import validate
 from controller.errors import ExoError, InputError
 from protocols import metrics, report
 from protocols.runner import ProtocolRunner
+from protocols.spec import Protocol
 from protocols.spec import load as load_protocol
 from server.app.clinic import ClinicServer, ServerConfig
 from server.sim import config as patient_config
@@ -32,10 +33,12 @@ from server.storage import reading
 
 async def run_protocol(name: str, patient: str, seed: int, data_dir: str | Path, device: str = "mock",
                        repetitions: int | None = None) -> dict:
-    """``repetitions``: fewer (or more) than the protocol's own (the experiments' short versions)."""
+    """``name``: a protocol's name or file, or a ``protocols.spec.Protocol`` itself (an experiment's
+    variant of one); ``repetitions``: fewer (or more) than the protocol's own (the experiments'
+    short versions)."""
     if device not in ("mock", "mock-bilateral"):
         raise InputError("--device", f"is {device!r}", "'mock' or 'mock-bilateral' (a headless run needs the simulated patient)")
-    protocol = load_protocol(name)
+    protocol = name if isinstance(name, Protocol) else load_protocol(name)
     if protocol.bilateral and device != "mock-bilateral":
         raise InputError("--device", f"is {device!r} but {protocol.name} moves both arms", "'mock-bilateral'")
     if repetitions is not None:
@@ -63,7 +66,8 @@ async def run_protocol(name: str, patient: str, seed: int, data_dir: str | Path,
         raise ExoError(failed)
     analysis = metrics.analyse(reading.read(path))
     summary = report.summarise(analysis)
-    summary["run"] = dict(result, wall_s=time.perf_counter() - t0, session_id=session_id, recording=str(path))
+    summary["run"] = dict(result, wall_s=time.perf_counter() - t0, session_id=session_id, recording=str(path),
+                          trial_results=runner.results)
     return summary
 
 

@@ -156,6 +156,32 @@ def test_the_fit_recovers_the_torques_of_a_model_it_generated():
     assert [c for _, c in result.history] == sorted((c for _, c in result.history), reverse=True)
 
 
+def test_the_one_muscle_probes_give_the_whole_models_finite_differences():
+    """``value_and_gradient`` recomputes only the probed parameter's muscle; its slopes equal the
+    forward differences of the whole cost (every muscle recomputed) at the same step."""
+    data, _ = _synthetic(8)
+    prob = FT.Problem(data, FT.split(data)[0])
+    rng = np.random.default_rng(2)
+    u = np.clip(prob.u0 + rng.normal(0.0, 0.05, prob.dim), 0.0, 1.0)
+    cost, grad = prob.value_and_gradient(u)
+    assert cost == pytest.approx(prob(u), rel=1e-12)
+    for k in rng.choice(prob.dim, 12, replace=False):
+        du = FT.FD_STEP if u[k] + FT.FD_STEP <= 1.0 else -FT.FD_STEP
+        uk = u.copy()
+        uk[k] += du
+        assert grad[k] == pytest.approx((prob(uk) - cost) / du, rel=1e-6, abs=1e-6 * abs(cost)), k
+
+
+def test_the_default_gradient_fit_recovers_a_model_it_generated():
+    data, truth = _synthetic(5)
+    result = FT.fit(data, seed=0, max_evaluations=1500)
+    assert result.method == "lbfgs" and result.valid
+    held = np.array(result.r2_held_out)[[0, 1, 3]]
+    zero = FT.Problem(data, FT.split(data)[0]).zero_cost
+    assert np.all(held > 0.95), result.r2_held_out
+    assert result.cost < 0.05 * zero and result.evaluations <= 1500 + 1 + 63 / 7
+
+
 def test_the_factored_linear_solve_is_the_least_squares_one():
     """Each evaluation solves the linear terms through the design's pseudo-inverse, factored once;
     its cost is ``_fit_linear``'s (numpy's lstsq) for any model torque."""

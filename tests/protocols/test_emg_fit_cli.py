@@ -26,11 +26,11 @@ def _cli(*args, data):
 
 def test_a_mock_patient_is_fitted_from_its_training_recording_and_stored(tmp_path):
     data = tmp_path / "d"
-    r = _cli("emg", "fit", "--device", "mock", "--patient", "p01_mild", "--method", "cma", "--seed", "0",
+    r = _cli("emg", "fit", "--device", "mock", "--patient", "p01_mild", "--seed", "0",
              "--evaluations", str(EVALUATIONS), "--accept", "--json", data=data)
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout.strip().splitlines()[-1])
-    assert out["method"] == "cma" and out["evaluations"] >= EVALUATIONS and out["valid"]
+    assert out["method"] == "lbfgs" and out["evaluations"] >= EVALUATIONS and out["valid"]  # the default
     held, ceiling = np.array(out["r2_held_out"]), np.array(out["ceiling"]["r2_held_out"])
     # the shoulder's joints 1-2 and the elbow: a short fit reaches most of the ceiling (the full
     # fit's 95 % is the bench's figure); the patient's own muscles explain most of the torque (the

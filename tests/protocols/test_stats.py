@@ -70,3 +70,38 @@ def test_tukey_finds_the_different_group():
     lo, hi = r["a vs c"]["ci95"]
     assert lo < r["a vs c"]["difference"] < hi < 0
     assert stats.tukey({"a": [1.0, 2.0]}) == {}  # one group: nothing to compare
+
+
+def test_marginal_comparison_of_a_one_way_balanced_design_is_tukeys_hsd():
+    rng = np.random.default_rng(3)
+    groups = {m: rng.normal(mu, 2.0, 12) for m, mu in (("joint", 30.0), ("manual", 50.0), ("task", 31.0))}
+    values = np.concatenate(list(groups.values()))
+    labels = [m for m, v in groups.items() for _ in v]
+    out = stats.marginal_comparison(values, {"mode": labels}, "mode")
+    ref = stats.tukey(groups)
+    for m, v in groups.items():
+        assert out["means"][m]["mean"] == pytest.approx(v.mean(), abs=1e-9)
+    for pair, r in ref.items():
+        assert out["pairs"][pair]["difference"] == pytest.approx(r["difference"], abs=1e-9)
+        assert out["pairs"][pair]["p"] == pytest.approx(r["p"], abs=1e-4)
+        assert out["pairs"][pair]["ci95"] == pytest.approx(r["ci95"], abs=1e-4)
+        assert out["pairs"][pair]["significant"] == r["significant"]
+
+
+def test_marginal_means_are_not_biased_by_a_subject_who_did_more_of_one_mode():
+    """Noise-free data: subject s1 is 10 N stronger-pushing and did mostly manual trials. The raw
+    means exaggerate manual against task; the model's marginal means give the true 20 N."""
+    subject, mode, values = [], [], []
+    for s, offset, counts in (("s1", 10.0, {"manual": 9, "task": 1}), ("s2", 0.0, {"manual": 3, "task": 7})):
+        for m, n in counts.items():
+            for k in range(n):
+                subject.append(s)
+                mode.append(m)
+                values.append(offset + (50.0 if m == "manual" else 30.0) + 0.01 * (k % 2))  # a little noise
+    raw = np.mean([v for v, m in zip(values, mode) if m == "manual"]) - np.mean([v for v, m in zip(values, mode) if m == "task"])
+    out = stats.marginal_comparison(values, {"subject": subject, "mode": mode}, "mode")
+    assert raw > 24.0
+    assert out["pairs"]["manual vs task"]["difference"] == pytest.approx(20.0, abs=0.01)
+    assert out["pairs"]["manual vs task"]["significant"] and out["df"] == len(values) - 3
+    with pytest.raises(InputError, match="factor: is 'target'"):
+        stats.marginal_comparison(values, {"subject": subject, "mode": mode}, "target")

@@ -19,6 +19,8 @@ import msgspec
 import pytest
 import zstandard
 
+from server.storage import reading
+from server.storage.store import Store
 from tests.ui.pages import area, choose, click, field, free_port
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -276,8 +278,16 @@ def test_one_patient_per_session_and_ending_a_session_asks_first(clinic):
 
 
 def test_a_short_peg_in_hole_protocol_runs_to_the_end_and_its_report_opens(browser, clinic, artifacts_dir):
+    """Issue 14's browser test too: task-space admittance chosen and its gain changed on the Mode
+    page; the short peg-in-hole runs its task-space trials with that gain, and after each trial the
+    Protocol page shows its strap force and energy beside the mode's running mean."""
     page = clinic["pages"]["anna"]
     page.get_by_role("tab", name="Mode").click()
+    choose(page, "Treatment mode", "task-admittance")
+    field(page, "Assistance level [2 .. 17 mm/s per N]").fill("12")
+    page.wait_for_timeout(300)
+    click(page, "Apply mode")
+    wait_status(page, "Mode task-admittance |")
     choose(page, "Treatment mode", "manual")
     page.wait_for_timeout(300)
     click(page, "Apply mode")
@@ -313,7 +323,18 @@ def test_a_short_peg_in_hole_protocol_runs_to_the_end_and_its_report_opens(brows
     page.get_by_text(re.compile(r"peg-in-hole-short \(session \d+, patient P-UI-1\): running; trial \d of 4")).wait_for(timeout=15000)
     page.get_by_text(re.compile(r"now target \d in manual")).wait_for(timeout=30000)
     shot(page, artifacts_dir, "protocol")
-    page.get_by_text(re.compile(r"peg-in-hole-short \(session \d+, patient P-UI-1\): done; trial 4 of 4")).wait_for(timeout=240000)
+    page.get_by_text(re.compile(r"Last trial, target \d in manual: strap force [\d.]+ N, energy")).wait_for(timeout=120000)
+    done = page.get_by_text(re.compile(r"peg-in-hole-short \(session \d+, patient P-UI-1\): done; trial 4 of 4"))
+    done.wait_for(timeout=240000)
+    session = int(re.search(r"session (\d+)", done.inner_text()).group(1))
+    last = page.get_by_text(re.compile(r"Last trial, target \d in task-admittance: strap force ([\d.]+) N, energy "
+                                       r"(-?[\d.]+) J \(\+[\d.]+ / -?[\d.]+\), [\d.]+ s\. task-admittance, mean of 2 trials: "
+                                       r"([\d.]+) N"))
+    last.wait_for(timeout=10000)
+    force, energy, mean_force = (float(x) for x in re.search(r"strap force ([\d.]+) N, energy (-?[\d.]+) J.*mean of 2 "
+                                                             r"trials: ([\d.]+) N", last.inner_text()).groups())
+    assert 5.0 < force < 80.0 and 5.0 < mean_force < 80.0 and energy != 0.0
+    shot(page, artifacts_dir, "protocol-trial-result")
     page.get_by_role("tab", name="Reports").click()
     click(page, "End the session and write its report")
     click(page, "Yes, end the session and write its report")
@@ -323,7 +344,15 @@ def test_a_short_peg_in_hole_protocol_runs_to_the_end_and_its_report_opens(brows
                                                           "Completion time (table 4.4)", "Interaction energy (table 4.5)"]
     assert report.locator("div.figure svg").count() == 4
     text = report.inner_text()
-    assert "manual: 2 of 2 complete" in text and "joint-admittance: 2 of 2 complete" in text
+    assert "manual: 2 of 2 complete" in text and "task-admittance: 2 of 2 complete" in text
+    # the task-space trials ran with the therapist's gain: the recording's mode events say so
+    store = Store(clinic["data"] / "clinic.db")
+    try:
+        rec = reading.read(store.session(session)["recording_path"])
+    finally:
+        store.close()
+    task = [e for e in rec.events if e.get("kind") == "mode" and e.get("mode") == "task-admittance"]
+    assert task and all(abs(e["params"]["gain"] - 0.012) < 1e-12 for e in task), task
     assert (clinic["data"] / "reports").is_dir() and list((clinic["data"] / "reports").glob("session-*.pdf"))
     # the report in its own panel, wide (it was a 340 px column), the E-STOP still in view and on top
     assert report.bounding_box()["width"] >= 700
@@ -344,7 +373,6 @@ def test_a_short_peg_in_hole_protocol_runs_to_the_end_and_its_report_opens(brows
     shot(page, artifacts_dir, "fits")
     click(page, "Accept this swivel fit")
     page.get_by_text(re.compile(r"swivel v\d+: held-out error [\d.]+ deg \(accepted\)")).wait_for(timeout=10000)
-    from server.storage.store import Store
 
     st = Store(clinic["data"] / "clinic.db")
     try:
@@ -404,7 +432,6 @@ def test_the_emg_model_is_fitted_on_the_fits_page_with_its_progress_and_accepted
     click(page, "Accept this EMG fit")
     page.get_by_text(re.compile(r"EMG v\d+: held-out R\u00b2 -?[\d.]+ \(mean of joints 1, 2, 4\) \(accepted\)")).wait_for(
         timeout=10000)
-    from server.storage.store import Store
     from controller.emg.mode import N_PACKED
 
     st = Store(clinic["data"] / "clinic.db")
