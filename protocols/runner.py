@@ -61,8 +61,8 @@ class ProtocolRunner:
         # a protocol belongs to the session it started in (one patient per session)
         self.session_id = getattr(server, "session_id", None)
         self.patient_id = getattr(server, "patient_id", None)
-        self.results: list[dict] = []  # per measured trial: RESULT_KEYS (``trial_result``)
-        self._rows: list | None = None  # the running trial's ticks while its switch is held
+        self.results: list[dict] = []  # per measured trial: RESULT_MEASURES and its labels (``trial_result``)
+        self._rows: list | None = None  # the running trial's ticks while its switch is held (t, q, wrench)
 
     @property
     def active(self) -> bool:
@@ -134,16 +134,16 @@ class ProtocolRunner:
 
     def _keep_tick(self, row) -> None:
         if self._rows is not None and row[self._enable] > 0.5:
-            self._rows.append(row)
+            self._rows.append(row[self._columns])  # 32 numbers a tick: 2.6 MB for a 10 s trial
 
     def _measure(self, labels: dict) -> None:
         rows, self._rows = self._rows, None
         if not rows or len(rows) < 3:
             return
         a = np.stack(rows)
-        t = a[:, self._t]
+        t = a[:, 0]
         labels["duration_s"] = float(t[-1] - t[0] + np.median(np.diff(t)))  # press to release, as the report counts it
-        m = trial_metrics(self._arm, t, a[:, self._q], a[:, self._w].reshape(-1, 4, 6), labels)
+        m = trial_metrics(self._arm, t, a[:, 1:8], a[:, 8:32].reshape(-1, 4, 6), labels)
         self.results.append(trial_result(m))
 
     async def run(self) -> dict:
@@ -153,7 +153,8 @@ class ProtocolRunner:
         sides = list(layout.sides)
         fields = layout.arm(sides.index(self.treated_side) if self.treated_side in sides else 0)
         self._arm = model.arm(self.treated_side if self.treated_side in sides else sides[0])
-        self._t, self._enable, self._q, self._w = layout.slices["t_s"], fields["enable"], fields["q_rad"], fields["wrench"]
+        self._enable = fields["enable"]
+        self._columns = np.r_[layout.slices["t_s"], fields["q_rad"], fields["wrench"]]  # t, q (7), wrench (24)
         srv.tick_hooks.append(self._keep_tick)
         try:
             return await self._run(p, srv)

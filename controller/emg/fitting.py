@@ -21,7 +21,8 @@ searched in a box around the DAS4 model's own values (``parameter_box``), mapped
 scale for the scale-like ones). A set that fails step 6's validity check costs ``INVALID_COST``.
 
 Methods: ``lbfgs`` (the default: L-BFGS-B, scipy's, on the gradient by finite differences, each
-probe recomputing only the muscle its parameter belongs to: ``Problem.value_and_gradient``),
+probe recomputing only the muscle its parameter belongs to: ``Problem.value_and_gradient``;
+deterministic, the seed unused),
 ``cma`` (CMA-ES from the ``cma`` package), ``ga`` (the dissertation's steps
 4-8: every parameter moved by (rand - 0.5) * Span, the move kept if the cost falls), ``anneal``
 (``scipy.optimize.dual_annealing``, CEINMS's calibration method). Held-out validation (step 10):
