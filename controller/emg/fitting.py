@@ -20,12 +20,10 @@ muscles"), so that its torque does not pull the fit; its R^2 is still reported. 
 searched in a box around the DAS4 model's own values (``parameter_box``), mapped to [0, 1] (log
 scale for the scale-like ones). A set that fails step 6's validity check costs ``INVALID_COST``.
 
-Methods: ``lbfgs`` (the default: L-BFGS-B, scipy's, on the gradient by finite differences, each
-probe recomputing only the muscle its parameter belongs to: ``Problem.value_and_gradient``;
-deterministic, the seed unused),
-``cma`` (CMA-ES from the ``cma`` package), ``ga`` (the dissertation's steps
-4-8: every parameter moved by (rand - 0.5) * Span, the move kept if the cost falls), ``anneal``
-(``scipy.optimize.dual_annealing``, CEINMS's calibration method). Held-out validation (step 10):
+Methods (``controller/emg/search.py``): ``lbfgs`` (the default: L-BFGS-B on the gradient by
+finite differences, each probe recomputing only the muscle its parameter belongs to,
+``Problem.value_and_gradient``), ``cma``, ``ga`` (the dissertation's), ``anneal``; the box
+(``controller/emg/box.py``). Held-out validation (step 10):
 the fit sees the first repetitions' trials and is scored on the last repetition's.
 """
 
@@ -35,7 +33,6 @@ import math
 import os
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -44,6 +41,9 @@ from controller import frames as F
 from controller import model, validate
 from controller.emg import activation as A
 from controller.emg import hill, paths
+from controller.emg.search import METHOD_RUNS
+from controller.emg.box import (V_MAX_PER_S, das4_values, from_unit, full_params, parameter_box,  # noqa: F401
+                                to_unit, validity_margins)
 from controller.emg.predictor import N_MODEL_JOINTS, joint_torques
 from controller.errors import InputError
 
@@ -51,9 +51,6 @@ FIT_RATE_HZ = 25.0  # the activations' 5 Hz envelope sampled at 2.5 times its Ny
 FIT_BISECTIONS = 14  # L_CE to (bracket, about 1 cm) / 2^14, below 1 um: a force error below 0.3 N
 METHODS = ("lbfgs", "cma", "ga", "anneal")
 INVALID_COST_FACTOR = 10.0  # an invalid set costs this many times the cost of predicting zero torque
-V_MAX_PER_S = 10.0  # the CE's maximal speed, optimal lengths per second (not fitted)
-GA_SPAN = 0.1  # step 4's Span, in the unit box
-CMA_SIGMA0 = 0.15
 FD_STEP = 1e-4  # the gradient's finite-difference step in the unit box (the CE search's precision is 1e-6 of its bracket)
 JOINT_WEIGHTS = np.array([1.0, 1.0, 0.0, 1.0])
 DEFAULT_EVALUATIONS = {"lbfgs": 6000, "cma": 6000, "ga": 60000, "anneal": 60000}
@@ -183,78 +180,6 @@ def _repetitions(rec, press_times) -> list:
         ev = max((e for e in starts if e["t_s"] <= tp + 1e-9), key=lambda e: e["t_s"], default=None)
         out.append(int(ev.get("repetition", 1)) if ev else 1)
     return out
-
-
-# ---------------------------------------------------------------- the parameter box
-_LOG = np.array([True, False, False, True, True, False, True, True, False])  # per PARAMS entry
-
-
-def das4_values() -> dict:
-    """Per muscle: the DAS4 group's summed maximal force and its force-weighted optimal fibre and
-    tendon slack lengths (the published model's own values)."""
-    geo = paths.geometry()
-    raw = geo.raw["elements"]
-    out = {}
-    for i, g in enumerate(paths.MUSCLES):
-        els = geo.groups[g]
-        w = geo.weights[i, [geo.elements.index(e) for e in els]]
-        out[g] = {"f_max_n": float(sum(raw[e]["max_isometric_force_n"] for e in els)),
-                  "l_opt_m": float(sum(wi * raw[e]["optimal_fiber_length_m"] for e, wi in zip(els, w))),
-                  "l_slack_m": float(sum(wi * raw[e]["tendon_slack_length_m"] for e, wi in zip(els, w)))}
-    return out
-
-
-def parameter_box() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(start, lower, upper), each (M, 9) in ``hill.PARAMS`` order: the start from DAS4's values
-    (C1 a quarter of the maximal force: a patient, a Gaussian width of 0.35 optimal lengths, the tendon 3 % longer at
-    the maximal force, the PE engaging at the optimal length, Thelen's k_PE = 5 at 60 % strain),
-    the box around it wide enough for any patient."""
-    start, lo, hi = [], [], []
-    for g in paths.MUSCLES:
-        v = das4_values()[g]
-        f, lo_m, ls = v["f_max_n"], v["l_opt_m"], v["l_slack_m"]
-        se_a1 = f / math.expm1(3.0)
-        pe_a1 = f / math.expm1(5.0)
-        s = [0.25 * f, 0.35 * lo_m, lo_m, se_a1, 3.0 / (0.03 * ls), ls, pe_a1, 5.0 / (0.6 * lo_m), ls + lo_m]
-        lower = [0.05 * f, 0.15 * lo_m, 0.6 * lo_m, se_a1 / 10, s[4] / 4, ls - 0.4 * lo_m, pe_a1 / 100, s[7] / 4,
-                 ls + 0.7 * lo_m]
-        upper = [3.0 * f, 1.0 * lo_m, 1.6 * lo_m, se_a1 * 10, s[4] * 4, ls + 0.4 * lo_m, pe_a1 * 10, s[7] * 4,
-                 ls + 1.6 * lo_m]
-        for k, name in enumerate(hill.PARAMS):  # inside hill's plausible bounds
-            b_lo, b_hi = hill.BOUNDS[name]
-            lower[k], upper[k] = max(lower[k], b_lo), min(upper[k], b_hi)
-            s[k] = min(max(s[k], lower[k]), upper[k])
-        start.append(s), lo.append(lower), hi.append(upper)
-    return np.array(start), np.array(lo), np.array(hi)
-
-
-def to_unit(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    logs = np.broadcast_to(_LOG, p.shape)
-    with np.errstate(divide="ignore", invalid="ignore"):  # np.where evaluates both branches
-        return np.where(logs, np.log(p / lo) / np.log(hi / lo), (p - lo) / (hi - lo))
-
-
-def from_unit(u: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    u = np.clip(u, 0.0, 1.0)
-    logs = np.broadcast_to(_LOG, lo.shape)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(logs, lo * np.power(hi / lo, u), lo + u * (hi - lo))
-
-
-def full_params(p9: np.ndarray) -> np.ndarray:
-    """(M, 9) -> (M, 10): v_max appended (``V_MAX_PER_S`` optimal lengths per second)."""
-    v_max = V_MAX_PER_S * p9[:, 2]
-    return np.column_stack([p9, np.clip(v_max, *hill.BOUNDS["v_max_mps"])])
-
-
-def validity_margins(p9: np.ndarray) -> np.ndarray:
-    """``hill.validity_margin`` per muscle on a fixed grid of forces (the fit's quick check; the
-    result is checked with ``hill.valid`` itself)."""
-    x = np.concatenate([np.geomspace(1e-6, 0.5, 60), np.linspace(0.5, 1.0 - 1e-9, 60)])[None, :]
-    c1, c2, a1, a2 = p9[:, 0:1], p9[:, 1:2], p9[:, 3:4], p9[:, 4:5]
-    f = x * c1
-    margin = (a2 * (f + a1) - f * np.sqrt(2.0 * np.log(1.0 / x)) / c2) / (a2 * a1)
-    return margin.min(axis=1)
 
 
 # ---------------------------------------------------------------- the cost
@@ -428,15 +353,15 @@ def fit(data: TrainingData, method: str = "lbfgs", seed: int = 0, max_evaluation
         target_cost: float | None = None, progress=None, threads: int | None = None) -> FitResult:
     """Fit the seven muscles' parameters on the training rows (``split``) and score them on the
     held-out ones. ``progress(evaluations, best_cost)`` is called as the fit goes; ``target_cost``
-    stops it once reached (to count the evaluations a method needs). CMA-ES evaluates each
-    generation on ``threads`` (default ``workers()``); the baselines are sequential by nature."""
+    stops it once reached (to count the evaluations a method needs). The default's gradient
+    probes and CMA-ES's generations run on ``threads`` (default ``workers()``); the GA and
+    annealing are sequential by nature."""
     method = validate.choice(method, "method", METHODS)
     budget = DEFAULT_EVALUATIONS[method] if max_evaluations is None else \
         validate.integer(max_evaluations, "max_evaluations", 10, 10_000_000)
     seed = validate.integer(seed, "seed", 0, 2 ** 32 - 1)
     train, held = split(data)
     prob = Problem(data, train)
-    rng = np.random.default_rng(seed)
     t0 = time.perf_counter()
     best = {"u": prob.u0.copy(), "cost": prob(prob.u0)}
     history = [(int(round(prob.evaluations)), best["cost"])]
@@ -451,66 +376,7 @@ def fit(data: TrainingData, method: str = "lbfgs", seed: int = 0, max_evaluation
                     progress(int(round(prob.evaluations)), best["cost"])
         return target_cost is not None and best["cost"] <= target_cost
 
-    if method == "cma":
-        import cma
-
-        es = cma.CMAEvolutionStrategy(prob.u0, CMA_SIGMA0, {"bounds": [0.0, 1.0], "seed": seed + 1, "verbose": -9,
-                                                            "maxfevals": budget})
-        done = False
-        with ThreadPoolExecutor(max_workers=threads or workers()) as pool:
-            while not es.stop() and not done and prob.evaluations < budget:
-                xs = es.ask()
-                costs = list(pool.map(prob, xs))
-                for x, c in zip(xs, costs):
-                    done = seen(x, c) or done
-                es.tell(xs, costs)
-    elif method == "lbfgs":
-        from scipy import optimize
-
-        class _Budget(Exception):
-            pass
-
-        with ThreadPoolExecutor(max_workers=threads or workers()) as pool:
-            def f(u):
-                if prob.evaluations >= budget:
-                    raise _Budget
-                c, g = prob.value_and_gradient(u, pool)
-                if seen(u, c):
-                    raise _Budget
-                return c, g
-
-            try:
-                optimize.minimize(f, prob.u0, jac=True, method="L-BFGS-B", bounds=[(0.0, 1.0)] * prob.dim,
-                                  options={"maxiter": 1_000_000, "maxfun": 1_000_000})
-            except _Budget:
-                pass
-    elif method == "ga":
-        current_u, current = prob.u0.copy(), best["cost"]
-        while prob.evaluations < budget:
-            u = np.clip(current_u + (rng.random(prob.dim) - 0.5) * GA_SPAN, 0.0, 1.0)  # steps 4-5
-            c = prob(u)  # steps 6-7 (an invalid set costs INVALID_COST: discarded at step 8)
-            if c < current:
-                current_u, current = u, c
-            if seen(u, c):
-                break
-    else:
-        from scipy import optimize
-
-        class _Stop(Exception):
-            pass
-
-        def f(u):
-            if prob.evaluations >= budget:
-                raise _Stop
-            c = prob(u)
-            if seen(u, c):
-                raise _Stop
-            return c
-
-        try:
-            optimize.dual_annealing(f, bounds=[(0.0, 1.0)] * prob.dim, x0=prob.u0, maxfun=budget, seed=seed)
-        except _Stop:
-            pass
+    METHOD_RUNS[method](prob, budget, seed, threads or workers(), seen, best["cost"])
     wall = time.perf_counter() - t0
     history.append((int(round(prob.evaluations)), best["cost"]))
     params = prob.params(best["u"])
