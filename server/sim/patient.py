@@ -460,8 +460,7 @@ def control_kernel(q0, q1, q2, q, qd, h, emd, axes, points, dyn, gravity, gains,
         integral[j] = min(max(integral[j], -lim), lim)
         t = tau[j] + gains[0, j] * err + gains[1, j] * (v_plan[j] - qd[j]) + gains[2, j] * integral[j]
         tau[j] = min(max(t, -max_torque[j]), max_torque[j])
-    # shared out over the muscles at the posture the force will act in, one EMD ahead (the plan's)
-    static_optimisation_kernel(geometry, mid, q1[:4], v_plan[:4], tau[:4], u_max, excitation, work, u, unmet[:4])
+    static_optimisation_kernel(geometry, mid, q[:4], qd[:4], tau[:4], u_max, excitation, work, u, unmet[:4])
     for j in range(7):
         extra[j] = tau[j]
     for j in range(4):
