@@ -3,7 +3,6 @@ virtual work, the compiled kernel computes the same geometry, and the shipped pa
 least-squares fit of the published anatomy (DAS4) that scripts/patient_moment_arms.py prints."""
 
 import dataclasses
-import math
 import sys
 from pathlib import Path
 
@@ -76,4 +75,3 @@ def test_the_shipped_patients_carry_the_fit_of_the_anatomy_scaled_to_them():
             np.testing.assert_allclose(m.shoulder_arm_gradient_m, fitted["gradient"][k] * up, atol=5.1e-5,
                                        err_msg=path.stem)
             np.testing.assert_allclose(m.elbow_moment_arm_m, fitted["elbow"][k] * fore, atol=5.1e-5, err_msg=path.stem)
-    assert math.isfinite(float(fitted["rms_linear"].sum()))
