@@ -2,8 +2,12 @@
 
     python scripts/record_reference.py [--out tests/data/reference]
 
-Written once with the numpy/Pinocchio code of 2026-12-21 (before the compiled kernels), so that
-the tests can hold the compiled mock and the staged tick to what that code did, to 1e-9:
+First written with the numpy/Pinocchio code of 2026-12-21 (before the compiled kernels), so that
+the tests held the compiled mock and the staged tick to what that code did, to 1e-9 (they did,
+from 0c6e192 to 1e345bd). Re-recorded on 2026-12-24 with the compiled code when the mock
+patient's muscle sharing changed on purpose (docs/decisions.md, "The mock patient shares its
+torque at the posture one EMD ahead"); since then they hold the code to itself, so that no
+change to the mock or the loop moves a trajectory unnoticed:
 
 - ``mock_p01_peg.npz``: patient p01 (seed 101) inserting the peg at chapter 4's target 3 with a
   plate there, the device under gravity compensation computed from each sample; every motor
@@ -30,6 +34,11 @@ from server.devices.clock import SimClock
 from server.sim import MockDevice, Move, Plate
 
 RECORD_EVERY = 10  # states every 10 ms
+# The loop reference's row layout (the single-arm layout of 2026-12-21, before the per-arm one).
+REFERENCE_FIELDS = (("t_s", 1), ("seq", 1), ("period_s", 1), ("lateness_s", 1), ("compute_s", 1), ("io_s", 1),
+                    ("q_rad", 7), ("qd_radps", 7), ("q_des_rad", 7), ("tau_joint_nm", 7), ("tau_motor_nm", 7),
+                    ("wrench", 24), ("enable", 1), ("brakes", 1), ("mode", 1), ("faults", 1), ("elbow_m", 3),
+                    ("wrist_m", 3), ("tool_m", 3))
 
 
 REFERENCE_DIR = Path(__file__).resolve().parents[1] / "tests" / "data" / "reference"
@@ -133,6 +142,13 @@ def loop_reference(seconds: float) -> dict:
     return {"rows": np.array(rows), "seconds": seconds}
 
 
+def in_reference_layout(rows: np.ndarray) -> np.ndarray:
+    """Tick rows of today's layout in ``REFERENCE_FIELDS``' order, as the loop reference is stored."""
+    from server.realtime.loop import TICK_LAYOUT
+
+    return np.column_stack([rows[:, TICK_LAYOUT.slices[name]] for name, _ in REFERENCE_FIELDS])
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", default="tests/data/reference")
@@ -141,7 +157,8 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(out / "mock_p01_peg.npz", **mock_reference("p01_mild", 8.0, "gravity", 3))
     np.savez_compressed(out / "mock_p03_manual.npz", **mock_reference("p03_left_small", 2.5, "manual", None))
-    np.savez_compressed(out / "loop_p01_modes.npz", **loop_reference(3.0))
+    loop = loop_reference(3.0)
+    np.savez_compressed(out / "loop_p01_modes.npz", **{**loop, "rows": in_reference_layout(loop["rows"])})
     for f in sorted(out.glob("*.npz")):
         print(f, f.stat().st_size)
 

@@ -187,8 +187,9 @@ class MockDevice:
         plates = w._plates if len(w.plates) == w._plates_n else w._packed_plates()
         if self.patient is not None:
             pt = self.patient
-            if pt.enable and w.brakes and pt.segments:
+            if pt.enable and w.brakes and pt.segments:  # its arm held: the patient waits (its plan's clock stops)
                 self._braked_s += DT_S
+                pt.plan_delay_s += DT_S
                 if self._braked_s >= GIVE_UP_AFTER_S:
                     pt.give_up(self.t)
             else:

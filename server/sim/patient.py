@@ -460,7 +460,12 @@ def control_kernel(q0, q1, q2, q, qd, h, emd, axes, points, dyn, gravity, gains,
         integral[j] = min(max(integral[j], -lim), lim)
         t = tau[j] + gains[0, j] * err + gains[1, j] * (v_plan[j] - qd[j]) + gains[2, j] * integral[j]
         tau[j] = min(max(t, -max_torque[j]), max_torque[j])
-    static_optimisation_kernel(geometry, mid, q[:4], qd[:4], tau[:4], u_max, excitation, work, u, unmet[:4])
+    # shared at the state the force will act in: the posture predicted one EMD ahead, the plan's
+    # velocity (the measured one in f_v is a delayed positive feedback; docs/decisions.md)
+    q_ahead = np.empty(4)
+    for j in range(4):
+        q_ahead[j] = q[j] + qd[j] * emd
+    static_optimisation_kernel(geometry, mid, q_ahead, v_plan[:4], tau[:4], u_max, excitation, work, u, unmet[:4])
     for j in range(7):
         extra[j] = tau[j]
     for j in range(4):

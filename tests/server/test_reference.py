@@ -1,6 +1,7 @@
-"""The staged, compiled tick and mock against the numpy/Pinocchio code they replaced: the
-reference trajectories of tests/data/reference (scripts/record_reference.py, written on
-2026-12-21 with that code) replayed to 1e-9."""
+"""The staged, compiled tick and mock against their reference trajectories (tests/data/reference,
+scripts/record_reference.py) replayed to 1e-9: first written on 2026-12-21 with the numpy/Pinocchio
+code the compiled kernels replaced (held to it from 0c6e192 to 1e345bd), re-recorded on 2026-12-24
+after a deliberate change to the mock patient's muscle sharing (docs/decisions.md)."""
 
 import os
 
@@ -13,11 +14,6 @@ REF = os.path.join(os.path.dirname(os.path.dirname(__file__)), "data", "referenc
 # Ticks replayed (all by default; the plain-Python run of tests/controller/test_kernels.py, with
 # NUMBA_DISABLE_JIT=1, replays the first 600: the same source interpreted is ~100x slower).
 TICKS = int(os.environ.get("EXO_REFERENCE_TICKS", "0")) or None
-# The row layout the reference was recorded with (before the per-arm layout).
-OLD_FIELDS = (("t_s", 1), ("seq", 1), ("period_s", 1), ("lateness_s", 1), ("compute_s", 1), ("io_s", 1),
-              ("q_rad", 7), ("qd_radps", 7), ("q_des_rad", 7), ("tau_joint_nm", 7), ("tau_motor_nm", 7),
-              ("wrench", 24), ("enable", 1), ("brakes", 1), ("mode", 1), ("faults", 1), ("elbow_m", 3),
-              ("wrist_m", 3), ("tool_m", 3))
 
 
 def _record_reference():
@@ -36,9 +32,10 @@ def test_the_closed_loop_through_three_modes_matches_the_numpy_loop():
     ref = np.load(os.path.join(REF, "loop_p01_modes.npz"))["rows"][:TICKS]
     seconds = len(ref) / 1000.0
     rows = _record_reference().loop_reference(seconds)["rows"]
-    old = TickLayout(OLD_FIELDS)
+    fields = _record_reference().REFERENCE_FIELDS
+    old = TickLayout(fields)
     assert rows.shape[0] == ref.shape[0]
-    for name, _ in OLD_FIELDS:
+    for name, _ in fields:
         if name in ("compute_s", "io_s", "mode"):
             continue
         a, b = ref[:, old.slices[name]], rows[:, TICK_LAYOUT.slices[name]]
