@@ -106,7 +106,8 @@ class ProtocolRunner:
             deep = t.pose(self.height, self.side, -self.protocol.insert_depth_m)
             return [Move(pre, dwell_s=0.2), Move(deep, duration_s=0.8, dwell_s=0.3), Move(pre, duration_s=0.6),
                     Move(None)]
-        return [Move(t.pose(self.height, self.side), dwell_s=0.3), Move(None)]
+        free = self.protocol.hand_free
+        return [Move(t.pose(self.height, self.side), dwell_s=0.3, hand_free=free), Move(None, hand_free=free)]
 
     def hole(self, target_name: str) -> tuple[list, list]:
         """A peg target's hole: the point on the plate's face and the unit insertion direction (the

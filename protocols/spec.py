@@ -10,7 +10,8 @@ in an order drawn from the recorded seed), interleave_modes (default false: each
 block, in the order of ``modes``; true: every repetition runs each mode x target condition once, in
 an order drawn from the seed, as chapter 6's experiment), bilateral (default false: true for both
 arms, the targets the unaffected arm's and the affected arm mirroring them, issue 18), sequence
-(optional fixed order of target names),
+(optional fixed order of target names), hand_free (default false; true for a touch that leaves the
+hand's orientation to the patient, so that its own swivel habit sets the elbow: chapter 5's reaches),
 insert_depth_m, standoff_m, and [targets.NAME] tables with position_floor_m (x right, y forward
 from the shoulder, z up from the floor), hole_yaw_deg and roll_deg (see protocols/targets.py).
 """
@@ -61,6 +62,7 @@ class Protocol:
     plates: bool = False  # the mock places the target plates (contact) where the holes are
     interleave_modes: bool = False
     bilateral: bool = False  # both arms: the targets are the unaffected arm's, the affected one mirrors them
+    hand_free: bool = False  # a touch that leaves the hand's orientation to the patient (the targets' yaw and roll unused)
     source: str = ""
 
     def target(self, name: str) -> Target:
@@ -94,9 +96,17 @@ class Protocol:
         return self.repetitions * len(self.modes) * (len(self.sequence) or len(self.targets))
 
 
+def _hand_free(doc: dict, kind: str) -> bool:
+    free = _boolean(doc.get("hand_free", False), "hand_free")
+    if free and kind != "touch":
+        raise InputError("hand_free", "is true for a peg protocol", "false (a peg goes in at the hole's orientation)")
+    return free
+
+
 def parse(doc: dict, source: str = "") -> Protocol:
     known = {"name", "title", "kind", "repetitions", "modes", "rest_between_s", "instructions", "targets",
-             "randomise", "sequence", "insert_depth_m", "standoff_m", "plates", "interleave_modes", "bilateral"}
+             "randomise", "sequence", "insert_depth_m", "standoff_m", "plates", "interleave_modes", "bilateral",
+             "hand_free"}
     for k in doc:
         if k not in known:
             raise InputError(k, "is not a protocol key", ", ".join(sorted(known)))
@@ -138,6 +148,7 @@ def parse(doc: dict, source: str = "") -> Protocol:
         standoff_m=validate.scalar(doc.get("standoff_m", 0.04), "standoff_m", 0.0, 0.2, " m"),
         plates=_boolean(doc.get("plates", False), "plates"),
         interleave_modes=_boolean(doc.get("interleave_modes", False), "interleave_modes"),
+        hand_free=_hand_free(doc, kind),
         bilateral=_boolean(doc.get("bilateral", False), "bilateral"), source=source)
 
 

@@ -48,7 +48,7 @@ from controller import model
 from controller.errors import ExoError
 from controller.urdf import urdf_text
 from server.sim.config import PatientConfig
-from server.sim.habit import PLAN_MARGIN_RAD, SwivelHabit
+from server.sim.habit import PLAN_MARGIN_RAD, SwivelHabit, reach_path, touch_posture
 from controller.trial import Move  # noqa: F401  (re-exported: what a trial asks of the patient)
 from controller.frames import ArmConsts, links_kernel
 from server.sim.muscles import MuscleSet, static_optimisation_kernel, torques_kernel
@@ -134,6 +134,7 @@ class _Segment:
     dwell: float = 0.0
     aim: np.ndarray = None  # correction to ``end`` learned from seeing the peg
     started: bool = False  # ``start`` rebased to where the arm was when the move began
+    path: object = None  # a hand-free reach's offsets from the joint-space line, by fraction (habit_path)
 
     def __post_init__(self):
         self.aim = np.zeros(7)
@@ -224,20 +225,29 @@ class VirtualPatient:
         t += 0.25  # from pressing the switch to starting to move
         self.segments = []
         q_from = np.array(q_now, dtype=float)
-        poses = [np.asarray(mv.tool_pose, float) for mv in moves if mv.tool_pose is not None and mv.swivel_rad is None]
+        poses = [np.asarray(mv.tool_pose, float) for mv in moves
+                 if mv.tool_pose is not None and mv.swivel_rad is None and not mv.hand_free]
         common, margin = self.habit.trial_intervals(poses) if poses else (None, PLAN_MARGIN_RAD)
         lo, hi = self.device_limits[:, 0] + margin, self.device_limits[:, 1] - margin
         # one elbow posture for the whole trial where one serves all its poses (an insertion is not
         # made while the elbow swings), chosen at the first: the habit's, inside the trial's swivels
         phi = self.habit.choose(poses[0], q_from, common) if poses and common else None
         for mv in moves:
-            q_to = REST_Q_RAD.copy() if mv.tool_pose is None else self._ik(
-                np.asarray(mv.tool_pose, float), q_from, phi if mv.swivel_rad is None else mv.swivel_rad)
+            tool_pose = None if mv.tool_pose is None else np.asarray(mv.tool_pose, float)
+            if mv.hand_free and tool_pose is not None:  # the tip's place; the hand's orientation its own
+                q_to = touch_posture(self.habit, tool_pose[:3, 3], REST_Q_RAD[4:7], q_from, tool_pose[:3, :3])
+                q_to = self._ik(tool_pose, q_from) if q_to is None else q_to
+                tool_pose = np.array(K.forward(self.arm, q_to).tool)
+            else:
+                q_to = REST_Q_RAD.copy() if tool_pose is None else self._ik(
+                    tool_pose, q_from, phi if mv.swivel_rad is None else mv.swivel_rad)
             q_to = np.clip(q_to, lo, np.maximum(hi, lo))
+            path, shortest = reach_path(self.habit, q_from, q_to, PEAK_JOINT_SPEED_RADPS * self.cfg.reach_speed) \
+                if mv.hand_free else (None, 0.0)
             # a scripted duration is kept unless it would make a joint faster than the patient's peak
             dur = max(mv.duration_s, self._peak_limited(q_from, q_to)) if mv.duration_s else self._duration(q_from, q_to)
-            self.segments.append(_Segment(t, dur, q_from, q_to, None if mv.tool_pose is None else
-                                          np.asarray(mv.tool_pose, float), mv.dwell_s))
+            dur = max(dur, shortest)
+            self.segments.append(_Segment(t, dur, q_from, q_to, tool_pose, mv.dwell_s, path=path))
             q_from = q_to
             t += dur + mv.dwell_s
         self.release_at_s = t + 0.3
@@ -296,7 +306,8 @@ class VirtualPatient:
         prev = self._previous_aim(seg)
         if seg.tool_pose is not None and not seg.aim.any():
             seg.aim = prev.copy()  # what it learned aiming at the last target carries over
-        return seg.start + prev + (seg.end + seg.aim - seg.start - prev) * x
+        q = seg.start + prev + (seg.end + seg.aim - seg.start - prev) * x
+        return q if seg.path is None else q + seg.path(x)
 
     def _previous_aim(self, seg: _Segment) -> np.ndarray:
         i = self.segments.index(seg)
