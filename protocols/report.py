@@ -53,6 +53,33 @@ LABELS = {key: label for measures in TABLES.values() for key, label in measures}
     "energy_total_j": "Overall energy (J)", "energy_neg_j": "Negative energy (J)", "energy_pos_j": "Positive energy (J)",
     "path_tip_m": "Tip path (m)", "path_elbow_m": "Elbow path (m)"}  # the names the comparisons print
 COMPARED = ["duration_s", "force_mean_n.all", "energy_pos_j", "energy_neg_j", "path_tip_m", "path_elbow_m", "sparc"]
+TASK_ENERGY = (("energy_pos_j", "positive"), ("energy_neg_j", "negative"), ("energy_total_j", "overall"))
+# the dissertation's task interaction energy (J) per mode, where it reports one (section 5.5, table 5.2)
+TASK_REFERENCE = {"swivel-reach": {"task-admittance": 46.79, "swivel-admittance": 42.07}}
+
+
+def task_energy(trials) -> dict:
+    """A task is one repetition through every target of the protocol in one mode (chapter 5's RP ->
+    T1 -> RP -> T2 -> RP -> T3 -> RP): per mode, each measure of ``TASK_ENERGY`` summed over a
+    repetition's trials where all of them completed (mean, 95 % CI, n), and the modes compared on
+    the task sums (one-way ANOVA and the comparison of its means)."""
+    targets = {t.target for t in trials}
+    by = {}
+    for t in trials:
+        if t.status == "complete":
+            by.setdefault((t.mode, t.repetition), {})[t.target] = t.scalars()
+    sums = {}
+    for (mode, _), done in by.items():  # (in the order the trials ran)
+        if len(targets) > 1 and set(done) == targets:
+            for key, _ in TASK_ENERGY:
+                sums.setdefault(mode, {}).setdefault(key, []).append(sum(v[key] for v in done.values()))
+    out = {"modes": {m: {k: stats.mean_ci(v) for k, v in d.items()} for m, d in sums.items()}}
+    if len(sums) >= 2:
+        vals = [x for d in sums.values() for x in d["energy_pos_j"]]
+        labels = [m for m, d in sums.items() for _ in d["energy_pos_j"]]
+        out["energy_pos_j"] = {"anova": stats.anova(vals, {"mode": labels}),
+                               "multiple": stats.marginal_comparison(vals, {"mode": labels}, "mode")}
+    return out
 
 
 def summarise(a: SessionAnalysis) -> dict:
@@ -78,7 +105,8 @@ def summarise(a: SessionAnalysis) -> dict:
     rows = trial_rows(a)
     return {"session": a.session, "protocol": (a.protocol or {}).get("protocol"),
             "seed": (a.protocol or {}).get("seed"), "modes": per_mode, "unavailable_modes": a.unavailable_modes,
-            "comparisons": comparisons, "issues": a.issues, "trials": len(a.trials), "trial_rows": rows,
+            "comparisons": comparisons, "tasks": task_energy(a.trials), "issues": a.issues, "trials": len(a.trials),
+            "trial_rows": rows,
             "insertions": [f"at {r['at']}, {r['mode']}, target {r['target']}, repetition {r['repetition']}: "
                            f"{t.insertion['note']}" for r, t in zip(rows, a.trials) if t.insertion is not None]}
 
@@ -222,6 +250,25 @@ def _html_tables(summary: dict) -> str:
     return "\n".join(parts)
 
 
+def _html_tasks(summary: dict) -> str:
+    tasks = summary.get("tasks", {}).get("modes", {})
+    if not tasks:
+        return "<p id='tasks'>No repetition went through every target in one mode.</p>"
+    ref = TASK_REFERENCE.get(summary.get("protocol") or "", {})
+    head = "".join(f"<th>{label} (J)</th>" for _, label in TASK_ENERGY)
+    body = "".join(
+        f"<tr><th>{html.escape(m)}</th>"
+        + "".join(f"<td data-task='{k}' data-mode='{html.escape(m)}'>{_fmt(d[k]['mean'])} {_pm(d[k]['ci95'])}</td>"
+                  for k, _ in TASK_ENERGY)
+        + f"<td>{d['energy_pos_j']['n']}</td><td>{_fmt(ref.get(m)) if m in ref else ''}</td></tr>"
+        for m, d in tasks.items())
+    pairs = summary["tasks"].get("energy_pos_j", {}).get("multiple", {}).get("pairs", {})
+    test = "".join(f"<li>positive energy, {html.escape(k)}: {_fmt(v['difference'])} J "
+                   f"({_fmt(v['ci95'][0])} .. {_fmt(v['ci95'][1])}), p {_fmt(v['p'])}</li>" for k, v in pairs.items())
+    return (f"<table class='metrics' id='tasks'><tr><th></th>{head}<th>tasks</th><th>dissertation (J)</th></tr>{body}"
+            f"</table><ul>{test}</ul>")
+
+
 def comparison_absent(summary: dict) -> str:
     """Why there is no comparison between modes (never "only one mode" for zero)."""
     done = [m for m, v in summary["modes"].items() if v.get("complete", 0) > 0]
@@ -286,6 +333,7 @@ report</title><style>{CSS}</style></head><body>
 <div class="issues"><b>Data quality</b><ul id="issues">{issues}</ul></div>
 <h2>Trials, by session time</h2>{_html_trials(summary)}
 <h2>Tables</h2>{_html_tables(summary)}
+<h2>Task energy (a repetition through every target)</h2>{_html_tasks(summary)}
 <h2>Insertions (section 4.2)</h2><ul id="insertions">{insertions}</ul>
 <h2>Comparisons between modes</h2>{_html_comparisons(summary)}
 <h2>Profiles and distributions</h2>{figs}

@@ -32,3 +32,8 @@ def test_swivel_support_lowers_the_mouth_rule_patients_task_energy(tmp_path):
     assert task["swivel-admittance"] < task["task-admittance"]
     anova = out["comparisons"]["energy_pos_j"]["anova"]
     assert {"mode", "target"} <= set(anova)
+    # the report's task energy: the repetition's three reaches summed, per mode
+    tasks = out["tasks"]["modes"]
+    for m, total in task.items():
+        assert tasks[m]["energy_pos_j"]["n"] == 1 and abs(tasks[m]["energy_pos_j"]["mean"] - total) < 1e-9
+        assert tasks[m]["energy_total_j"]["mean"] < tasks[m]["energy_pos_j"]["mean"]  # the negative part counted

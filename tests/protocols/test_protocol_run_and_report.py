@@ -133,7 +133,7 @@ def test_the_report_renders_in_chromium_with_every_plot_and_table(run, written, 
         assert page.locator(f"#fig-{name} svg path").count() > 20  # curves and axes, not an empty frame
     headings = page.locator("h3").all_inner_texts()
     assert headings == list(R.TABLES)
-    assert page.locator("table.metrics").count() == len(R.TABLES) + 2  # + the trials and the comparisons
+    assert page.locator("table.metrics").count() == len(R.TABLES) + 3  # + the trials, the task energy, the comparisons
     trials = page.locator("#trials tr").all_inner_texts()[1:]  # each trial labelled by its time in the session
     assert len(trials) == run["summary"]["trials"]
     clocks = [t.split("\t")[0] for t in trials]
@@ -152,6 +152,14 @@ def test_the_report_renders_in_chromium_with_every_plot_and_table(run, written, 
         c = cells.nth(i)
         key, mode = c.get_attribute("data-key"), c.get_attribute("data-mode")
         assert c.inner_text() == R._fmt(s["modes"][mode]["metrics"][key]["mean"]), (key, mode)
+    tasks = page.locator("td[data-task]")  # a repetition's trials summed, per mode (chapter 5's task energy)
+    assert tasks.count() == len(R.TASK_ENERGY) * len(s["tasks"]["modes"]) > 0
+    for i in range(tasks.count()):
+        c = tasks.nth(i)
+        key, mode = c.get_attribute("data-task"), c.get_attribute("data-mode")
+        m = s["tasks"]["modes"][mode][key]
+        want = f"{R._fmt(m['mean'])} ±{R._fmt(m['ci95'])}" if m["n"] > 1 else f"{R._fmt(m['mean'])} -"
+        assert c.inner_text() == want, (key, mode)
     page.close()
 
 
