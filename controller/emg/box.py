@@ -36,8 +36,9 @@ def parameter_box() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     the maximal force, the PE engaging at the optimal length, Thelen's k_PE = 5 at 60 % strain),
     the box around it wide enough for any patient."""
     start, lo, hi = [], [], []
+    values = das4_values()
     for g in paths.MUSCLES:
-        v = das4_values()[g]
+        v = values[g]
         f, lo_m, ls = v["f_max_n"], v["l_opt_m"], v["l_slack_m"]
         se_a1 = f / math.expm1(3.0)
         pe_a1 = f / math.expm1(5.0)

@@ -453,7 +453,8 @@ def control_kernel(q0, q1, q2, q, qd, h, emd, axes, points, dyn, gravity, gains,
     """The numeric part of ``VirtualPatient.control``: the planned velocity and acceleration
     from three samples of the plan (q0, q1, q2, h apart), its inverse dynamics (``rnea_chain``),
     PD on the state predicted one EMD ahead plus the leaky integral (clamped to what the strength
-    allows), the torque clamped to the strength, the muscles' share by static optimisation and
+    allows), the torque clamped to the strength, the muscles' share by static optimisation (at that
+    predicted posture and the plan's velocity) and
     what is left to "other muscles" (at most ``residual_fraction`` of each joint's strength).
     ``gains`` (4, 7): KP, KD, KI, the integral's leak rate in row 3, column 0."""
     a_plan = np.empty(7)
@@ -464,19 +465,18 @@ def control_kernel(q0, q1, q2, q, qd, h, emd, axes, points, dyn, gravity, gains,
     tau = np.empty(7)
     rnea_chain(links, axes_world, dyn, v_plan, a_plan, gravity, tau, scratch)
     leak = gains[3, 0]
+    q_ahead = np.empty(7)  # the state predicted one EMD ahead: the PD's and the muscles' share's posture
     for j in range(7):
-        err = q1[j] - (q[j] + qd[j] * emd)
+        q_ahead[j] = q[j] + qd[j] * emd
+        err = q1[j] - q_ahead[j]
         integral[j] += (err - leak * integral[j]) * h
         lim = max_torque[j] / gains[2, j]
         integral[j] = min(max(integral[j], -lim), lim)
         t = tau[j] + gains[0, j] * err + gains[1, j] * (v_plan[j] - qd[j]) + gains[2, j] * integral[j]
         tau[j] = min(max(t, -max_torque[j]), max_torque[j])
-    # shared at the state the force will act in: the posture predicted one EMD ahead, the plan's
-    # velocity (the measured one in f_v is a delayed positive feedback; docs/decisions.md)
-    q_ahead = np.empty(4)
-    for j in range(4):
-        q_ahead[j] = q[j] + qd[j] * emd
-    static_optimisation_kernel(geometry, mid, q_ahead, v_plan[:4], tau[:4], u_max, excitation, work, u, unmet[:4])
+    # shared at the state the force will act in: the predicted posture, the plan's velocity (the
+    # measured one in f_v is a delayed positive feedback; docs/decisions.md)
+    static_optimisation_kernel(geometry, mid, q_ahead[:4], v_plan[:4], tau[:4], u_max, excitation, work, u, unmet[:4])
     for j in range(7):
         extra[j] = tau[j]
     for j in range(4):

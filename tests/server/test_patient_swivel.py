@@ -111,7 +111,7 @@ def test_a_hand_free_touch_puts_the_tip_on_the_target_at_the_habits_swivel_with_
             at_habit += 1
         else:
             assert min(min(abs(wrap(got - a)), abs(wrap(got - b))) for a, b in intervals) < 1e-6
-    assert at_habit >= 2  # (p01: 2 of 3; the others: 3 of 3)
+    assert at_habit >= 2  # (p01 and p04: 2 of 3, T1's interval clamps them; p03, p05: 3 of 3)
 
 
 @pytest.mark.parametrize("name", PATIENTS)
