@@ -146,3 +146,56 @@ def _warm() -> None:
     from controller.model import arm
 
     GravityModel(arm("right")).torque(np.zeros(N_JOINTS))
+
+
+def fit_document(fits: dict, how: str) -> dict:
+    """The gravity fit file's contents: ``fits`` side -> ``GravityFit``; ``how`` says where it came
+    from (the device, the procedure)."""
+    return {"kind": "exo-ul7 gravity fit", "how": how,
+            "arms": {side: {"params": [float(x) for x in f.params], "rank": f.rank, "n_poses": f.n_poses,
+                            "residual_rms_nm": [float(x) for x in f.residual_rms_nm]} for side, f in fits.items()}}
+
+
+def params_from_document(doc, where: str = "gravity fit") -> dict:
+    """side -> pi (28,) from a ``fit_document``; a malformed one is refused naming the field."""
+    if not isinstance(doc, dict) or doc.get("kind") != "exo-ul7 gravity fit" or not isinstance(doc.get("arms"), dict):
+        raise InputError(where, "is not a gravity fit", "the JSON `exo-clinic identify-gravity --out` writes")
+    out = {}
+    for side, entry in doc["arms"].items():
+        validate.choice(side, f"{where}: arms", ("right", "left"))
+        p = validate.vector(entry.get("params") if isinstance(entry, dict) else None, f"{where}: arms.{side}.params",
+                            N_PARAMS)
+        out[side] = p
+    return out
+
+
+PLAUSIBLE_NM = 3.0  # a fit may differ from table A.3 by this much on any joint at any of the check poses
+
+
+def check_plausible(a: Arm, params, where: str = "gravity fit") -> np.ndarray:
+    """``params`` if its torques stay within ``PLAUSIBLE_NM`` of table A.3's at 64 poses across
+    the joint range (a fit of another device, or of a device with a tool left on, is refused)."""
+    params = validate.vector(params, f"{where}: params", N_PARAMS)
+    fitted, table = GravityModel(a, params), GravityModel(a)
+    from controller.model import random_configurations
+
+    worst = max(float(np.max(np.abs(fitted.torque(q) - table.torque(q))))
+                for q in random_configurations(a, 64, np.random.default_rng(0)))
+    if worst > PLAUSIBLE_NM:
+        raise InputError(f"{where}: params", f"predict torques {worst:.2f} N m from table A.3's",
+                         f"a fit of this device (within {PLAUSIBLE_NM:g} N m on every joint)")
+    return params
+
+
+def models_for(arms, params_by_side: dict | None):
+    """The loop's gravity models (``LoopCore(gravity=...)``): None (table A.3) without a fit, else
+    one fitted model per arm; every arm needs its side's fit."""
+    if not params_by_side:
+        return None
+    out = []
+    for a in arms:
+        if a.side not in params_by_side:
+            raise InputError("gravity fit", f"has no {a.side} arm (it has {sorted(params_by_side)})",
+                             "a fit of each arm of this device")
+        out.append(GravityModel(a, check_plausible(a, params_by_side[a.side])))
+    return tuple(out)

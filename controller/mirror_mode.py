@@ -144,7 +144,20 @@ class _Follower:
     def restart(self, est) -> None:
         self.q_target[:] = est.q
         self.qd_target[:] = 0.0
-        self.s[S_RELEASED] = self.s[S_VALID] = self.s[S_OVER] = 0.0
+        self.s[S_RELEASED] = self.s[S_VALID] = 0.0
+
+    def braked_backstop(self, est, limit_n: float) -> bool:
+        """The backstop while the switch is held and the brakes are on (the supervisor's preload
+        after a press or a reset): a strap force past it for STRAP_FAULT_S faults before the
+        brakes would release onto it. With the switch released the count starts afresh."""
+        if not est.enable:
+            self.s[S_OVER] = 0.0
+            return False
+        strap = max(math.sqrt(float(est.wrench_world[k, 0] ** 2 + est.wrench_world[k, 1] ** 2
+                                    + est.wrench_world[k, 2] ** 2)) for k in range(3))
+        self.s[S_STRAP] = strap
+        self.s[S_OVER] = self.s[S_OVER] + est.dt_s if strap > STRAP_FAULT_FACTOR * limit_n else 0.0
+        return self.s[S_OVER] >= STRAP_FAULT_S - 1e-9
 
     @property
     def refused_ticks(self) -> int:
@@ -186,6 +199,7 @@ def _step(st: _State, est, p: dict, data: dict, cmd: ModeCommand):
         return st
     f, peer = st.follower, est.peer
     if est.brakes or not est.enable or est.pressed or peer is None:
+        over = f.braked_backstop(est, p["strap_force_limit"])  # (False, the count zeroed, with the switch released)
         f.restart(est)
         cmd.hold_at(est.q, est.qd if est.enable and not est.brakes else ZERO_7)
     else:
@@ -199,10 +213,10 @@ def _step(st: _State, est, p: dict, data: dict, cmd: ModeCommand):
                              f.qd_mirror, f.q_target, f.qd_target, f.s, p["max_speed"] * est.dt_s,
                              p["strap_force_limit"], est.dt_s, cmd.q_des, cmd.qd_des)
         cmd.has_q_des = cmd.has_qd_des = True
-        if over:
-            cmd.request_fault("strap_force", f"a strap of the {est.arm.side} arm reads {f.s[S_STRAP]:.0f} N for "
-                              f"{STRAP_FAULT_S * 1e3:.0f} ms; allowed {p['strap_force_limit']:g} N (the pull eases "
-                              f"from {GOVERNOR_SOFT * 100:.0f} %, the fault at {STRAP_FAULT_FACTOR * 100:.0f} %)")
+    if over:
+        cmd.request_fault("strap_force", f"a strap of the {est.arm.side} arm reads {f.s[S_STRAP]:.0f} N for "
+                          f"{STRAP_FAULT_S * 1e3:.0f} ms; allowed {p['strap_force_limit']:g} N (the pull eases "
+                          f"from {GOVERNOR_SOFT * 100:.0f} %, the fault at {STRAP_FAULT_FACTOR * 100:.0f} %)")
     cmd.stiffness_scale = p["stiffness"]
     support(cmd, p)
     return st

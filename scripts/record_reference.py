@@ -6,7 +6,10 @@ First written with the numpy/Pinocchio code of 2026-12-21 (before the compiled k
 the tests held the compiled mock and the staged tick to what that code did, to 1e-9 (they did,
 from 0c6e192 to 1e345bd). Re-recorded on 2026-12-24 with the compiled code when the mock
 patient's muscle sharing changed on purpose (docs/decisions.md, "The mock patient shares its
-torque at the posture one EMD ahead"); since then they hold the code to itself, so that no
+torque at the posture one EMD ahead"), and again that day when the mock's device came to differ
+from the controller's model ("The mock's device differs from the controller's model") and the
+brakes to stay on while the torque builds ("The brakes release once the motors carry the
+device"); since then they hold the code to itself, so that no
 change to the mock or the loop moves a trajectory unnoticed:
 
 - ``mock_p01_peg.npz``: patient p01 (seed 101) inserting the peg at chapter 4's target 3 with a

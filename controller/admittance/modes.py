@@ -84,7 +84,7 @@ _TASK = (
     Param("compliance", 0.0, 0.0, 0.0001, "m/N", "spring term k_p of eq. 4.7 (with stiff straps k_p K > 1 oscillates)",
           label="Compliance", display_scale=1000.0, display_unit="mm/N"),
     Param("force_rate", 0.0, 0.0, 0.05, "s", "k_d of eq. 4.7 (the force-rate term, -k_d x')", label="Force-rate damping"),
-    Param("max_lead", 0.03, 0.005, 0.08, "m", "saturation of the target's lead over the wrist (anti-windup)",
+    Param("max_lead", 0.03, 0.005, 0.04, "m", "saturation of the target's lead over the wrist (anti-windup)",
           label="Largest lead", display_scale=100.0, display_unit="cm"),
     Param("decay", 0.5, 0.0, 5.0, "1/s", "rate at which the target falls back to the current pose", label="Decay"),
     Param("gain_orientation", 3.0, 0.2, 5.0, "rad/(N m s)", "wrist rotation speed per N m (eq. 4.13-4.16)",

@@ -69,6 +69,26 @@ def _cmd_experiment(args) -> int:
     return EXIT_OK
 
 
+def _cmd_identify_gravity(args) -> int:
+    from controller.gravity import fit_document
+    from server.sim import gravity_id
+
+    err = None if args.exact else True
+    result = gravity_id.identify_mock(args.poses, args.seed, args.side, model_error=err)
+    out = gravity_id.summary(result)
+    if args.out:
+        doc = fit_document({args.side: result["fit"]}, f"identified on the mock device ({args.poses} held poses, "
+                           f"seed {args.seed}{', exact model' if args.exact else ', default model error'})")
+        Path(args.out).write_text(json.dumps(doc, indent=1), encoding="utf-8")
+        out["out"] = args.out
+    rms = lambda v: ", ".join(f"{x:.3f}" for x in v)  # noqa: E731
+    _print(out, args.json, f"gravity identified from {out['n_poses']} held poses (rank {out['rank']} of 28)\n"
+           f"  RMS torque error against the mock's own model, joints 1-7 (N m): {rms(out['rms_fit_nm'])}\n"
+           f"  table A.3's, for comparison: {rms(out['rms_table_nm'])}"
+           + (f"\n  wrote {args.out} (exo-clinic serve --gravity-fit {args.out})" if args.out else ""))
+    return EXIT_OK
+
+
 def _cmd_model(args) -> int:
     a = model.arm(args.side)
     info = {"side": a.side, "upper_length_m": a.upper_length_m, "lower_length_m": a.lower_length_m,
@@ -295,6 +315,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--realtime", action="store_true",
                    help="mock: run the 1 kHz real-time loop process even where the start-up check would choose "
                         "simulated time")
+    s.add_argument("--gravity-fit", metavar="FILE",
+                   help="the device's identified gravity model (identify-gravity --out) instead of table A.3's")
     s.add_argument("--no-ui", action="store_true", help="run without the browser UI")
     s.add_argument("--verbose", action="store_true", help="print the loop's state every second")
     s.set_defaults(func=_cmd_serve)
@@ -403,6 +425,15 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--out", help="chapter4, emg-reach: keep each subject's store and recordings in OUT/SUBJECT")
     ex.add_argument("--json", action="store_true")
     ex.set_defaults(func=_cmd_experiment)
+
+    gi = sub.add_parser("identify-gravity", help="identify the mock device's gravity model from held poses")
+    gi.add_argument("--poses", type=int, default=30, help="held poses (default 30; 8 .. 500)")
+    gi.add_argument("--seed", type=int, default=0, help="which poses")
+    gi.add_argument("--side", choices=model.SIDES, default="right")
+    gi.add_argument("--exact", action="store_true", help="the mock without its model error (docs/mock-device.md)")
+    gi.add_argument("--out", help="write the fit here (JSON), for serve --gravity-fit")
+    gi.add_argument("--json", action="store_true")
+    gi.set_defaults(func=_cmd_identify_gravity)
 
     m = sub.add_parser("model", help="print the device model of one arm")
     m.add_argument("--side", choices=model.SIDES, default="right")

@@ -26,6 +26,7 @@ import numpy as np
 from controller import model
 from controller import modes as M
 from controller.emg.activation import CHECK_WINDOW_S
+from controller.gravity import models_for
 from controller.errors import ExoError, InputError
 from server.storage import recording
 from server.devices.clock import SimClock
@@ -47,6 +48,7 @@ class ServerConfig:
     realtime: bool = True
     rate_hz: float = 1000.0
     data_dir: Path = Path("var")
+    gravity_params: dict | None = None  # side -> identified gravity parameters (28); None: table A.3
 
     @property
     def store_path(self) -> Path:
@@ -55,6 +57,10 @@ class ServerConfig:
     @property
     def recordings_dir(self) -> Path:
         return Path(self.data_dir) / "recordings"
+
+
+def _lists(params_by_side: dict | None) -> dict | None:
+    return None if params_by_side is None else {k: [float(x) for x in v] for k, v in params_by_side.items()}
 
 
 def decode_row(row: np.ndarray, layout: TickLayout = TICK_LAYOUT) -> dict:
@@ -170,7 +176,8 @@ class ClinicServer:
         if cfg.realtime:
             from server.realtime.process import ProcessRunner
 
-            spec = {"device": cfg.device, "options": cfg.device_options, "rate_hz": cfg.rate_hz}
+            spec = {"device": cfg.device, "options": cfg.device_options, "rate_hz": cfg.rate_hz,
+                    "gravity_params": _lists(cfg.gravity_params)}
             self.runner = await asyncio.to_thread(ProcessRunner, spec)
             self._cpus_before = _keep_off_cpu(self.runner.info["setup"].get("cpu"))
             self.arm = model.arm(self.runner.info["side"])
@@ -188,14 +195,15 @@ class ClinicServer:
                 self.device = BilateralMock(clock=clock, **cfg.device_options)
                 self.arm = self.device.affected.arm
                 core = LoopCore(self.device.arms, LoopConfig(rate_hz=cfg.rate_hz, affected_side=self.device.affected_side,
-                                                             shoulder_width_m=self.device.shoulder_width_m))
+                                                             shoulder_width_m=self.device.shoulder_width_m),
+                                gravity=models_for(self.device.arms, cfg.gravity_params))
                 patient = self.device.affected.patient
             else:
                 from server.sim import MockDevice
 
                 self.device = MockDevice(clock=clock, **cfg.device_options)
                 self.arm = self.device.arm
-                core = LoopCore(self.arm, LoopConfig(rate_hz=cfg.rate_hz))
+                core = LoopCore(self.arm, LoopConfig(rate_hz=cfg.rate_hz), gravity=models_for((self.arm,), cfg.gravity_params))
                 patient = self.device.patient
             self.runner = SimRunner(core, self.device, clock)
             self.layout, self.record_info = core.layout, core.describe()
@@ -431,6 +439,7 @@ class ClinicServer:
         session = {"session_id": self.session_id, "patient_id": patient.id, "side": patient.side,
                    "device": self.config.device, "device_options": self.config.device_options,
                    "rate_hz": self.config.rate_hz, "realtime": self.config.realtime,
+                   "gravity_params": _lists(self.config.gravity_params),  # None: table A.3's
                    "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
         extra = {"patient": patient.__dict__}
         if self.patient_truth is not None:

@@ -12,6 +12,23 @@ from pathlib import Path
 from controller.errors import InputError
 
 
+def read_gravity_fit(path) -> dict | None:
+    """side -> parameters from ``serve --gravity-fit FILE`` (None without it), each checked against
+    table A.3 before any process starts."""
+    if path is None:
+        return None
+    import json
+
+    from controller import gravity, model
+
+    try:
+        doc = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, ValueError) as e:
+        raise InputError("--gravity-fit", f"cannot be read ({e})", "a JSON file from exo-clinic identify-gravity --out")
+    fits = gravity.params_from_document(doc, "--gravity-fit")
+    return {side: gravity.check_plausible(model.arm(side), p, "--gravity-fit") for side, p in fits.items()}
+
+
 def cmd_serve(args) -> int:
     """`exo-clinic serve`: check the options, choose the loop, start the server (and the UI the
     caller hands in as ``args.ui_factory``), run until Ctrl-C or SIGTERM."""
@@ -43,7 +60,7 @@ def cmd_serve(args) -> int:
 
     choice = LC.first_choice(args.mock, args.realtime, args.sim_speed, LC.usable_cpus())
     cfg = ServerConfig(device=device, device_options=options, realtime=choice is None or choice.realtime,
-                       rate_hz=args.rate, data_dir=Path(args.data))
+                       rate_hz=args.rate, data_dir=Path(args.data), gravity_params=read_gravity_fit(getattr(args, "gravity_fit", None)))
 
     # the browser UI is not server's to import: `exo-clinic` (clinic_ui.cli) hands in a factory
     make_ui = args.ui_factory(args) if getattr(args, "ui_factory", None) and not args.no_ui else None

@@ -138,14 +138,16 @@ def loop_main(spec: dict, cmd_conn, out_conn, heartbeat, stop_flag) -> None:
         # a shared CPU): it says how many ticks without new data are still normal
         limits = replace(SafetyLimits(), stale_ticks=getattr(device, "max_feedback_gap_ticks", SafetyLimits.stale_ticks))
         config = LoopConfig(rate_hz=spec.get("rate_hz", 1000.0), limits=limits)
+        from controller.gravity import models_for
         from server.devices.pair import DevicePair
 
         two = isinstance(device, DevicePair)
         if two:
             config = replace(config, affected_side=device.affected_side, shoulder_width_m=device.shoulder_width_m)
-            core = LoopCore(device.arms, config)
+            core = LoopCore(device.arms, config, gravity=models_for(device.arms, spec.get("gravity_params")))
         else:
-            core = LoopCore(getattr(device, "arm", None) or model.arm(device.side), config)
+            a = getattr(device, "arm", None) or model.arm(device.side)
+            core = LoopCore(a, config, gravity=models_for((a,), spec.get("gravity_params")))
         # every compiled kernel compiled (or loaded from the cache) before the first tick
         from controller import jit
 

@@ -149,7 +149,8 @@ def limit_kernel(tau_wanted, tau_max, step, last_tau) -> None:
 
 _STALE, _OVERRUN, _SERVER = (FAULT_BIT[c] for c in ("stale_feedback", "loop_overrun", "server_watchdog"))
 # state_i entries of supervise_kernel beyond conditions_kernel's four
-_LAST_SEQ, _SAME_SEQ, _RING_POS, _OVERRUNS = 4, 5, 6, 7
+_LAST_SEQ, _SAME_SEQ, _RING_POS, _OVERRUNS, _FROM_SAFE, _PRELOAD = 4, 5, 6, 7, 8, 9
+PRELOAD_MAX_S = 0.25  # the brakes stay on at most this long after the safe state while the torque builds
 
 
 @jit.kernel
@@ -161,9 +162,12 @@ def supervise_kernel(q, qd, wrench, status, angles_ok, wrenches_ok, enable, seq,
     server's watchdog), with bit 40 set when the device must be in its safe state: the enable
     switch released, a fault latched (``latched``; after a reset, the ``waiting`` device faults
     stay only while present) or tripping now. Then ``tau`` is zero, else the limited, rate-limited
-    ``tau_wanted`` (``limit_kernel``). ``joint`` (6, 7): lo, hi, v_max, a_max, tau_max, the rate
-    step; ``sensor`` (3, 6): range, jump, the strap force limits; ``fparams``: alpha, dt, overrun period, server timeout;
-    ``iparams``: statusword mask, enabled word, stuck ticks, stale ticks, overrun burst."""
+    ``tau_wanted`` (``limit_kernel``). Leaving the safe state, the torque builds from zero at the
+    rate limit with the brakes still on (bit 41: the preload) until it is what the mode asks, at
+    most ``iparams[5]`` ticks: the brakes never release onto a device whose motors do not yet
+    carry it. ``joint`` (6, 7): lo, hi, v_max, a_max, tau_max, the rate step; ``sensor`` (3, 6):
+    range, jump, the strap force limits; ``fparams``: alpha, dt, overrun period, server timeout;
+    ``iparams``: statusword mask, enabled word, stuck ticks, stale ticks, overrun burst, preload ticks."""
     bits = conditions_kernel(q, qd, wrench, status, angles_ok, wrenches_ok, joint[0], joint[1], joint[2], joint[3],
                              sensor[0], sensor[1], sensor[2], state_i, state_f[0], state_f[1], last_wrench, fparams[0],
                              fparams[1], iparams[0], iparams[1], iparams[2])
@@ -186,12 +190,28 @@ def supervise_kernel(q, qd, wrench, status, angles_ok, wrenches_ok, enable, seq,
     device = bits & ((1 << 5) | (1 << 4))
     held = (latched & ~waiting) | (latched & waiting & device)
     safe = (not enable) or held != 0 or bits != 0
+    preload = False
     if safe:
         for j in range(tau.shape[0]):
             tau[j] = 0.0
+        state_i[_FROM_SAFE] = 1
+        state_i[_PRELOAD] = 0
     else:
         limit_kernel(tau_wanted, joint[4], joint[5], tau)
-    return bits | ((1 << 40) if safe else 0)
+        if state_i[_FROM_SAFE] == 1:
+            building = False  # the rate limit still between the torque and what the mode asks
+            for j in range(tau.shape[0]):
+                t = tau_wanted[j]
+                if math.isnan(t):
+                    t = 0.0
+                if abs(min(max(t, -joint[4, j]), joint[4, j]) - tau[j]) > 1e-9:
+                    building = True
+            if building and state_i[_PRELOAD] < iparams[5]:
+                state_i[_PRELOAD] += 1
+                preload = True
+            else:
+                state_i[_FROM_SAFE] = 0
+    return bits | ((1 << 40) if safe else 0) | ((1 << 41) if preload else 0)
 
 
 @dataclass
@@ -235,8 +255,9 @@ class Supervisor:
         self._sensor = np.ascontiguousarray([self.range, self.jump, [self.strap_n] * N_STRAPS + [0.0] * (6 - N_STRAPS)])
         self._fparams = np.array([1.0, 1e-3, lim.overrun_period_s, lim.server_timeout_s])
         self._iparams = np.array([DriveState.MASK, DriveState.ENABLED_WORD, lim.stuck_ticks, lim.stale_ticks,
-                                  lim.overrun_burst], dtype=np.int64)
-        self._state_i = np.zeros(8, dtype=np.int64)
+                                  lim.overrun_burst, 250], dtype=np.int64)
+        self._state_i = np.zeros(10, dtype=np.int64)
+        self._state_i[_FROM_SAFE] = 1  # the device starts braked
         self._state_i[_LAST_SEQ] = -1
         self._ring = np.zeros(100, dtype=np.int64)
         self._state_f = np.zeros((2, 7))  # last velocities, filtered acceleration
@@ -290,6 +311,7 @@ class Supervisor:
             self._joint[5] = self.rate * dt_s
             self._fparams[0] = min(1.0, dt_s / self.limits.velocity_filter_s)
             self._fparams[1] = dt_s
+            self._iparams[5] = int(round(PRELOAD_MAX_S / dt_s))
             self._dt = dt_s
         r = supervise_kernel(est.q, est.qd, sample.wrenches_in_sensor, sample.drive_status, est.angles_finite,
                              est.wrenches_finite, sample.enable, sample.seq, period_s,
@@ -299,9 +321,9 @@ class Supervisor:
         bits = r & ((1 << 40) - 1)
         if bits or self._waiting:
             self._latch(bits, sample, est, t_s, server_age_s)
-        safe = bool(r >> 40)
+        safe = bool((r >> 40) & 1)
         self.state.enabled = not safe
-        return self.tau, safe
+        return self.tau, safe or bool(r >> 41)  # the brakes: the safe state, or the preload after it
 
     def _latch(self, bits: int, sample: Sample, est, t_s: float, server_age_s) -> None:
         """Off the fast path: after a reset, the waiting device faults whose cause is gone are

@@ -26,6 +26,7 @@ from server.sim import config as patient_config
 from server.sim.emg import EmgSynth, emg_kernel
 from server.sim.patient import GIVE_UP_AFTER_S, REST_Q_RAD, Move, VirtualPatient, step_kernel
 from server.sim.contact import Plate
+from server.sim.model_error import ModelError, true_arm, true_params
 from server.sim.physics import STRAPS, DeviceParams, World, world_step
 
 MOTOR_TORQUE_LIMIT_NM = np.array([2.5, 2.5, 1.5, 1.0, 0.15, 0.1, 0.1])
@@ -60,7 +61,8 @@ class MockDevice:
     ``PatientConfig``, or None for the device alone. ``clock``: SimClock (default) or WallClock."""
 
     def __init__(self, patient="p01_mild", side: str | None = None, clock=None, seed: int | None = None,
-                 params: DeviceParams | None = None, start_q=None, arm: model.Arm | None = None):
+                 params: DeviceParams | None = None, start_q=None, arm: model.Arm | None = None,
+                 model_error=ModelError()):
         jit.warm_up(("server.sim.mock",))  # the first mock of a process compiles (or loads) its kernels here
         cfg = patient_config.load(patient) if isinstance(patient, str) else patient
         if cfg is not None and side is not None and side != cfg.side:
@@ -70,7 +72,9 @@ class MockDevice:
         self.arm = arm or model.arm(side)
         self.decoupler = Decoupler(self.arm)
         self.clock = clock if clock is not None else SimClock()
-        self.params = params or DeviceParams()
+        self.model_error = ModelError.from_option(model_error)  # the device is not the controller's model
+        self.true_arm = true_arm(self.arm, self.model_error)
+        self.params = true_params(params or DeviceParams(), self.model_error)
         self.rng = np.random.default_rng(seed if seed is not None else (cfg.seed if cfg else 0))
         self.cfg = cfg
         self.patient = VirtualPatient(cfg, self.arm, self.rng) if cfg is not None else None
@@ -81,7 +85,7 @@ class MockDevice:
             grip = (cfg.grip_stiffness_n_per_m, cfg.strap_damping_ns_per_m, cfg.grip_rot_stiffness_nm_per_rad,
                     cfg.strap_rot_damping_nms_per_rad)
             strap = {"upper_sensor": cuff, "forearm_sensor": cuff, "handle": grip}
-        self.world = World(self.arm, self.params, self.patient.body(strap) if self.patient else None)
+        self.world = World(self.true_arm, self.params, self.patient.body(strap) if self.patient else None)
         q0 = REST_Q_RAD if start_q is None else validate.vector(start_q, "start_q", 7)
         self.world.q[:7] = q0
         if self.patient is not None:

@@ -146,9 +146,15 @@ def test_a_fault_on_either_arm_puts_both_in_the_safe_state_within_two_ticks(arm)
 def test_a_cross_body_reach_is_refused_by_the_mirror_and_the_arms_never_meet():
     """Chapter 4's target 5 lies 0.325 m medial of the shoulder: past the midline of a 0.40 m
     trunk. The mirrored target stops at the mode's clearance; the leader's own hand crossing
-    toward the other arm trips ``arms_too_close`` (both arms braked) at the safety limit."""
+    toward the other arm trips ``arms_too_close`` (both arms braked) at the safety limit. The
+    reach goes 2 cm further medial than target 5: at target 5 itself the links come to 10.0 cm
+    and whether they cross the limit depends on the mock's model error (with it, 10.01 cm, and
+    the reach goes on; docs/mirror.md)."""
     dev, core, runner = _session()
-    _reach(dev, runner, "5")
+    pose = PEG.target("5").pose(HEIGHT_M, dev.unaffected_side).copy()
+    pose[0, 3] += (1.0 if dev.unaffected_side == "left" else -1.0) * 0.02  # toward the midline
+    end = dev.perform([Move(pose, dwell_s=0.3), Move(None)])
+    runner.run(end - dev.clock.now() + 0.5)
     rows, _, events = runner.drain()
     follower = core.channels[core.layout.sides.index(dev.affected_side)].current.state.follower
     assert follower.refused_ticks > 0

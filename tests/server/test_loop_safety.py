@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from controller import gravity as G
 from controller.errors import InputError
 from server.devices.clock import SimClock
 from server.sim import MockDevice, Move
@@ -46,12 +47,62 @@ def test_releasing_the_enable_switch_brakes_within_one_tick():
     dev.enable_override = False
     assert ticks_until_safe(runner) == 1
     assert dev.world.brakes
-    dev.enable_override = True  # pressing again resumes, torque ramping from zero
-    runner.step()
-    runner.step()
-    assert runner.latest[SL["brakes"]] == 0.0
-    assert np.all(np.abs(runner.latest[SL["tau_joint_nm"]]) <= np.array(runner.core.config.limits.torque_rate_nm_per_s)
-                  * 2 * runner.core.dt + 1e-12)
+    dev.enable_override = True  # pressing again resumes, torque ramping from zero, the brakes on meanwhile
+    rate = np.array(runner.core.config.limits.torque_rate_nm_per_s)
+    for k in range(1, 3):
+        runner.step()
+        assert runner.latest[SL["brakes"]] == 1.0 and dev.world.brakes
+        assert np.all(np.abs(runner.latest[SL["tau_joint_nm"]]) <= rate * k * runner.core.dt + 1e-12)
+
+
+def test_the_brakes_release_only_once_the_motors_carry_the_device():
+    """Leaving the safe state, the torque builds at the rate limit with the brakes on and they
+    release when it is what the mode asks (measured before this rule, hold mode at this pose: the
+    device fell 66 mrad in the 85 ms the torque took, then oscillated at the 25 N m limit)."""
+    q0 = np.array([0.905, 1.187, -0.388, 1.559, -0.024, -0.301, 0.212])  # 12.8 N m on joint 1
+    clock = SimClock()
+    dev = MockDevice(patient=None, clock=clock, start_q=q0)
+    dev.enable_override = True
+    runner = SimRunner(LoopCore(dev.arm, LoopConfig(initial_mode="hold")), dev, clock)
+    runner.run(1.0)
+    rows, _, events = runner.drain()
+    braked = rows[:, SL["brakes"]] == 1.0
+    released = int(np.argmin(braked))
+    assert not braked[released:].any() and not [e for e in events if e["kind"] == "fault"]
+    # the torque's build-up takes what the rate limit needs for joint 1's 12.8 N m (85 ticks), no longer
+    assert 80 <= released <= 90, released
+    tau = rows[:, SL["tau_joint_nm"]]
+    # the brakes let go on the gravity torque the controller's model gives (the PID integral then
+    # takes up the mock's model error, 0.2 N m here)
+    table = G.GravityModel(dev.arm).torque(q0)
+    assert np.all(np.abs(tau[released - 1, :4] - table[:4]) < 0.02), (tau[released - 1], table)
+    assert np.max(np.abs(rows[:, SL["q_rad"]] - q0)) < 5e-3  # nothing fell (measured 1.4 mrad, the wrist's model error)
+
+
+def test_the_brakes_release_after_their_longest_preload_whatever_the_mode_asks():
+    """The preload ends after ``PRELOAD_MAX_S`` even if the torque never settles (a mode asking
+    more each tick than the rate limit allows): the brakes do not hold the device indefinitely."""
+    from server.realtime.safety import PRELOAD_MAX_S, Supervisor
+    from controller import model
+    from controller.estimate import Estimate
+    from controller.decoupling import Decoupler
+
+    a = model.arm("right")
+    clock = SimClock()
+    dev = MockDevice(patient=None, clock=clock)
+    dev.enable_override = True
+    sup = Supervisor(np.array(a.joint_limits_rad))
+    est = Estimate(a, G.table_parameters(a), Decoupler(a).position_inv)
+    brakes = []
+    for k in range(400):
+        clock.advance(1e-3)
+        s = dev.read()
+        est.update(s, 1e-3)
+        want = np.full(7, 0.5 * np.sin(0.3 * (k + 1)))  # jumps more than joint 7's 20 mN m per tick, for ever
+        _, b = sup.check(s, est, want, k * 1e-3, 1e-3, 1e-3)
+        brakes.append(b)
+    first_free = brakes.index(False)
+    assert first_free == int(round(PRELOAD_MAX_S / 1e-3)) and not any(brakes[first_free:])
 
 
 @pytest.mark.parametrize("trigger, code", [
