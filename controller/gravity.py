@@ -20,7 +20,7 @@ import pinocchio as pin
 
 from controller import jit, validate
 from controller.errors import InputError
-from controller.model import GRAVITY_MPS2, N_JOINTS, Arm
+from controller.model import GRAVITY_MPS2, N_JOINTS, Arm, random_configurations
 from controller.urdf import urdf_text
 
 N_PARAMS = 4 * N_JOINTS
@@ -177,8 +177,6 @@ def check_plausible(a: Arm, params, where: str = "gravity fit") -> np.ndarray:
     the joint range (a fit of another device, or of a device with a tool left on, is refused)."""
     params = validate.vector(params, f"{where}: params", N_PARAMS)
     fitted, table = GravityModel(a, params), GravityModel(a)
-    from controller.model import random_configurations
-
     worst = max(float(np.max(np.abs(fitted.torque(q) - table.torque(q))))
                 for q in random_configurations(a, 64, np.random.default_rng(0)))
     if worst > PLAUSIBLE_NM:

@@ -64,6 +64,20 @@ S_GOVERNOR, S_RELEASED, S_STRAP, S_VALID, S_REFUSED, S_OVER, N_STATE = 0, 1, 2, 
 
 
 @jit.kernel
+def backstop_kernel(wrench_world, s, limit_n, dt_s) -> bool:
+    """The largest strap force (upper-arm cuff, forearm cuff, handle) into s[S_STRAP] and the
+    backstop's count: True once it has been over STRAP_FAULT_FACTOR x ``limit_n`` for STRAP_FAULT_S."""
+    strap = 0.0
+    for k in range(3):
+        f = math.sqrt(wrench_world[k, 0] ** 2 + wrench_world[k, 1] ** 2 + wrench_world[k, 2] ** 2)
+        if f > strap:
+            strap = f
+    s[S_STRAP] = strap
+    s[S_OVER] = s[S_OVER] + dt_s if strap > STRAP_FAULT_FACTOR * limit_n else 0.0
+    return s[S_OVER] >= STRAP_FAULT_S - 1e-9
+
+
+@jit.kernel
 def follow_kernel(status, leader_moving, q_new, peer_q, peer_qd, wrench_world, q, qd, q_mirror, qd_mirror, q_target,
                   qd_target, s, max_step, limit_n, dt_s, q_des, qd_des) -> bool:
     """The affected arm's tick after ``mirror.mirror_target_kernel`` gave ``status``:
@@ -106,12 +120,8 @@ def follow_kernel(status, leader_moving, q_new, peer_q, peer_qd, wrench_world, q
                 step = max_step if gap > 0.0 else -max_step
                 q_target[j] += step
                 qd_target[j] = step / dt_s
-    strap = 0.0
-    for k in range(3):
-        f = math.sqrt(wrench_world[k, 0] ** 2 + wrench_world[k, 1] ** 2 + wrench_world[k, 2] ** 2)
-        if f > strap:
-            strap = f
-    s[S_STRAP] = strap
+    over = backstop_kernel(wrench_world, s, limit_n, dt_s)
+    strap = s[S_STRAP]
     room = (limit_n - strap) / ((1.0 - GOVERNOR_SOFT) * limit_n)
     g = s[S_GOVERNOR]
     s[S_GOVERNOR] = max(0.0, g - dt_s / GOVERNOR_EASE_S, min(room, g + dt_s / GOVERNOR_RECOVER_S, 1.0))
@@ -120,8 +130,7 @@ def follow_kernel(status, leader_moving, q_new, peer_q, peer_qd, wrench_world, q
     for j in range(n):
         q_des[j] = q[j] + share * (q_target[j] - q[j])
         qd_des[j] = qd[j] + share * (qd_target[j] - qd[j]) - (1.0 - share) * GOVERNOR_DAMPING * qd[j]
-    s[S_OVER] = s[S_OVER] + dt_s if strap > STRAP_FAULT_FACTOR * limit_n else 0.0
-    return s[S_OVER] >= STRAP_FAULT_S - 1e-9
+    return over
 
 
 class _Follower:
@@ -153,11 +162,7 @@ class _Follower:
         if not est.enable:
             self.s[S_OVER] = 0.0
             return False
-        strap = max(math.sqrt(float(est.wrench_world[k, 0] ** 2 + est.wrench_world[k, 1] ** 2
-                                    + est.wrench_world[k, 2] ** 2)) for k in range(3))
-        self.s[S_STRAP] = strap
-        self.s[S_OVER] = self.s[S_OVER] + est.dt_s if strap > STRAP_FAULT_FACTOR * limit_n else 0.0
-        return self.s[S_OVER] >= STRAP_FAULT_S - 1e-9
+        return backstop_kernel(est.wrench_world, self.s, limit_n, est.dt_s)
 
     @property
     def refused_ticks(self) -> int:

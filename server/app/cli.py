@@ -45,50 +45,6 @@ def _cmd_fit_swivel(args) -> int:
     return EXIT_OK
 
 
-def _cmd_experiment(args) -> int:
-    if args.name == "swivel-mocap":
-        from protocols import swivel_mocap as ex
-
-        result = ex.run()
-    elif args.name == "chapter4":
-        from protocols import chapter4 as ex
-
-        subjects = tuple(int(validate.integer(v, "--subjects", 1, 6)) for v in args.subjects.split(",")) \
-            if args.subjects else ex.SUBJECTS
-        targets = tuple(args.targets.split(",")) if args.targets else None
-        result = ex.run(subjects, repetitions=4 if args.repetitions is None else args.repetitions, seed=args.seed,
-                        targets=targets, data_dir=args.out)
-    else:
-        from protocols import emg_experiment as ex
-
-        patients = tuple(args.patients.split(",")) if args.patients else ex.PATIENTS
-        result = ex.run(patients, repetitions=25 if args.repetitions is None else args.repetitions, seed=args.seed,
-                        evaluations=args.evaluations,
-                        data_dir=args.out)
-    print(json.dumps(result) if args.json else ex.table(result))
-    return EXIT_OK
-
-
-def _cmd_identify_gravity(args) -> int:
-    from controller.gravity import fit_document
-    from server.sim import gravity_id
-
-    err = None if args.exact else True
-    result = gravity_id.identify_mock(args.poses, args.seed, args.side, model_error=err)
-    out = gravity_id.summary(result)
-    if args.out:
-        doc = fit_document({args.side: result["fit"]}, f"identified on the mock device ({args.poses} held poses, "
-                           f"seed {args.seed}{', exact model' if args.exact else ', default model error'})")
-        Path(args.out).write_text(json.dumps(doc, indent=1), encoding="utf-8")
-        out["out"] = args.out
-    rms = lambda v: ", ".join(f"{x:.3f}" for x in v)  # noqa: E731
-    _print(out, args.json, f"gravity identified from {out['n_poses']} held poses (rank {out['rank']} of 28)\n"
-           f"  RMS torque error against the mock's own model, joints 1-7 (N m): {rms(out['rms_fit_nm'])}\n"
-           f"  table A.3's, for comparison: {rms(out['rms_table_nm'])}"
-           + (f"\n  wrote {args.out} (exo-clinic serve --gravity-fit {args.out})" if args.out else ""))
-    return EXIT_OK
-
-
 def _cmd_model(args) -> int:
     a = model.arm(args.side)
     info = {"side": a.side, "upper_length_m": a.upper_length_m, "lower_length_m": a.lower_length_m,
@@ -410,30 +366,9 @@ def build_parser() -> argparse.ArgumentParser:
     ec.add_argument("--json", action="store_true")
     ec.set_defaults(func=_cmd_emg_check)
 
-    ex = sub.add_parser("experiment", help="reproduce one of the dissertation's experiments (headless)")
-    ex.add_argument("name", choices=["chapter4", "swivel-mocap", "emg-reach"],
-                    help="chapter4: chapter 4's peg-in-hole on the virtual cohort of table 4.1 (tables 4.2-4.5); "
-                         "swivel-mocap: chapter 5's swivel estimation on the real recordings (table 5.1); "
-                         "emg-reach: chapter 6's experiment on the mock's patients (tables 6.2-6.5)")
-    ex.add_argument("--patients", help="emg-reach: virtual patients, comma-separated (default all five)")
-    ex.add_argument("--subjects", help="chapter4: subjects of table 4.1, comma-separated (default 1-6)")
-    ex.add_argument("--targets", help="chapter4: targets, comma-separated (default all six)")
-    ex.add_argument("--repetitions", type=int, help="repetitions (default 4 for chapter4, as in 4.2; 25 for "
-                                                    "emg-reach, as in 6.2.3)")
-    ex.add_argument("--evaluations", type=int, help="emg-reach: the good fit's evaluations (default the default method's)")
-    ex.add_argument("--seed", type=int, default=0)
-    ex.add_argument("--out", help="chapter4, emg-reach: keep each subject's store and recordings in OUT/SUBJECT")
-    ex.add_argument("--json", action="store_true")
-    ex.set_defaults(func=_cmd_experiment)
+    from server.app.cli_experiments import add_parsers  # (it imports this module's helpers)
 
-    gi = sub.add_parser("identify-gravity", help="identify the mock device's gravity model from held poses")
-    gi.add_argument("--poses", type=int, default=30, help="held poses (default 30; 8 .. 500)")
-    gi.add_argument("--seed", type=int, default=0, help="which poses")
-    gi.add_argument("--side", choices=model.SIDES, default="right")
-    gi.add_argument("--exact", action="store_true", help="the mock without its model error (docs/mock-device.md)")
-    gi.add_argument("--out", help="write the fit here (JSON), for serve --gravity-fit")
-    gi.add_argument("--json", action="store_true")
-    gi.set_defaults(func=_cmd_identify_gravity)
+    add_parsers(sub)
 
     m = sub.add_parser("model", help="print the device model of one arm")
     m.add_argument("--side", choices=model.SIDES, default="right")

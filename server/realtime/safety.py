@@ -136,15 +136,21 @@ def conditions_kernel(q, qd, wrench, status, angles_ok, wrenches_ok, lo, hi, v_m
 
 
 @jit.kernel
-def limit_kernel(tau_wanted, tau_max, step, last_tau) -> None:
+def limit_kernel(tau_wanted, tau_max, step, last_tau) -> bool:
     """Clamp to +-tau_max (NaN asks for nothing), then move last_tau at most ``step`` towards it
-    (the rate limit; from zero after each enable); the result is left in last_tau."""
+    (the rate limit; from zero after each enable); the result is left in last_tau. Returns
+    True while the rate limit holds some joint short of its clamped torque."""
+    short = False
     for j in range(tau_wanted.shape[0]):
         t = tau_wanted[j]
         if math.isnan(t):
             t = 0.0
         t = min(max(t, -tau_max[j]), tau_max[j])
-        last_tau[j] += min(max(t - last_tau[j], -step[j]), step[j])
+        d = t - last_tau[j]
+        if abs(d) > step[j]:
+            short = True
+        last_tau[j] += min(max(d, -step[j]), step[j])
+    return short
 
 
 _STALE, _OVERRUN, _SERVER = (FAULT_BIT[c] for c in ("stale_feedback", "loop_overrun", "server_watchdog"))
@@ -197,15 +203,8 @@ def supervise_kernel(q, qd, wrench, status, angles_ok, wrenches_ok, enable, seq,
         state_i[_FROM_SAFE] = 1
         state_i[_PRELOAD] = 0
     else:
-        limit_kernel(tau_wanted, joint[4], joint[5], tau)
+        building = limit_kernel(tau_wanted, joint[4], joint[5], tau)
         if state_i[_FROM_SAFE] == 1:
-            building = False  # the rate limit still between the torque and what the mode asks
-            for j in range(tau.shape[0]):
-                t = tau_wanted[j]
-                if math.isnan(t):
-                    t = 0.0
-                if abs(min(max(t, -joint[4, j]), joint[4, j]) - tau[j]) > 1e-9:
-                    building = True
             if building and state_i[_PRELOAD] < iparams[5]:
                 state_i[_PRELOAD] += 1
                 preload = True

@@ -23,7 +23,7 @@ from server.devices.clock import SimClock
 from server.realtime.loop import TICK_LAYOUT, LoopConfig, LoopCore
 from server.realtime.runners import SimRunner
 from server.sim.mock import MockDevice
-from server.sim.model_error import ModelError
+from server.sim.model_error import ModelError, true_arm
 
 SETTLE_S = 6.0  # three of the hold PID's integral time constants (k_p / k_i = 2 s): the creep, whose friction biases the torque, has died out
 AVERAGE_S = 0.5
@@ -69,7 +69,7 @@ def identify_mock(n_poses: int = 30, seed: int = 0, side: str = "right", model_e
         spread.append(sd)
     noise = np.maximum(np.median(spread, axis=0), 1e-3)
     fit = G.identify(a, np.array(measured_q), np.array(held), noise_std_nm=noise)
-    truth = GravityModel(MockDevice(None, side=side, model_error=model_error).true_arm)
+    truth = GravityModel(true_arm(a, ModelError.from_option(model_error)))  # the mock's own arm
     return {"fit": fit, "truth": truth, "table": GravityModel(a), "noise_std_nm": noise,
             **compare(fit, truth, GravityModel(a), poses(a, 200, seed + 1))}
 
