@@ -180,7 +180,9 @@ def _task_reset(st: _State, est) -> None:
 
 def _handover(st: _State, est) -> None:
     """The task law's share moves toward 1 above TASK_ABOVE_RAD of elbow flexion and toward 0
-    below JOINT_BELOW_RAD, over HANDOVER_S; the law with no share is kept at the current pose."""
+    below JOINT_BELOW_RAD, over HANDOVER_S; the law with no share is kept at the current pose, and
+    the joint law's gains ramp up from the start of its fade in (the soft start: the cuffs may be
+    pushing hard on a fast return, which its full gains answered with its largest lead at once)."""
     elbow = est.q[3]
     if elbow > T.TASK_ABOVE_RAD or elbow < T.JOINT_BELOW_RAD:  # between them: the last goal (hysteresis)
         st.goal = 1.0 if elbow > T.TASK_ABOVE_RAD else 0.0
@@ -188,8 +190,9 @@ def _handover(st: _State, est) -> None:
     st.share = min(st.share + step, 1.0) if st.goal > st.share else max(st.share - step, 0.0)
     if st.share == 0.0:
         T.reset_kernel(st.s, est.frames.links, est.frames.frames[est.tool_index], est.swivel_rad, est.q)
-    elif st.share == 1.0:
+    elif st.share == 1.0:  # the joint law waits at the current pose; its gains ramp up from the fade's start
         J.reset_kernel(st.joint.s, est.q)
+        st.joint.released_s = 0.0
 
 
 def _guide(st: _State, est, p: dict) -> float:

@@ -10,6 +10,8 @@ docs/admittance.md; in short:
 - eq. 4.6 with per-sensor weights; f_ref renders a virtual table top;
 - eq. 4.7 as an integrator z' = k_i f_e whose lead over the wrist decays at ``decay`` and
   saturates at ``max_lead`` (anti-windup), plus the spring term k_p f_e and -k_d x';
+- eq. 4.10 with the forearm cuff's moment about joint 5's axis added to the handle's and the
+  tip's: the cuff rides on link 5, so the patient turns the hand through it (pronation);
 - eq. 4.13-4.16 with the gain and the time step written out (a torque is not an angle):
   R_d <- exp(k_o tau_w dt) R_d, its lead over the hand's orientation decayed and saturated;
 - eq. 4.24 the same integrator about the shoulder-wrist axis; with swivel support (eq. 5.45) its
@@ -94,10 +96,13 @@ def _moment(wrench, k, at, about):
 
 
 @jit.inline
-def inputs(wrench, frames, sensor_index, shoulder, wrist, tool_z, p):
+def inputs(wrench, frames, sensor_index, shoulder, wrist, forearm_axis, tool_z, p):
     """Eq. 4.1-4.6, 4.10-4.12, 4.17-4.23 (wrenches in the world frame, about each sensor's origin):
     the force error at the wrist f_e, the torque about the wrist tau_w from handle and tip, and the
     torque about the swivel axis tau_n from the cuffs, each sensor weighed by p[P_W0 + k].
+    tau_w also takes the forearm cuff's moment about ``forearm_axis`` (joint 5's, through the wrist):
+    the cuff rides on link 5, so a patient turning the forearm turns the hand through it (eq. 4.10
+    leaves it out: without it the cuff resisted every pronation, docs/admittance.md).
     f_ref: a table top at z = p[P_TABLE_Z], stiffness p[P_TABLE_K] N/m, under the tool point at
     height ``tool_z``: f_e = f - f_ref, f_ref = -K depth z (the patient pushes K depth down to hold it)."""
     at = (origin(frames[sensor_index[UPPER]]), origin(frames[sensor_index[FOREARM]]),
@@ -111,6 +116,8 @@ def inputs(wrench, frames, sensor_index, shoulder, wrist, tool_z, p):
         f_e = v3.add(f_e, (0.0, 0.0, p[P_TABLE_K] * depth))
     tau_w = v3.add(v3.scale(p[P_W0 + HANDLE], _moment(wrench, HANDLE, at[HANDLE], wrist)),
                    v3.scale(p[P_W0 + TIP], _moment(wrench, TIP, at[TIP], wrist)))
+    turn = p[P_W0 + FOREARM] * v3.dot(_moment(wrench, FOREARM, at[FOREARM], wrist), forearm_axis)
+    tau_w = v3.add(tau_w, v3.scale(turn, forearm_axis))
     n = _unit(v3.sub(wrist, shoulder))
     tau_n = (p[P_W0 + UPPER] * v3.dot(_moment(wrench, UPPER, at[UPPER], shoulder), n)
              + p[P_W0 + FOREARM] * v3.dot(_moment(wrench, FOREARM, at[FOREARM], shoulder), n))
@@ -166,7 +173,7 @@ def step_kernel(p, dt, wrench, frames, sensor_index, tool_index, links, axes_wor
     ``phi_eq``: the predicted swivel of eq. 5.45 (NaN: the swivel integrator of eq. 4.24 instead);
     ``wrist_in_tool`` (3,): the wrist point in the tool's frame; ``work`` (N_WORK,): scratch."""
     shoulder, wrist, tool = origin(links[0]), origin(links[4]), frames[tool_index]
-    f_e, tau_w, tau_n = inputs(wrench, frames, sensor_index, shoulder, wrist, tool[2, 3], p)
+    f_e, tau_w, tau_n = inputs(wrench, frames, sensor_index, shoulder, wrist, vec_at(axes_world[4], 0), tool[2, 3], p)
     a = filter_fraction(dt)
     f = v3.add(vec_at(s, S_F), v3.scale(a, v3.sub(f_e, vec_at(s, S_F))))
     tw = v3.add(vec_at(s, S_TW), v3.scale(a, v3.sub(tau_w, vec_at(s, S_TW))))

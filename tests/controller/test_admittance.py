@@ -101,7 +101,8 @@ def test_the_swivel_torque_is_the_work_per_radian_of_swivel():
         tool = fs.pose("tool").copy()
         wrench = np.zeros((4, 6))
         wrench[0] = RNG.normal(size=6) * np.array([10, 10, 10, 0.5, 0.5, 0.5])
-        _, _, tau_n = T.inputs(wrench, fs.frames, index, fs.links[0, :3, 3], fs.links[4, :3, 3], tool[2, 3], p)
+        _, _, tau_n = T.inputs(wrench, fs.frames, index, fs.links[0, :3, 3], fs.links[4, :3, 3], fs.axes[4],
+                               tool[2, 3], p)
         h = 1e-6
         q2 = K.inverse(a, tool, phi + h)
         jac = fs.jacobian("upper_sensor")
@@ -109,6 +110,37 @@ def test_the_swivel_torque_is_the_work_per_radian_of_swivel():
         assert tau_n == pytest.approx(work, abs=1e-4 * (1 + abs(work)))
         checked += 1
     assert checked >= 10
+
+
+def test_the_forearm_cuff_turns_the_hand_by_the_work_per_radian_of_pronation():
+    """The forearm cuff rides on link 5: its share of tau_w is about joint 5's axis only, and its size
+    is the work its wrench does per radian of joint 5 (finite differences of the forward kinematics);
+    the handle's and the tip's shares are eq. 4.10's."""
+    a = arm("right")
+    fs = FrameSet(a)
+    index = np.array([fs.c.index[n] for n in SENSOR_NAMES])
+    p = _task_params(P_W0=0.0, P_W2=0.0, P_W3=0.0)
+    for q in random_configurations(a, 20, RNG):
+        fs.update(q)
+        axis = fs.axes[4].copy()
+        wrench = np.zeros((4, 6))
+        wrench[1] = RNG.normal(size=6) * np.array([10, 10, 10, 0.5, 0.5, 0.5])
+        args = (fs.frames, index, fs.links[0, :3, 3].copy(), fs.links[4, :3, 3].copy(), axis, 0.0, p)
+        _, tau_w, _ = T.inputs(wrench, *args)
+        tau_w = np.array(tau_w)
+        assert np.linalg.norm(np.cross(tau_w, axis)) < 1e-9 * (1 + np.linalg.norm(tau_w))  # about the axis only
+        h = 1e-6
+        before = fs.pose("forearm_sensor").copy()
+        fs.update(q + h * np.eye(7)[4])
+        after = fs.pose("forearm_sensor").copy()
+        # the (world-frame) wrench's work along the cuff's motion: f . dx + tau . dtheta
+        dx = (after[:3, 3] - before[:3, 3]) / h
+        dr = after[:3, :3] @ before[:3, :3].T
+        dtheta = np.array([dr[2, 1] - dr[1, 2], dr[0, 2] - dr[2, 0], dr[1, 0] - dr[0, 1]]) / (2 * h)
+        work = wrench[1, :3] @ dx + wrench[1, 3:] @ dtheta
+        assert tau_w @ axis == pytest.approx(work, abs=1e-4 * (1 + abs(work)))
+        _, no_turn, _ = T.inputs(wrench, *args[:-1], _task_params(P_W0=0.0, P_W1=0.0, P_W2=0.0, P_W3=0.0))
+        assert np.linalg.norm(no_turn) == 0.0  # its weight 0: the cuff does not turn the hand
 
 
 class _Arm:
@@ -247,6 +279,52 @@ def test_task_space_hands_over_to_joint_space_near_a_straight_elbow_with_hystere
     assert at(8.0, 110) == 0.0
     assert at(15.0, 300) == 0.0  # inside the band: stays with the joint-space law
     assert at(20.0, 100) == pytest.approx(0.5, abs=0.01) and at(15.0, 100) == 1.0  # back, and stays
+
+
+def test_the_joint_law_takes_over_as_a_freshly_pressed_joint_space_mode_would():
+    """At a handover to joint space the cuffs may be pushing hard (the task law lagged the arm on a
+    fast return): the joint law's gains ramp up from the fade's start as after a press, so its target
+    0.2 s into the fade is the joint-space mode's 0.2 s after a press with the same push (without
+    the ramp it led by up to five times as much, to the lead's saturation, and whipped joint 7 on the
+    cohort's subject 2)."""
+    from types import SimpleNamespace
+
+    from controller import modes as M
+    from controller.decoupling import Decoupler
+    from controller.estimate import Estimate
+    from controller.gravity import table_parameters
+
+    a = arm("right")
+    dec = Decoupler(a)
+    push = np.zeros((4, 6))
+    push[1, :3] = (3.0, 8.0, -2.0)  # the forearm cuff, in its frame
+
+    def sample(elbow_deg):
+        return SimpleNamespace(t_s=0.0, angle_motor_rad=dec.position @ np.radians([10.0, 20.0, 0.0, elbow_deg, 0.0, 0.0, 0.0]),
+                               velocity_motor_radps=np.zeros(7), enable=True, brakes_engaged=False,
+                               wrenches_in_sensor=push, emg_v=np.zeros((0, 7)))
+
+    def run(name, elbows):
+        est = Estimate(a, table_parameters(a), dec.position_inv)
+        est.update(sample(elbows[0]), 0.001)
+        mode = M.get(name)
+        p = mode.check_params({})
+        st = mode.init(est, p, {})
+        for e in elbows:
+            est.update(sample(e), 0.001)
+            est.pressed = False
+            cmd = M.ModeCommand()
+            mode.step(st, est, p, {}, cmd)
+        return st, cmd.q_des.copy(), est.q.copy()
+
+    # 0.6 s in task space at 15 degrees of elbow (inside the handover's band), then the fade below 12;
+    # the joint-space mode pressed at 15 degrees, then the same 0.2 s below 12
+    st, _, q = run("task-admittance", [15.0] * 600 + [11.9] * 200)
+    assert st.share == 0.0
+    _, fresh, _ = run("joint-admittance", [15.0] + [11.9] * 200)
+    lead, lead_fresh = st.joint.q_des - q, fresh - q
+    assert np.linalg.norm(lead_fresh) > 1e-3  # the push moves the joint-space target
+    assert np.allclose(lead, lead_fresh, rtol=0.03, atol=1e-6), (lead, lead_fresh)
 
 
 def test_eq_5_45_the_swivel_target_is_the_prediction_plus_the_elbows_give():
