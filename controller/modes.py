@@ -20,6 +20,7 @@ Modes here (section 1.5):
   compensation (0 by default: the patient back-drives the device, as chapter 4's manual mode).
 - ``gravity``: gravity compensation only (with some friction compensation).
 - ``hold``: PID hold of the pose the device had when the mode started.
+- ``pose``: the device alone moved to a given pose at a bounded speed and held (identification).
 - the admittance modes of chapter 4 (``controller.admittance.modes``): ``joint-admittance``,
   ``task-admittance``, ``task-admittance-vg``, ``handle-admittance``;
 - chapter 6's ``emg-admittance`` (``controller.emg.mode``);
@@ -229,6 +230,7 @@ def _hold_step(state, est, p: dict, data: dict, cmd: ModeCommand):
 ZERO_7 = np.zeros(N_JOINTS)
 ZERO_7.flags.writeable = False
 
+
 register(Mode("manual", "Manual (back-driven)",
               "No control effort: the patient moves the device, optionally with some of its weight and friction "
               "taken by the motors.", (_GRAVITY, _FRICTION), _no_state, _manual_step))
@@ -239,6 +241,65 @@ register(Mode("hold", "Hold pose",
               "The device holds the pose it had when the mode started (joint PID, gravity compensated).",
               (Param("stiffness", 1.0, 0.1, 1.0, "", "scale of the joint PID gains", label="Holding stiffness",
                      display_scale=100.0, display_unit="%"),), _hold_init, _hold_step))
+
+
+# ------------------------------------------------------------------ pose (the device alone: identification)
+POSE_MARGIN_RAD = 0.05  # the goal is kept this far inside every joint's limits
+
+
+class _Pose:
+    """The pose mode's plan: a minimum-jerk move in joint space from ``start`` to ``goal``."""
+
+    def __init__(self, q: np.ndarray, goal):
+        self.given = goal is not None  # without a pose: hold where the arm is (at each press)
+        self.start, self.goal = q.copy(), np.array(goal if goal is not None else q, dtype=float)
+        self.span, self.q_des, self.qd_des = np.zeros(N_JOINTS), np.zeros(N_JOINTS), np.zeros(N_JOINTS)
+        self.t_s, self.duration_s = 0.0, 0.0
+
+
+def _pose_init(est, p: dict, data: dict):
+    lim = np.asarray(est.arm.joint_limits_rad)
+    goal = data.get("pose_rad")
+    st = _Pose(est.q, None if goal is None else np.clip(goal, lim[:, 0] + POSE_MARGIN_RAD, lim[:, 1] - POSE_MARGIN_RAD))
+    _pose_plan(st, est.q, p)
+    return st
+
+
+def _pose_plan(st: _Pose, q: np.ndarray, p: dict) -> None:
+    """From ``q``: the fastest joint's peak speed is ``speed`` (minimum jerk peaks at 1.875 times the mean)."""
+    st.start[:] = q
+    if not st.given:
+        st.goal[:] = q
+    np.subtract(st.goal, q, out=st.span)
+    st.t_s = 0.0
+    st.duration_s = max(1.875 * float(np.max(np.abs(st.span))) / p["speed"], 1e-3)
+
+
+def _pose_step(st: _Pose, est, p: dict, data: dict, cmd: ModeCommand):
+    if est.brakes or not est.enable or est.pressed:  # a press starts the move again from where the arm is
+        _pose_plan(st, est.q, p)
+        cmd.hold_at(est.q, ZERO_7)
+    else:
+        st.t_s += est.dt_s
+        s = min(st.t_s / st.duration_s, 1.0)
+        x, v = s ** 3 * (10.0 - 15.0 * s + 6.0 * s * s), 30.0 * s * s * (1.0 - s) ** 2
+        np.multiply(st.span, x, out=st.q_des)
+        st.q_des += st.start
+        np.multiply(st.span, v / st.duration_s, out=st.qd_des)
+        cmd.hold_at(st.q_des, st.qd_des)
+    cmd.gravity_support = 1.0
+    return st
+
+
+register(Mode("pose", "Move to a pose",
+              "The device alone moves to a joint pose at a bounded speed and holds it there (gravity "
+              "identification: exo-clinic identify-gravity). Not for use with a patient strapped in.",
+              (Param("speed", 0.3, 0.05, 0.5, "rad/s", "the fastest joint's peak speed on the way to the pose",
+                     label="Speed"),),
+              _pose_init, _pose_step,
+              data=(DataParam("pose_rad", (N_JOINTS,), -np.pi, np.pi, "rad",
+                              "the joint angles to move to (kept inside the joint limits; none: hold where it is)",
+                              required=False),)))
 
 from controller.admittance import modes as _admittance  # noqa: E402,F401  (registers chapter 4's modes)
 from controller import mirror_mode as _mirror  # noqa: E402,F401  (registers the mirror mode)

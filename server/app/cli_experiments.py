@@ -1,5 +1,6 @@
-"""The ``exo-clinic`` commands that reproduce the dissertation's experiments and identify the
-mock's gravity model (headless, simulated time): their handlers and their parsers."""
+"""The ``exo-clinic`` commands that reproduce the dissertation's experiments (headless, simulated
+time) and identify the device's gravity model (the mock's, or the real one's): their handlers and
+their parsers."""
 
 from __future__ import annotations
 
@@ -35,7 +36,29 @@ def _cmd_experiment(args) -> int:
 
 
 def _cmd_identify_gravity(args) -> int:
+    from controller.errors import InputError
     from controller.gravity import fit_document
+
+    if args.device == "can":
+        if not args.device_config:
+            raise InputError("--device-config", "is missing", "the CAN device configuration (TOML) serve uses")
+        if args.exact:
+            raise InputError("--exact", "is for the mock device", "use it with --device mock")
+        from server.app import identify
+        from server.devices.can.config import read_config
+
+        if "right" in read_config(args.device_config):  # checked before any process starts (exit 2)
+            raise InputError("--device-config", "describes two arms", "one arm's configuration: identify each arm alone")
+        side, fit = identify.identify_can(args.device_config, validate.integer(args.poses, "--poses", 8, 500), args.seed,
+                                    args.data, say=lambda m: print(m, flush=True))
+        out = {"rank": fit.rank, "n_poses": fit.n_poses, "params": [round(float(x), 6) for x in fit.params]}
+        if args.out:
+            doc = fit_document({side: fit}, f"identified on the device ({args.poses} held poses, seed {args.seed})")
+            Path(args.out).write_text(json.dumps(doc, indent=1), encoding="utf-8")
+            out["out"] = args.out
+        _print(out, args.json, f"gravity identified from {out['n_poses']} held poses (rank {out['rank']} of 28)"
+               + (f"\n  wrote {args.out} (exo-clinic serve --gravity-fit {args.out})" if args.out else ""))
+        return EXIT_OK
     from server.sim import gravity_id
 
     err = None if args.exact else True
@@ -72,7 +95,10 @@ def add_parsers(sub) -> None:
     ex.add_argument("--json", action="store_true")
     ex.set_defaults(func=_cmd_experiment)
 
-    gi = sub.add_parser("identify-gravity", help="identify the mock device's gravity model from held poses")
+    gi = sub.add_parser("identify-gravity", help="identify the device's gravity model from held poses (docs/mock-device.md)")
+    gi.add_argument("--device", choices=["mock", "can"], default="mock",
+                    help="mock (default: simulated, compared with the mock's own model) or can (the real device)")
+    gi.add_argument("--device-config", help="with --device can: the CAN device configuration (TOML) serve uses")
     gi.add_argument("--poses", type=int, default=30, help="held poses (default 30; 8 .. 500)")
     gi.add_argument("--seed", type=int, default=0, help="which poses")
     gi.add_argument("--side", choices=model.SIDES, default="right")

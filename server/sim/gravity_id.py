@@ -1,77 +1,46 @@
-"""Gravity identification on the mock device (issue 14, build item 4; dissertation section 1.5.2).
-
-The device alone (no patient, the cuffs and the peg mounted) is held still at N poses by the
-loop's ``hold`` mode; once it has settled, the joint torque the loop commands is the torque that
-holds it against gravity (at rest the friction term vanishes and the PID's proportional and
-integral parts together make up whatever the model's feed-forward lacks). ``controller.gravity
-.identify`` fits the gravity parameters to those torques at the poses the encoders measured.
-
-On the real device an engineer moves the arm between the poses; on the mock each pose is a fresh
-device started there (the same simulated device: its model error comes from a seed). Each joint's
-measurement noise, for the weighted fit, is the spread of its commanded torque over the
-averaging window, floored at 1 mN m.
+"""Gravity identification on the mock device (issue 14, build item 4; dissertation section 1.5.2):
+the procedure of ``server.app.identify`` (the one the real device runs) on a mock clinic server
+in simulated time, the device alone (no patient) with the engineer's enable switch held, and its
+fit compared with the mock's own gravity (``MockDevice.true_arm``) and with table A.3.
 """
 
 from __future__ import annotations
 
+import asyncio
+import tempfile
+from pathlib import Path
+
 import numpy as np
 
-from controller import gravity as G
 from controller import model, validate
 from controller.gravity import GravityFit, GravityModel
-from server.devices.clock import SimClock
-from server.realtime.loop import TICK_LAYOUT, LoopConfig, LoopCore
-from server.realtime.runners import SimRunner
-from server.sim.mock import MockDevice
+from server.app import identify as I
 from server.sim.model_error import ModelError, true_arm
 
-SETTLE_S = 6.0  # three of the hold PID's integral time constants (k_p / k_i = 2 s): the creep, whose friction biases the torque, has died out
-AVERAGE_S = 0.5
-POSE_MARGIN_RAD = 0.2  # away from the end stops, whose springs would carry part of the weight
 
+def identify_mock(n_poses: int = 30, seed: int = 0, side: str = "right", model_error=ModelError(),
+                  speed_radps: float = I.SPEED_RADPS) -> dict:
+    """Identify the mock's gravity parameters from ``n_poses`` held poses (one device moved between
+    them by the pose mode) and compare them with the mock's own and with table A.3 on 200 other poses."""
+    from server.app.clinic import ClinicServer, ServerConfig
 
-def poses(a: model.Arm, n: int, seed: int) -> np.ndarray:
-    """``n`` poses drawn uniformly inside the joint limits shrunk by ``POSE_MARGIN_RAD``."""
-    rng = np.random.default_rng(seed)
-    lo = a.joint_limits_rad[:, 0] + POSE_MARGIN_RAD
-    hi = a.joint_limits_rad[:, 1] - POSE_MARGIN_RAD
-    return lo + (hi - lo) * rng.random((n, model.N_JOINTS))
-
-
-def hold_torque(q_rad, side: str = "right", model_error=ModelError()) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Hold the mock (no patient) at ``q_rad``: (measured q (7,), holding joint torque (7,) N m,
-    its standard deviation over the window (7,)), averaged over the last ``AVERAGE_S``."""
-    clock = SimClock()
-    dev = MockDevice(None, side=side, clock=clock, start_q=validate.vector(q_rad, "q_rad", 7), model_error=model_error)
-    dev.enable_override = True  # the engineer's enable switch, held
-    runner = SimRunner(LoopCore(dev.arm, LoopConfig(initial_mode="hold")), dev, clock)
-    runner.run(SETTLE_S)
-    runner.drain()
-    runner.run(AVERAGE_S)
-    rows, _, _ = runner.drain()
-    if np.any(rows[:, TICK_LAYOUT.slices["faults"]] != 0) or np.any(rows[:, TICK_LAYOUT.slices["brakes"]] != 0):
-        raise RuntimeError(f"the hold at {np.round(q_rad, 3).tolist()} faulted or braked; no torque measured")
-    q = rows[:, TICK_LAYOUT.slices["q_rad"]]
-    tau = rows[:, TICK_LAYOUT.slices["tau_joint_nm"]]
-    return q.mean(axis=0), tau.mean(axis=0), tau.std(axis=0)
-
-
-def identify_mock(n_poses: int = 30, seed: int = 0, side: str = "right", model_error=ModelError()) -> dict:
-    """Identify the mock's gravity parameters from ``n_poses`` held poses and compare them with the
-    mock's own (``MockDevice.true_arm``) and the controller's table A.3 on 200 other poses."""
     n_poses = validate.integer(n_poses, "n_poses", 8, 500)
     a = model.arm(side)
-    measured_q, held, spread = [], [], []
-    for q in poses(a, n_poses, seed):
-        mq, tau, sd = hold_torque(q, side, model_error)
-        measured_q.append(mq)
-        held.append(tau)
-        spread.append(sd)
-    noise = np.maximum(np.median(spread, axis=0), 1e-3)
-    fit = G.identify(a, np.array(measured_q), np.array(held), noise_std_nm=noise)
+    targets = I.poses(a, n_poses, seed)
+
+    async def run(folder: Path):
+        options = {"patient": None, "side": side, "start_q": targets[0], "model_error": model_error}
+        async with ClinicServer(ServerConfig(realtime=False, data_dir=folder, device_options=options)) as server:
+            server.set_mode("hold")  # before the switch: manual mode would let the arm fall
+            server.device_call("hold_enable", True)  # the engineer's hand on the switch
+            return await I.measure(server, targets, speed_radps=speed_radps)
+
+    with tempfile.TemporaryDirectory(prefix="exo-identify-") as tmp:
+        measured_q, held, spread = asyncio.run(run(Path(tmp)))
+    fit = I.fit(a, measured_q, held, spread)
     truth = GravityModel(true_arm(a, ModelError.from_option(model_error)))  # the mock's own arm
-    return {"fit": fit, "truth": truth, "table": GravityModel(a), "noise_std_nm": noise,
-            **compare(fit, truth, GravityModel(a), poses(a, 200, seed + 1))}
+    return {"fit": fit, "truth": truth, "table": GravityModel(a), "noise_std_nm": I.noise_std(spread),
+            **compare(fit, truth, GravityModel(a), I.poses(a, 200, seed + 1))}
 
 
 def compare(fit: GravityFit, truth: GravityModel, table: GravityModel, q_test: np.ndarray) -> dict:

@@ -281,6 +281,11 @@ class MockDevice:
             plates.append(Plate(center=validate.vector(center, f"holes[{i}].center", 3).copy(), axis=axis / n))
         self.world.plates = plates
 
+    def hold_enable(self, held: bool) -> None:
+        """The engineer's hand on the enable switch of a device with nobody strapped in (True: held,
+        False: released; None: the patient's, as before)."""
+        self.enable_override = None if held is None else bool(held)
+
     def inject(self, kind: str, index: int | None = None) -> None:
         """Fault injection: ``drive_fault`` (joint index), ``stale`` (feedback freezes),
         ``nan_wrench`` / ``saturated_wrench`` / ``drifting_wrench`` / ``spiking_wrench`` (sensor

@@ -122,10 +122,10 @@ FAULTS = [
     # a sensor lying slowly (no jump, no saturation) at 100 N/s: the strap force limit (150 N) after
     # 1.6 s in manual and gravity; the admittance modes move with the phantom force and null part of
     # it (the patient then feels up to 62 N), 0.35 s later; the mirror's own backstop trips at 62.5 N.
-    # In hold and handle-admittance the patient's own reach against the mode saturates the upper-arm
-    # sensor first (80 N, 0.8-1.0 s: measured, docs/safety.md)
+    # In hold, pose and handle-admittance the patient's own reach against the mode saturates the
+    # upper-arm sensor first (80 N, 0.8-1.0 s: measured, docs/safety.md)
     Fault("forearm cuff sensor drifting", "strap_force", _injected("drifting_wrench", 1), _clear,
-          ticks=int((SafetyLimits.strap_force_n + 60.0) / DRIFT_N_PER_S * 1000), not_in=("hold", "handle-admittance"),
+          ticks=int((SafetyLimits.strap_force_n + 60.0) / DRIFT_N_PER_S * 1000), not_in=("hold", "pose", "handle-admittance"),
           row="a sensor drifting in an admittance mode"),
 ]
 
