@@ -106,8 +106,10 @@ def test_the_two_arm_mocks_drives_fault_on_both_arms_when_commands_stop_until_re
         for s in samples:
             assert s.brakes_engaged
             assert all(DriveState.faulted(w) for w in s.drive_status)
-        dev.reset()
-        _command_both(dev, brakes=False, seconds=0.1)
+        for _ in range(5):  # a reset, then a steady stream again (a stall here trips it again, rightly)
+            dev.reset()
+            if _command_both(dev, brakes=False, seconds=0.3) < 0.6 * COMMAND_TIMEOUT_S:
+                break
         assert [s.brakes_engaged for s in dev.read()] == [False, False]
     finally:
         dev.close()
