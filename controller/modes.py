@@ -34,7 +34,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from controller import validate
+from controller import profile, validate
 from controller.errors import InputError
 
 N_JOINTS = 7
@@ -244,7 +244,7 @@ register(Mode("hold", "Hold pose",
 
 
 # ------------------------------------------------------------------ pose (the device alone: identification)
-POSE_MARGIN_RAD = 0.05  # the goal is kept this far inside every joint's limits
+GOAL_MARGIN_RAD = 0.05  # the pose mode's goal is kept this far inside every joint's limits
 
 
 class _Pose:
@@ -260,19 +260,19 @@ class _Pose:
 def _pose_init(est, p: dict, data: dict):
     lim = np.asarray(est.arm.joint_limits_rad)
     goal = data.get("pose_rad")
-    st = _Pose(est.q, None if goal is None else np.clip(goal, lim[:, 0] + POSE_MARGIN_RAD, lim[:, 1] - POSE_MARGIN_RAD))
+    st = _Pose(est.q, None if goal is None else np.clip(goal, lim[:, 0] + GOAL_MARGIN_RAD, lim[:, 1] - GOAL_MARGIN_RAD))
     _pose_plan(st, est.q, p)
     return st
 
 
 def _pose_plan(st: _Pose, q: np.ndarray, p: dict) -> None:
-    """From ``q``: the fastest joint's peak speed is ``speed`` (minimum jerk peaks at 1.875 times the mean)."""
+    """From ``q``, a minimum-jerk move whose fastest joint peaks at ``speed``."""
     st.start[:] = q
     if not st.given:
         st.goal[:] = q
     np.subtract(st.goal, q, out=st.span)
     st.t_s = 0.0
-    st.duration_s = max(1.875 * float(np.max(np.abs(st.span))) / p["speed"], 1e-3)
+    st.duration_s = max(profile.duration_s(float(np.max(np.abs(st.span))), p["speed"]), 1e-3)
 
 
 def _pose_step(st: _Pose, est, p: dict, data: dict, cmd: ModeCommand):
@@ -281,8 +281,7 @@ def _pose_step(st: _Pose, est, p: dict, data: dict, cmd: ModeCommand):
         cmd.hold_at(est.q, ZERO_7)
     else:
         st.t_s += est.dt_s
-        s = min(st.t_s / st.duration_s, 1.0)
-        x, v = s ** 3 * (10.0 - 15.0 * s + 6.0 * s * s), 30.0 * s * s * (1.0 - s) ** 2
+        x, v, _ = profile.minimum_jerk(st.t_s / st.duration_s)
         np.multiply(st.span, x, out=st.q_des)
         st.q_des += st.start
         np.multiply(st.span, v / st.duration_s, out=st.qd_des)

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from controller import gravity as G
-from controller import model
+from controller import model, profile
 from controller.errors import ExoError
 
 SETTLE_S = 6.0  # three of the hold PID's integral time constants (k_p / k_i = 2 s): the creep, whose friction biases the torque, has died out
@@ -67,14 +67,13 @@ async def measure(server, targets: np.ndarray, speed_radps: float = SPEED_RADPS,
     server.tick_hooks.append(keep)
     out_q, out_tau, out_sd = [], [], []
     try:
-        server.set_mode("pose", {"pose_rad": targets[0]}, speed=speed_radps)
         if not await server.run_until(lambda s: s["enable"] and not s["brakes"], ENABLE_WAIT_S):
             raise IdentificationError(f"the enable switch was not held within {ENABLE_WAIT_S:g} s "
                                       f"({_why(server.snapshot())}); no pose measured")
         for i, target in enumerate(np.asarray(targets, dtype=float)):
             server.set_mode("pose", {"pose_rad": target}, speed=speed_radps)
             span = float(np.max(np.abs(target - server.latest[lay["q_rad"]])))
-            reached = await server.run_until(lambda s: _arrived(s, target), 1.875 * span / speed_radps + 10.0)
+            reached = await server.run_until(lambda s: _arrived(s, target), profile.duration_s(span, speed_radps) + 10.0)
             if not reached:
                 raise IdentificationError(f"pose {i + 1} of {len(targets)} was not reached "
                                           f"({_why(server.snapshot())}); {len(out_q)} poses measured")
@@ -147,7 +146,7 @@ def identify_can(device_config, n_poses: int, seed: int, data_dir, say=print) ->
 
 
 def _minutes(targets: np.ndarray) -> float:
-    moves = np.max(np.abs(np.diff(targets, axis=0)), axis=1) * 1.875 / SPEED_RADPS
+    moves = profile.duration_s(np.max(np.abs(np.diff(targets, axis=0)), axis=1), SPEED_RADPS)
     return (float(moves.sum()) + len(targets) * (SETTLE_S + AVERAGE_S + 1.0)) / 60.0
 
 

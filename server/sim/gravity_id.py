@@ -17,9 +17,12 @@ from controller.gravity import GravityFit, GravityModel
 from server.app import identify as I
 from server.sim.model_error import ModelError, true_arm
 
+# the hold mode's cross-fade from manual (0.3 s) over before the switch is taken: an enable during
+# it released the brakes onto a fade that did not yet carry the device (joint 1 fell into a fault)
+HOLD_FIRST_S = 0.5
 
-def identify_mock(n_poses: int = 30, seed: int = 0, side: str = "right", model_error=ModelError(),
-                  speed_radps: float = I.SPEED_RADPS) -> dict:
+
+def identify_mock(n_poses: int = 30, seed: int = 0, side: str = "right", model_error=ModelError()) -> dict:
     """Identify the mock's gravity parameters from ``n_poses`` held poses (one device moved between
     them by the pose mode) and compare them with the mock's own and with table A.3 on 200 other poses."""
     from server.app.clinic import ClinicServer, ServerConfig
@@ -31,9 +34,10 @@ def identify_mock(n_poses: int = 30, seed: int = 0, side: str = "right", model_e
     async def run(folder: Path):
         options = {"patient": None, "side": side, "start_q": targets[0], "model_error": model_error}
         async with ClinicServer(ServerConfig(realtime=False, data_dir=folder, device_options=options)) as server:
-            server.set_mode("hold")  # before the switch: manual mode would let the arm fall
+            server.set_mode("hold")  # before the switch, and faded in: manual mode would let the arm fall
+            await server.run_for(HOLD_FIRST_S)
             server.device_call("hold_enable", True)  # the engineer's hand on the switch
-            return await I.measure(server, targets, speed_radps=speed_radps)
+            return await I.measure(server, targets)
 
     with tempfile.TemporaryDirectory(prefix="exo-identify-") as tmp:
         measured_q, held, spread = asyncio.run(run(Path(tmp)))

@@ -15,7 +15,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from controller import kinematics as K
-from controller import model, swivel
+from controller import model, profile, swivel
 from controller.errors import ExoError
 from controller.swivel import limits as swivel_limits
 
@@ -178,7 +178,7 @@ def habit_path(habit: SwivelHabit, q_from: np.ndarray, q_to: np.ndarray, n: int 
 def reach_path(habit: SwivelHabit, q_from: np.ndarray, q_to: np.ndarray, peak_radps: float):
     """``habit_path`` as the plan uses it: a cubic spline of the offsets over the reach's fraction,
     and the shortest minimum-jerk duration (s) that keeps every joint along it under ``peak_radps``
-    (the profile's peak speed is 1.875 / duration per unit of fraction)."""
+    (the profile's peak speed is ``profile.PEAK_SPEED`` / duration per unit of fraction)."""
     x, offsets = habit_path(habit, q_from, q_to)
     steps = np.diff(q_from + np.outer(x, q_to - q_from) + offsets, axis=0) / np.diff(x)[:, None]
-    return CubicSpline(x, offsets, axis=0), 1.875 * float(np.abs(steps).max()) / peak_radps
+    return CubicSpline(x, offsets, axis=0), profile.duration_s(float(np.abs(steps).max()), peak_radps)

@@ -51,6 +51,7 @@ from server.sim.config import PatientConfig
 from server.sim.habit import PLAN_MARGIN_RAD, SwivelHabit, reach_path, touch_posture
 from controller.trial import Move  # noqa: F401  (re-exported: what a trial asks of the patient)
 from controller.frames import ArmConsts, links_kernel
+from controller.profile import duration_s, minimum_jerk
 from server.sim.muscles import MuscleSet, static_optimisation_kernel, torques_kernel
 from server.sim.dynamics import SCRATCH, dynamics_table, rnea_chain
 from server.sim.physics import PatientBody
@@ -90,12 +91,6 @@ GIVE_UP_AFTER_S = 0.3  # the device braked mid-trial for this long: the patient 
 # 2026-12-23: the reference runs.)
 MIN_PACE = 0.25
 PACE_TAU_S = 0.1
-
-
-def minimum_jerk(s: float) -> tuple[float, float, float]:
-    """Position, velocity and acceleration of the unit minimum-jerk profile at s in [0, 1]."""
-    s = min(1.0, max(0.0, s))
-    return (10 * s**3 - 15 * s**4 + 6 * s**5, 30 * s**2 - 60 * s**3 + 30 * s**4, 60 * s - 180 * s**2 + 120 * s**3)
 
 
 def human_arm(cfg: PatientConfig) -> model.Arm:
@@ -261,7 +256,7 @@ class VirtualPatient:
 
     def _peak_limited(self, a: np.ndarray, b: np.ndarray) -> float:
         """The shortest minimum-jerk duration that keeps every joint below the peak speed."""
-        return 1.875 * float(np.max(np.abs(b - a))) / (PEAK_JOINT_SPEED_RADPS * self.cfg.reach_speed)
+        return duration_s(float(np.max(np.abs(b - a))), PEAK_JOINT_SPEED_RADPS * self.cfg.reach_speed)
 
     def give_up(self, t: float) -> None:
         """The device stopped (braked by a fault) while the patient held the switch: as instructed,
