@@ -269,6 +269,7 @@ class LoopCore:
         est.update(s, dt)  # 1. sample in and estimate
         if est.tared:
             self._auto_tare_event(ch)
+        self.blend_t += dt
         tau = self._run(ch.current, est, ch.q_des, ch.supervisor)  # 2-3. mode, joint control
         if ch.previous is not None:
             tau = self._blend(ch, tau)
@@ -292,6 +293,7 @@ class LoopCore:
                 self._auto_tare_event(ch)
         self._arms_apart(samples[0].t_s)
         any_fault = False
+        self.blend_t += dt
         for ch, s in zip(self.channels, samples):  # 2-4. mode, joint control, safety
             tau = self._run(ch.current, ch.est, ch.q_des, ch.supervisor)
             if ch.previous is not None:
@@ -344,9 +346,12 @@ class LoopCore:
 
     def _blend(self, ch: ArmChannel, tau: np.ndarray) -> np.ndarray:
         """The cross-fade after a mode or gain change: the old mode keeps running, its torque's
-        share falling linearly over ``transition_s``."""
-        if ch is self.channels[0]:
-            self.blend_t += self.dt
+        share falling linearly over ``transition_s``. With the brakes on (the switch up, a fault, the
+        preload) the fade ends at once: nothing moves, and the new mode's torque builds at the rate
+        limit under the brakes, so they never release onto a fade that does not yet carry the device."""
+        if ch.brakes:
+            ch.previous = None
+            return tau
         beta = min(1.0, self.blend_t / self.config.transition_s)
         tau_prev = self._run(ch.previous, ch.est, None, ch.supervisor)
         out = ch.blend

@@ -17,10 +17,6 @@ from controller.gravity import GravityFit, GravityModel
 from server.app import identify as I
 from server.sim.model_error import ModelError, true_arm
 
-# the hold mode's cross-fade from manual (0.3 s) over before the switch is taken: an enable during
-# it released the brakes onto a fade that did not yet carry the device (joint 1 fell into a fault)
-HOLD_FIRST_S = 0.5
-
 
 def identify_mock(n_poses: int = 30, seed: int = 0, side: str = "right", model_error=ModelError()) -> dict:
     """Identify the mock's gravity parameters from ``n_poses`` held poses (one device moved between
@@ -34,8 +30,7 @@ def identify_mock(n_poses: int = 30, seed: int = 0, side: str = "right", model_e
     async def run(folder: Path):
         options = {"patient": None, "side": side, "start_q": targets[0], "model_error": model_error}
         async with ClinicServer(ServerConfig(realtime=False, data_dir=folder, device_options=options)) as server:
-            server.set_mode("hold")  # before the switch, and faded in: manual mode would let the arm fall
-            await server.run_for(HOLD_FIRST_S)
+            server.set_mode("hold")  # before the switch: manual mode would let the arm fall
             server.device_call("hold_enable", True)  # the engineer's hand on the switch
             return await I.measure(server, targets)
 

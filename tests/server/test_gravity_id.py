@@ -226,7 +226,6 @@ def test_the_identification_stops_naming_the_pose_when_the_switch_is_released(tm
         options = {"patient": None, "start_q": targets[0]}
         async with ClinicServer(ServerConfig(realtime=False, data_dir=tmp_path, device_options=options)) as server:
             server.set_mode("hold")
-            await server.run_for(gravity_id.HOLD_FIRST_S)
             server.device_call("hold_enable", True)
 
             def after(i, n):

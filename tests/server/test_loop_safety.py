@@ -79,6 +79,32 @@ def test_the_brakes_release_only_once_the_motors_carry_the_device():
     assert np.max(np.abs(rows[:, SL["q_rad"]] - q0)) < 5e-3  # nothing fell (measured 1.4 mrad, the wrist's model error)
 
 
+@pytest.mark.parametrize("press_s", [0.01, 0.15, 0.29])
+def test_a_press_during_the_fade_into_hold_releases_the_brakes_onto_a_carried_device(press_s):
+    """Hold chosen from manual with the switch up, the switch taken within hold's 0.3 s cross-fade:
+    the brakes release only once the motors carry the device (measured before the rule, press at
+    10 ms: the fade still held the torque low, joint 1 fell into a velocity fault at 0.55 s)."""
+    q0 = np.array([0.905, 1.187, -0.388, 1.559, -0.024, -0.301, 0.212])  # 12.8 N m on joint 1
+    clock = SimClock()
+    dev = MockDevice(patient=None, clock=clock, start_q=q0)
+    runner = SimRunner(LoopCore(dev.arm, LoopConfig(initial_mode="manual")), dev, clock)
+    runner.run(0.1)
+    runner.send(SetMode("hold"))
+    runner.run(press_s)
+    dev.enable_override = True
+    runner.run(1.5)
+    rows, _, events = runner.drain()
+    assert not [e for e in events if e["kind"] == "fault"], events
+    pressed = rows[:, SL["enable"]] == 1.0
+    braked = rows[:, SL["brakes"]] == 1.0
+    released = int(np.argmax(pressed & ~braked))
+    assert not braked[released:].any()
+    table = G.GravityModel(dev.arm).torque(q0)
+    tau = rows[:, SL["tau_joint_nm"]]
+    assert np.all(np.abs(tau[released - 1, :4] - table[:4]) < 0.02), (tau[released - 1], table)
+    assert np.max(np.abs(rows[:, SL["q_rad"]] - q0)) < 5e-3  # nothing fell
+
+
 def test_the_brakes_release_after_their_longest_preload_whatever_the_mode_asks():
     """The preload ends after ``PRELOAD_MAX_S`` even if the torque never settles (a mode asking
     more each tick than the rate limit allows): the brakes do not hold the device indefinitely."""
