@@ -26,8 +26,6 @@ import traceback
 import warnings
 from pathlib import Path
 
-import numpy as np
-
 from clinic_ui.access import Access, Client, SignInThrottle
 from clinic_ui import care_pages, therapy_pages, words
 from controller import modes as M
@@ -494,7 +492,6 @@ class ClinicUI:
         except Exception as e:  # recorded, shown; the device is the loop's business
             self.last_result = {"status": "error", "error": str(e)}
 
-
     # ------------------------------------------------------------------ 30 Hz updater
     def _updater(self) -> None:
         period = 1.0 / UPDATE_HZ
@@ -546,48 +543,17 @@ class ClinicUI:
                     scene.update(snap[f"{side}.q_rad"], snap[f"{side}.wrench"])
         status = snap.get("status", {})
         faults = [f["code"] for f in status.get("faults", [])]
-        health = self._loop_health(snap)
-        stats = self.server.health
-        overruns = int(stats.get("overruns", 0))
+        overruns = int(self.server.health.get("overruns", 0))
         mode = words.shown_mode(status, snap.get("loop_error"))
-        line = (f"**Mode** {mode} &nbsp;|&nbsp; **Faults** "
-                + (f"<span style='color:#c0392b'>{', '.join(faults)}</span>" if faults else "none")
-                + words.switches_line(snap, tuple(self.scenes) if len(self.scenes) > 1 else ())
-                + (f" &nbsp;|&nbsp; **Loop** real time, {health['rate_hz']:.0f} Hz, {overruns} overruns"
-                   if snap.get("realtime") else
-                   " &nbsp;|&nbsp; **Simulated time** " + (f"x{snap['sim_speed']:g}" if snap.get("sim_speed") else
-                                                               "as fast as possible") + f", {health['rate_hz']:.0f} ticks/s"))
-        # a page that has not signed in sees the device, never who is in it (nor a recording's path, named by patient)
-        public = line
-        line += f" &nbsp;|&nbsp; **Patient** {snap.get('patient_id') or '-'} (session {snap.get('session_id') or '-'})"
-        if snap.get("loop_choice"):
-            more = f"\n\n<small>Loop chosen at start: {html.escape(snap['loop_choice'])}</small>"
-            line, public = line + more, public + more
-        if snap.get("loop_error"):
-            more = f"\n\n**Loop stopped:** {html.escape(str(snap['loop_error']))}"
-            line, public = line + more, public + more
-        if snap.get("recording_error"):
-            line += f"\n\n**Recording failed:** {html.escape(str(snap['recording_error']))}"
-            public += "\n\n**Recording failed**: the device is stopped (sign in for the details)"
+        line, public = words.status_lines(snap, mode, faults, self._loop_health(snap)["rate_hz"], overruns,
+                                          tuple(self.scenes) if len(self.scenes) > 1 else ())
         banner = words.banner_html(status, snap.get("loop_error"), overruns)
         if banner:
             self._estop_pending_until = 0.0
         elif time.monotonic() < self._estop_pending_until:
             banner = words.pending_estop_html()
         r = self.runner
-        proto, total = "", 1
-        if r is not None:
-            built = [m for m in r.protocol.modes if m in M.REGISTRY]  # unavailable modes run no trials
-            total = r.protocol.trials() // len(r.protocol.modes) * len(built)
-            trial = r.trial or {}
-            proto = (f"**{r.protocol.name}** (session {r.session_id}, patient {html.escape(str(r.patient_id))}): "
-                     f"{r.state}; trial {r.done_trials} of {total}"
-                     + (f" - **{html.escape(r.pause_reason)}**" if r.state == "paused" and r.pause_reason else "")
-                     + (f"; now target {trial.get('target')} in {trial.get('mode')}: {html.escape(trial.get('instruction', ''))}"
-                        if trial else "") + (f"; unavailable: {', '.join(r.unavailable)}" if r.unavailable else ""))
-            if r.results:
-                last = r.results[-1]
-                proto += "\n\n" + words.trial_result_md(last, r.mode_means(last["mode"]))
+        proto, total = words.protocol_md(r, M.REGISTRY) if r is not None else ("", 1)
         if time.monotonic() - self._patients_t > PATIENTS_REFRESH_S:
             self._refresh_patients()
         holder = self.access.controller_name()
@@ -600,6 +566,7 @@ class ClinicUI:
         device_due = now - self._device_t >= 1.0 / DEVICE_PAGE_HZ or bool(faults)
         if device_due:
             self._device_t = now
+            device_md = words.device_md(status.get("faults", []), overruns, snap.get("wrench"))
         for c in list(self.access.clients.values()):
             h = c.handles
             if "patient_screen" in h:
@@ -615,12 +582,7 @@ class ClinicUI:
                 _set(h["protocol_md"], "content", proto)
                 _set(h["protocol_bar"], "value", 100.0 * r.done_trials / max(1, total))
             if "device_md" in h and device_due:
-                w = np.asarray(snap.get("wrench", np.zeros(24))).reshape(4, 6)
-                _set(h["device_md"], "content", (
-                    "**Faults:** " + ("; ".join(html.escape(t) for t in words.faults_in_words(status.get("faults", []), overruns))
-                                      or "none") + "\n\n**Force sensors (N):** " +
-                    ", ".join(f"{n} {np.linalg.norm(w[k, :3]):.1f}" for k, n in
-                              enumerate(("upper arm", "forearm", "handle", "tip")))))
+                _set(h["device_md"], "content", device_md)
 
     def _show_control(self, c: Client, holder: str | None) -> None:
         """A watching client sees every control disabled and who is in control; the controller

@@ -1,9 +1,11 @@
 """The device's state in a therapist's words: every latched fault with its cause, the safety
-banner, what a reset cleared. Pure functions over the server's snapshot, no viser."""
+banner, what a reset cleared, the status bar, a protocol's progress. Pure functions over the server's snapshot, no viser."""
 
 from __future__ import annotations
 
 import html
+
+import numpy as np
 
 CAUSE = {
     "estop": "the E-STOP was pressed",
@@ -145,3 +147,51 @@ def trial_result_md(result: dict | None, means: dict | None) -> str:
                  f"{'s' if means['trials'] != 1 else ''}**: {means['force_mean_n']:.1f} N, {means['energy_j']:.2f} J "
                  f"(+{means['energy_pos_j']:.2f} / {means['energy_neg_j']:.2f}), {means['duration_s']:.2f} s")
     return line
+
+
+def status_lines(snap: dict, mode: str, faults: list[str], rate_hz: float, overruns: int, sides: tuple = ()) -> tuple:
+    """The status bar: (for a signed-in page, for a page that has not signed in: the device,
+    never who is in it nor a recording's path, which is named by patient)."""
+    line = (f"**Mode** {mode} &nbsp;|&nbsp; **Faults** "
+            + (f"<span style='color:#c0392b'>{', '.join(faults)}</span>" if faults else "none")
+            + switches_line(snap, sides)
+            + (f" &nbsp;|&nbsp; **Loop** real time, {rate_hz:.0f} Hz, {overruns} overruns" if snap.get("realtime") else
+               " &nbsp;|&nbsp; **Simulated time** " + (f"x{snap['sim_speed']:g}" if snap.get("sim_speed") else
+                                                       "as fast as possible") + f", {rate_hz:.0f} ticks/s"))
+    public = line
+    line += f" &nbsp;|&nbsp; **Patient** {snap.get('patient_id') or '-'} (session {snap.get('session_id') or '-'})"
+    if snap.get("loop_choice"):
+        more = f"\n\n<small>Loop chosen at start: {html.escape(snap['loop_choice'])}</small>"
+        line, public = line + more, public + more
+    if snap.get("loop_error"):
+        more = f"\n\n**Loop stopped:** {html.escape(str(snap['loop_error']))}"
+        line, public = line + more, public + more
+    if snap.get("recording_error"):
+        line += f"\n\n**Recording failed:** {html.escape(str(snap['recording_error']))}"
+        public += "\n\n**Recording failed**: the device is stopped (sign in for the details)"
+    return line, public
+
+
+def protocol_md(r, registry) -> tuple:
+    """A protocol runner's progress in words and its number of trials (modes not in ``registry``,
+    unavailable, run none); the last trial's result beside its mode's running mean."""
+    built = [m for m in r.protocol.modes if m in registry]
+    total = r.protocol.trials() // len(r.protocol.modes) * len(built)
+    trial = r.trial or {}
+    text = (f"**{r.protocol.name}** (session {r.session_id}, patient {html.escape(str(r.patient_id))}): "
+            f"{r.state}; trial {r.done_trials} of {total}"
+            + (f" - **{html.escape(r.pause_reason)}**" if r.state == "paused" and r.pause_reason else "")
+            + (f"; now target {trial.get('target')} in {trial.get('mode')}: {html.escape(trial.get('instruction', ''))}"
+               if trial else "") + (f"; unavailable: {', '.join(r.unavailable)}" if r.unavailable else ""))
+    if r.results:
+        last = r.results[-1]
+        text += "\n\n" + trial_result_md(last, r.mode_means(last["mode"]))
+    return text, total
+
+
+def device_md(faults: list[dict], overruns: int, wrench) -> str:
+    """The Device page: the latched faults in words and each force sensor's force (N)."""
+    w = np.asarray(wrench if wrench is not None else np.zeros(24), dtype=float).reshape(4, 6)
+    return ("**Faults:** " + ("; ".join(html.escape(t) for t in faults_in_words(faults, overruns)) or "none")
+            + "\n\n**Force sensors (N):** "
+            + ", ".join(f"{n} {np.linalg.norm(w[k, :3]):.1f}" for k, n in enumerate(("upper arm", "forearm", "handle", "tip"))))

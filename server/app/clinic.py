@@ -31,6 +31,7 @@ from controller.errors import ExoError, InputError
 from server.storage import recording
 from server.devices.clock import SimClock
 from controller.records import TICK_LAYOUT, TickLayout
+from server.realtime import affinity
 from server.realtime.commands import ClientLost, DeviceCall, EStop, Reset, SetMode, Tare
 from server.realtime.loop import LoopConfig, LoopCore
 from server.realtime.runners import SimRunner
@@ -80,46 +81,6 @@ def decode_row(row: np.ndarray, layout: TickLayout = TICK_LAYOUT) -> dict:
                 v = row[sl]
                 out[name] = out[key] if name == "faults" else (float(v) if np.ndim(v) == 0 else np.asarray(v).tolist())
     return out
-
-
-def _keep_off_cpu(cpu) -> set | None:
-    """Leave the loop's CPU to the loop: every thread of the server runs on the others.
-
-    Linux keeps an affinity per thread and ``sched_setaffinity(0, ...)`` sets the caller's only:
-    the threads that already exist (asyncio's executor worker, which writes the recording, is
-    started before the loop's CPU is known) are moved one by one; threads started later inherit
-    the main thread's. Returns the process's CPUs before, for ``_restore_cpus``."""
-    import os
-
-    if cpu is None or not hasattr(os, "sched_setaffinity"):
-        return None
-    before = os.sched_getaffinity(0)
-    others = set(range(os.cpu_count() or 1)) - {cpu}
-    if not others:
-        return None
-    _set_every_thread(others)
-    return before
-
-
-def _restore_cpus(before: set | None) -> None:
-    """After the loop: the process's threads may use the CPUs they had before (a server embedded
-    in a longer-lived process, a test run or a notebook, must not leave it on one CPU)."""
-    if before:
-        _set_every_thread(before)
-
-
-def _set_every_thread(cpus: set) -> None:
-    import os
-
-    try:
-        threads = [int(t) for t in os.listdir("/proc/self/task")]
-    except OSError:
-        threads = [0]
-    for tid in threads:
-        try:
-            os.sched_setaffinity(tid, cpus)
-        except OSError:  # a thread that ended meanwhile, or an OS that refuses
-            pass
 
 
 SIM_DEVICES = ("mock", "mock-bilateral")  # the devices a simulated-time server runs in-process
@@ -179,7 +140,7 @@ class ClinicServer:
             spec = {"device": cfg.device, "options": cfg.device_options, "rate_hz": cfg.rate_hz,
                     "gravity_params": _lists(cfg.gravity_params)}
             self.runner = await asyncio.to_thread(ProcessRunner, spec)
-            self._cpus_before = _keep_off_cpu(self.runner.info["setup"].get("cpu"))
+            self._cpus_before = affinity.keep_off_cpu(self.runner.info["setup"].get("cpu"))
             self.arm = model.arm(self.runner.info["side"])
             self.patient_truth = self.runner.info.get("patient_truth")
             self.layout, self.record_info = self.runner.layout, self.runner.info["record"]
@@ -222,7 +183,7 @@ class ClinicServer:
                 self._consume(*b)
         self.end_session()
         self.store.close()
-        _restore_cpus(self._cpus_before)
+        affinity.restore_cpus(self._cpus_before)
         self._cpus_before = None
         self.started = False
 

@@ -52,6 +52,24 @@ def test_a_reset_says_what_it_cleared_and_what_is_still_latched():
     assert words.reset_report([], []) == "reset: cleared nothing (no fault was latched)"
 
 
+def test_the_status_bar_shows_a_signed_out_page_the_device_never_the_patient():
+    snap = {"patient_id": "P-0042", "session_id": 7, "realtime": False, "sim_speed": 1.0,
+            "recording_error": "disk full writing var/recordings/P-0042/session-7.mcap"}
+    line, public = words.status_lines(snap, "hold", ["estop"], 1000.0, 0)
+    assert "P-0042" in line and "session 7" in line and "session-7.mcap" in line
+    assert "P-0042" not in public and "mcap" not in public and "Recording failed" in public
+    assert "estop" in public and "Simulated time" in public and "x1" in public
+
+
+def test_the_device_page_gives_each_sensors_force_and_the_faults_in_words():
+    wrench = [0.0] * 24
+    wrench[6:9] = [3.0, 4.0, 0.0]  # the forearm cuff: 5 N
+    wrench[9:12] = [0.0, 0.0, 99.0]  # a torque, not a force
+    md = words.device_md([{"code": "estop", "message": "emergency stop pressed (ui)"}], 0, wrench)
+    assert "the E-STOP was pressed" in md and "upper arm 0.0, forearm 5.0, handle 0.0, tip 0.0" in md
+    assert "**Faults:** none" in words.device_md([], 0, None)
+
+
 def test_the_patient_screen_calls_the_next_target_over_the_last_success():
     """A called target replaces the last trial's success cue (the rest between trials is shorter
     than the cue), and a stop replaces everything."""
