@@ -123,6 +123,21 @@ def reduction(result: dict, mode: str, key: str = "force_mean_n.all") -> float |
     return 1.0 - means[mode]["mean"] / means["manual"]["mean"]
 
 
+def paired_reduction(result: dict, mode: str, key: str = "force_mean_n.all") -> float | None:
+    """The same reduction on the subjects who have complete trials in both modes only (subject 4
+    has no manual trials: the marginal means credit her a manual force she could not exert, her
+    admittance level plus manual's effect), from the trials' raw means."""
+    mine, manual = [], []
+    for s in result["subjects"]:
+        done = [t for t in s["trials"] if t["status"] == "complete" and t.get(key) is not None]
+        a = [t[key] for t in done if t["mode"] == mode]
+        b = [t[key] for t in done if t["mode"] == "manual"]
+        if a and b:
+            mine += a
+            manual += b
+    return 1.0 - float(np.mean(mine)) / float(np.mean(manual)) if mine else None
+
+
 def run(subjects=SUBJECTS, repetitions: int = 4, seed: int = 0, targets=None, data_dir=None) -> dict:
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="exo-chapter4-") as tmp:
@@ -131,6 +146,7 @@ def run(subjects=SUBJECTS, repetitions: int = 4, seed: int = 0, targets=None, da
     out = {"subjects": results, "repetitions": repetitions, "seed": seed, "measures": pooled(results),
            "wall_s": round(time.perf_counter() - t0, 1)}
     out["reduction_vs_manual"] = {m: reduction(out, m) for m in MODES[1:]}
+    out["reduction_vs_manual_paired"] = {m: paired_reduction(out, m) for m in MODES[1:]}
     return out
 
 

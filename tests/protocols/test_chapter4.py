@@ -57,4 +57,7 @@ def test_a_short_run_pools_the_trials_and_compares_the_modes(tmp_path):
     assert means["task-admittance"]["mean"] < means["manual"]["mean"]
     assert np.isclose(out["reduction_vs_manual"]["task-admittance"],
                       1 - means["task-admittance"]["mean"] / means["manual"]["mean"])
+    # paired: subject 1's trials alone (subject 4 has no manual), from their raw means
+    f1 = {m: np.mean([t["force_mean_n.all"] for t in s1["trials"] if t["mode"] == m]) for m in chapter4.MODES}
+    assert np.isclose(out["reduction_vs_manual_paired"]["task-admittance"], 1 - f1["task-admittance"] / f1["manual"])
     assert "| force, all (N) |" in chapter4.table(out)
