@@ -258,6 +258,8 @@ def analyse(rec) -> SessionAnalysis:
         other = (model.arm(sides[io]), rec.column("q_rad", io), rec.column("wrench", io).reshape(-1, 4, 6), sides[io])
     events = sorted(rec.events, key=lambda e: e.get("t_s", 0.0))
     starts = [e for e in events if e.get("kind") == "trial_start"]
+    ends = [e for e in events if e.get("kind") == "trial_end"]
+    returns = [e for e in events if e.get("kind") == "returned_to_rest"]
     mode_events = [e for e in events if e.get("kind") == "mode"]
     protocol = next((e for e in events if e.get("kind") == "protocol_start"), None)
     unavailable = [e["mode"] for e in events if e.get("kind") == "mode_unavailable"]
@@ -273,6 +275,12 @@ def analyse(rec) -> SessionAnalysis:
         rel = next((r for r in releases if r > p), None)
         tp = float(t[p])
         start = max((e for e in starts if e["t_s"] <= tp + 1e-9), key=lambda e: e["t_s"], default=None)
+        over = start and next((e["t_s"] for e in ends if e["t_s"] >= start["t_s"]), math.inf) < tp
+        if protocol is not None and (start is None or over):  # a press between a protocol's trials: no trial
+            rel_t = float(t[rel]) if rel is not None else math.inf
+            if not any(tp <= e["t_s"] <= rel_t + 0.5 for e in returns):  # (the runner's return to rest: its own event)
+                issues.append(f"a press at {session_clock(tp - t[0])} outside the protocol's trials: not counted as a trial")
+            continue
         mode = start["mode"] if start else max((e for e in mode_events if e["t_s"] <= tp),
                                                 key=lambda e: e["t_s"], default={"mode": "manual"})["mode"]
         labels = {"mode": mode, "target": start["target"] if start else "?",

@@ -30,15 +30,22 @@ from protocols.metrics import trial_metrics
 
 PRESS_TIMEOUT_S = 15.0
 RELEASE_TIMEOUT_S = 60.0
+RETURN_TIMEOUT_S = 30.0  # the longest return to rest after a fault (0.3 rad/s over the joints' whole range)
+RETURNED_RAD, RETURNED_RADPS = 0.02, 0.05  # at rest: every joint this close to the rest pose, and still
 
 
 class ProtocolRunner:
     """``auto_reset``: for headless runs with no therapist: after a fault, once the patient has
     released the enable switch, reset the faults (recorded) and go on with the next trial. With
-    a therapist (the UI) the runner pauses on a fault instead and waits for them."""
+    a therapist (the UI) the runner pauses on a fault instead and waits for them.
+    ``rest_q_rad`` (the mock, with ``auto_reset``): after the reset, bring the arm back to this
+    pose as a therapist would, the device carrying it (the pose mode, the mock's switch held):
+    a weak patient cannot hold its arm where the brakes stopped it, and the next trial's press
+    in manual mode dropped it into the same fault again (p02: 4 trials in a row, each within
+    0.4 s of its press)."""
 
     def __init__(self, server, protocol: Protocol, seed: int, device_height_m: float, side: str,
-                 auto_reset: bool = False):
+                 auto_reset: bool = False, rest_q_rad=None):
         self.server = server
         self.protocol = protocol
         self.seed = int(seed)
@@ -56,6 +63,7 @@ class ProtocolRunner:
         self._resume.set()
         self._abort = False
         self.auto_reset = auto_reset
+        self.rest_q_rad = None if rest_q_rad is None else np.array(rest_q_rad, dtype=float)
         self.faults_seen = 0
         self.pause_reason = ""
         # a protocol belongs to the session it started in (one patient per session)
@@ -208,12 +216,17 @@ class ProtocolRunner:
         self.trial = {"mode": mode, "repetition": rep, "index": index, "target": name, "instruction": instruction}
         if self.protocol.kind == "peg":  # what the metrics need to tell whether the peg went in
             self.trial["hole_center_m"], self.trial["hole_axis"] = self.hole(name)
+        await self._clear_faults(mock)
+        running = (srv.status or {}).get("mode", mode)
+        if running != mode:  # changed since (the return to rest; the therapist's hold while paused): the trial's own
+            srv.event("mode_restored", mode=mode, was=running)
+            srv.set_mode(mode, **self._params(mode))
+            await srv.run_for(0.5)
         if any(d.name == "target_m" for d in M.get(mode).data):  # a mode that schedules on the target
             srv.set_mode(mode, data={"target_m": self.target_point(name)}, **self._params(mode))
         srv.event("trial_start", **self.trial)
         if mock:
             srv.device_call("perform", self.moves(name))
-        await self._clear_faults()
         self._rows = []
         pressed = await srv.run_until(lambda s: s.get("enable") == 1.0, PRESS_TIMEOUT_S)
         if not pressed:
@@ -237,7 +250,8 @@ class ProtocolRunner:
             if not self.auto_reset:  # the therapist looks, resets, resumes
                 codes = srv.snapshot().get("faults") or []
                 self.pause(f"paused after a fault in trial {self.done_trials} ({', '.join(codes)}): reset the faults "
-                           "on the Device page, then Resume")
+                           "on the Device page, then Resume (to carry the arm meanwhile, choose Hold pose: Resume "
+                           f"runs the next trial in {mode} again)")
 
     def _session_lost(self) -> bool:
         """Its session ended under it (its recording failed): nothing more is run unrecorded."""
@@ -246,7 +260,9 @@ class ProtocolRunner:
             self.pause_reason = f"session {self.session_id} ended while the protocol ran: it was aborted"
         return lost
 
-    async def _clear_faults(self) -> None:
+    async def _clear_faults(self, mock: bool) -> None:
+        """Headless, after a fault: reset it once the switch is released, then (the mock, with a
+        rest pose) bring the arm to rest in the pose mode."""
         srv = self.server
         if not srv.snapshot().get("faults") or not self.auto_reset:
             return
@@ -254,6 +270,21 @@ class ProtocolRunner:
         srv.event("auto_reset", faults=srv.snapshot().get("faults"))
         srv.reset()
         await srv.run_for(0.1)
+        if not mock or self.rest_q_rad is None or len(srv.layout.sides) != 1:
+            return
+        rest = self.rest_q_rad
+        srv.set_mode("pose", data={"pose_rad": rest})
+        srv.device_call("hold_enable", True)
+        arrived = await srv.run_until(
+            lambda s: s.get("brakes") == 0.0 and max(abs(a - b) for a, b in zip(s["q_rad"], rest)) < RETURNED_RAD
+            and max(abs(v) for v in s["qd_radps"]) < RETURNED_RADPS, RETURN_TIMEOUT_S)
+        srv.device_call("hold_enable", None)  # the patient's switch again
+        await srv.run_for(0.1)
+        faults = srv.snapshot().get("faults") or []
+        srv.event("returned_to_rest", arrived=bool(arrived), faults=faults)
+        if faults:  # the return faulted: reset, and the next trial starts where the arm is
+            srv.reset()
+            await srv.run_for(0.1)
 
 
 RESULT_MEASURES = ("force_mean_n", "energy_pos_j", "energy_neg_j", "energy_j", "duration_s")

@@ -28,6 +28,7 @@ from protocols.spec import Protocol
 from protocols.spec import load as load_protocol
 from server.app.clinic import ClinicServer, ServerConfig
 from server.sim import config as patient_config
+from server.sim.patient import REST_Q_RAD
 from server.storage import reading
 
 
@@ -56,7 +57,8 @@ async def run_protocol(name: str, patient: str, seed: int, data_dir: str | Path,
                                device_height_m=cfg.device_height_m, notes=f"virtual patient {patient}")
         session_id = server.select_patient(cfg.id)
         path = server.recorder.path
-        runner = ProtocolRunner(server, protocol, seed, cfg.device_height_m, cfg.side, auto_reset=True)
+        runner = ProtocolRunner(server, protocol, seed, cfg.device_height_m, cfg.side, auto_reset=True,
+                                rest_q_rad=REST_Q_RAD if device == "mock" else None)
         result = await runner.run()
         server.end_session()
         failed = server.recording_error
