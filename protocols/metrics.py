@@ -262,6 +262,8 @@ def analyse(rec) -> SessionAnalysis:
     returns = [e for e in events if e.get("kind") == "returned_to_rest"]
     mode_events = [e for e in events if e.get("kind") == "mode"]
     protocol = next((e for e in events if e.get("kind") == "protocol_start"), None)
+    protocol_from = protocol["t_s"] if protocol else math.inf  # presses before or after it: free use, trials as ever
+    protocol_to = next((e["t_s"] for e in events if e.get("kind") == "protocol_end"), math.inf) if protocol else -math.inf
     unavailable = [e["mode"] for e in events if e.get("kind") == "mode_unavailable"]
     for e in events:
         if e.get("kind") == "mode_unavailable":
@@ -276,7 +278,7 @@ def analyse(rec) -> SessionAnalysis:
         tp = float(t[p])
         start = max((e for e in starts if e["t_s"] <= tp + 1e-9), key=lambda e: e["t_s"], default=None)
         over = start and next((e["t_s"] for e in ends if e["t_s"] >= start["t_s"]), math.inf) < tp
-        if protocol is not None and (start is None or over):  # a press between a protocol's trials: no trial
+        if protocol_from <= tp <= protocol_to and (start is None or over):  # between a protocol's trials: no trial
             rel_t = float(t[rel]) if rel is not None else math.inf
             if not any(tp <= e["t_s"] <= rel_t + 0.5 for e in returns):  # (the runner's return to rest: its own event)
                 issues.append(f"a press at {session_clock(tp - t[0])} outside the protocol's trials: not counted as a trial")

@@ -7,6 +7,7 @@ import dataclasses
 
 import numpy as np
 
+from protocols import metrics
 from protocols.runner import RETURNED_RAD, ProtocolRunner
 from protocols.spec import load
 from server.app.clinic import ClinicServer, ServerConfig
@@ -61,6 +62,10 @@ def test_after_a_fault_with_the_arm_raised_the_arm_is_brought_to_rest_and_the_ne
     t1 = [e["t_s"] for e in ev if e["kind"] == "trial_start"][1]
     q0 = rec.column("q_rad")[int(np.searchsorted(rec.column("t_s"), t1))]
     assert np.max(np.abs(q0 - REST_Q_RAD)) < RETURNED_RAD + 0.005, np.degrees(q0)
+    # the report counts the protocol's two trials, not the return's press (the switch held for it)
+    analysis = metrics.analyse(rec)
+    assert [(x.target, x.status) for x in analysis.trials] == [("1", "fault"), ("3", "complete")]
+    assert not [i for i in analysis.issues if "outside the protocol's trials" in i], analysis.issues
 
 
 def test_without_the_return_the_next_press_drops_the_arm_into_a_fault(tmp_path):
