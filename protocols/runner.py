@@ -41,8 +41,8 @@ class ProtocolRunner:
     ``rest_q_rad`` (the mock, with ``auto_reset``): after the reset, bring the arm back to this
     pose as a therapist would, the device carrying it (the pose mode, the mock's switch held):
     a weak patient cannot hold its arm where the brakes stopped it, and the next trial's press
-    in manual mode dropped it into the same fault again (p02: 4 trials in a row, each within
-    0.4 s of its press)."""
+    in manual mode dropped it into the same fault again (p02: 4 trials in a row, each 0.1-0.2 s
+    after its press)."""
 
     def __init__(self, server, protocol: Protocol, seed: int, device_height_m: float, side: str,
                  auto_reset: bool = False, rest_q_rad=None):
