@@ -16,22 +16,32 @@ from server.sim.patient import REST_Q_RAD
 from server.storage import reading
 
 
+CFG = PC.load("p02_moderate")
+
+
+def _protocol():
+    """The peg-in-hole's targets 1 then 3, manual mode, once."""
+    p = load("peg-in-hole")
+    return dataclasses.replace(p, name="recovery", modes=("manual",), repetitions=1, randomise=False,
+                               targets=tuple(t for t in p.targets if t.name in ("1", "3")))
+
+
+def _session(srv) -> None:
+    srv.add_patient(patient_id=CFG.id, side=CFG.side, height_m=CFG.height_m, mass_kg=CFG.mass_kg,
+                    upper_arm_m=CFG.upper_arm_m, forearm_m=CFG.forearm_m, device_height_m=CFG.device_height_m)
+    srv.select_patient(CFG.id)
+
+
 def _run(tmp_path, rest_q_rad):
     """p02, manual, targets 1 then 3; an E-STOP once joint 1 passes 2 rad in the first trial (its
     arm raised higher than this weak patient can hold it). Returns (the trials' results, the
     events, the recording)."""
-    cfg = PC.load("p02_moderate")
-    p = load("peg-in-hole")
-    protocol = dataclasses.replace(p, name="recovery", modes=("manual",), repetitions=1, randomise=False,
-                                   targets=tuple(t for t in p.targets if t.name in ("1", "3")))
     stopped = {}
 
     async def go():
         async with ClinicServer(ServerConfig(realtime=False, data_dir=tmp_path,
-                                             device_options={"patient": cfg.source})) as srv:
-            srv.add_patient(patient_id=cfg.id, side=cfg.side, height_m=cfg.height_m, mass_kg=cfg.mass_kg,
-                            upper_arm_m=cfg.upper_arm_m, forearm_m=cfg.forearm_m, device_height_m=cfg.device_height_m)
-            srv.select_patient(cfg.id)
+                                             device_options={"patient": CFG.source})) as srv:
+            _session(srv)
             q = srv.layout.slices["q_rad"]
 
             def estop_when_raised(row):  # the therapist's E-STOP with the arm up in the first trial
@@ -40,7 +50,7 @@ def _run(tmp_path, rest_q_rad):
                     srv.estop("test")
 
             srv.tick_hooks.append(estop_when_raised)
-            runner = ProtocolRunner(srv, protocol, 0, cfg.device_height_m, cfg.side, auto_reset=True,
+            runner = ProtocolRunner(srv, _protocol(), 0, CFG.device_height_m, CFG.side, auto_reset=True,
                                     rest_q_rad=rest_q_rad)
             await runner.run()
             return runner.results, srv.recorder.path
@@ -80,18 +90,12 @@ def test_a_mode_the_therapist_chose_while_paused_is_not_what_the_next_trial_runs
     """With a therapist: paused after the fault, they choose hold to carry the arm, reset, resume.
     The next trial is the protocol's manual trial, run in manual mode (before, it ran in hold and
     was recorded as manual)."""
-    cfg = PC.load("p02_moderate")
-    p = load("peg-in-hole")
-    protocol = dataclasses.replace(p, name="recovery", modes=("manual",), repetitions=1, randomise=False,
-                                   targets=tuple(t for t in p.targets if t.name in ("1", "3")))
 
     async def go():
         async with ClinicServer(ServerConfig(realtime=False, data_dir=tmp_path,
-                                             device_options={"patient": cfg.source})) as srv:
-            srv.add_patient(patient_id=cfg.id, side=cfg.side, height_m=cfg.height_m, mass_kg=cfg.mass_kg,
-                            upper_arm_m=cfg.upper_arm_m, forearm_m=cfg.forearm_m, device_height_m=cfg.device_height_m)
-            srv.select_patient(cfg.id)
-            runner = ProtocolRunner(srv, protocol, 0, cfg.device_height_m, cfg.side)
+                                             device_options={"patient": CFG.source})) as srv:
+            _session(srv)
+            runner = ProtocolRunner(srv, _protocol(), 0, CFG.device_height_m, CFG.side)
             srv.protocol = runner
             task = asyncio.ensure_future(runner.run())
             await srv.run_until(lambda s: s.get("enable") == 1.0, 10.0)
