@@ -281,7 +281,7 @@ class MockDevice:
             plates.append(Plate(center=validate.vector(center, f"holes[{i}].center", 3).copy(), axis=axis / n))
         self.world.plates = plates
 
-    def hold_enable(self, held: bool) -> None:
+    def hold_enable(self, held: bool | None) -> None:
         """The engineer's hand on the enable switch of a device with nobody strapped in (True: held,
         False: released; None: the patient's, as before)."""
         self.enable_override = None if held is None else bool(held)
