@@ -10,6 +10,7 @@ import time
 from clinic_ui import electrodes, forms, words
 from clinic_ui.access import Client
 from controller.errors import InputError
+from server.app import rest
 from server.storage.store import NOTES_MAX_CHARS, PATIENT_RANGES
 
 MUSCLES = ("biceps", "triceps", "pectoralis sternal", "pectoralis clavicular", "deltoid clavicular",
@@ -113,6 +114,8 @@ def device_page(ui, c: Client, g) -> None:
     c.handles["device_md"] = g.add_markdown("")
     reset = g.add_button("Reset faults")
     tare = g.add_button("Zero force sensors (arm relaxed, not touching)")
+    back = g.add_button("Bring the arm to rest", hint="The device carries the arm down to its rest posture at a "
+                        "bounded speed while the enable switch is held (after a fault, before a manual trial)")
     g.add_markdown("**EMG electrodes** (section 6.1.1, table 6.1): impedance of each pair, kOhm")
     imp = [ui._ctl(c, g.add_text(forms.range_label(m, 0, electrodes.MAX_ENTRY_KOHM, " kOhm"), "0",
                                    hint="below 10 kOhm to start (chapter 6)")) for m in MUSCLES]
@@ -130,6 +133,24 @@ def device_page(ui, c: Client, g) -> None:
         ui._call(ui.server.tare)
         ui._say(c, "force sensors zeroed")
 
+    def do_rest(event):
+        runner = ui.runner
+        if runner is not None and runner.state == "running":
+            raise InputError("return to rest", f"would move the arm under {runner.protocol.name}'s trials",
+                             "the protocol paused or ended first (Pause on the Protocol page)")
+        srv = ui.server
+        hold = srv.config.device == "mock"  # nobody's hand is on the mock's switch
+
+        def ended(task):  # on the server's loop, when the return ends
+            failed = "cancelled" if task.cancelled() else task.exception()
+            ui._say(c, html.escape(f"return to rest failed: {failed}" if failed else words.rest_report(task.result())))
+
+        def start():
+            rest.begin(srv, hold_switch=hold).add_done_callback(ended)
+
+        ui._say(c, html.escape(words.rest_started(hold)))
+        ui._call(start)  # a refusal (faults latched, two arms) replaces the message
+
     def do_check(event):
         lines, ok_all = [], True
         values = [forms.parse_number(h.value, f"impedance of {m}", 0, electrodes.MAX_ENTRY_KOHM, " kOhm")
@@ -144,4 +165,5 @@ def device_page(ui, c: Client, g) -> None:
 
     ui._on(c, reset, "reset", do_reset)
     ui._on(c, tare, "tare", do_tare)
+    ui._on(c, back, "return_to_rest", do_rest)
     ui._on(c, check, "electrode_check", do_check)

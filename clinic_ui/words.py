@@ -95,6 +95,23 @@ def reset_report(before: list[dict], after: list[dict], overruns: int = 0) -> st
     return "; ".join(parts)
 
 
+def rest_started(switch_held: bool) -> str:
+    """What the therapist is told as the return to rest starts (server/app/rest.py)."""
+    switch = ("the mock holds its enable switch for the move" if switch_held else
+              "hold the enable switch until the arm stops; releasing it brakes the arm where it is")
+    return f"bringing the arm to rest at the Move to a pose mode's speed: {switch}"
+
+
+def rest_report(outcome: dict) -> str:
+    """How the return to rest ended (its ``returned_to_rest`` event)."""
+    if outcome.get("arrived"):
+        return "the arm is at rest, held there (Move to a pose); choose the next mode on the Mode page"
+    why = {"fault": "a fault stopped it (" + ", ".join(map(str, outcome.get("faults") or [])) + "): the arm is braked",
+           "mode changed": "another mode was chosen",
+           "timeout": "it did not arrive in time (was the enable switch held?): the arm is where it stopped"}
+    return "return to rest ended short of rest: " + why.get(outcome.get("stopped"), str(outcome.get("stopped")))
+
+
 BIG = "font:700 64px/1.2 sans-serif"
 MID = "font:600 40px/1.3 sans-serif"
 

@@ -74,6 +74,9 @@ JOINT_LIMITS_DEG = (
     (-55.0, 30.0),
     (-30.0, 30.0),
 )
+# The rest posture: the arm down beside the body, the elbow 10 degrees flexed (inside joint 4's
+# 0 stop). Where a session starts and where the device brings the arm back (server/app/rest.py).
+REST_Q_RAD = np.radians([0.0, 0.0, 0.0, 10.0, 0.0, 0.0, 0.0])
 
 
 @dataclass(frozen=True)

@@ -291,8 +291,10 @@ def _pose_step(st: _Pose, est, p: dict, data: dict, cmd: ModeCommand):
 
 
 register(Mode("pose", "Move to a pose",
-              "The device alone moves to a joint pose at a bounded speed and holds it there (gravity "
-              "identification: exo-clinic identify-gravity). Not for use with a patient strapped in.",
+              "The device moves to a joint pose at a bounded speed and holds it there, only while the "
+              "enable switch is held: the device alone for gravity identification (exo-clinic "
+              "identify-gravity), a patient's arm back to rest (Device page: Bring the arm to rest). "
+              "Chosen here it holds where the arm is.",
               (Param("speed", 0.3, 0.05, 0.5, "rad/s", "the fastest joint's peak speed on the way to the pose",
                      label="Speed"),),
               _pose_init, _pose_step,

@@ -27,11 +27,10 @@ from controller.errors import InputError
 from protocols.spec import Protocol
 from controller.trial import Move
 from protocols.metrics import trial_metrics
+from server.app import rest
 
 PRESS_TIMEOUT_S = 15.0
 RELEASE_TIMEOUT_S = 60.0
-RETURN_TIMEOUT_S = 30.0  # the longest return to rest after a fault (0.3 rad/s over the joints' whole range)
-RETURNED_RAD, RETURNED_RADPS = 0.02, 0.05  # at rest: every joint this close to the rest pose, and still
 
 
 class ProtocolRunner:
@@ -250,8 +249,8 @@ class ProtocolRunner:
             if not self.auto_reset:  # the therapist looks, resets, resumes
                 codes = srv.snapshot().get("faults") or []
                 self.pause(f"paused after a fault in trial {self.done_trials} ({', '.join(codes)}): reset the faults "
-                           "on the Device page, then Resume (to carry the arm meanwhile, choose Hold pose: Resume "
-                           f"runs the next trial in {mode} again)")
+                           "on the Device page, then Resume (to carry the arm meanwhile, choose Hold pose, or Bring "
+                           f"the arm to rest on the Device page: Resume runs the next trial in {mode} again)")
 
     def _session_lost(self) -> bool:
         """Its session ended under it (its recording failed): nothing more is run unrecorded."""
@@ -270,18 +269,10 @@ class ProtocolRunner:
         srv.event("auto_reset", faults=srv.snapshot().get("faults"))
         srv.reset()
         await srv.run_for(0.1)
-        if not mock or self.rest_q_rad is None or len(srv.layout.sides) != 1:
-            return
-        rest = self.rest_q_rad
-        srv.set_mode("pose", data={"pose_rad": rest})
-        srv.device_call("hold_enable", True)
-        arrived = await srv.run_until(
-            lambda s: s.get("brakes") == 0.0 and max(abs(a - b) for a, b in zip(s["q_rad"], rest)) < RETURNED_RAD
-            and max(abs(v) for v in s["qd_radps"]) < RETURNED_RADPS, RETURN_TIMEOUT_S)
-        srv.device_call("hold_enable", None)  # the patient's switch again
-        await srv.run_for(0.1)
-        faults = srv.snapshot().get("faults") or []
-        srv.event("returned_to_rest", arrived=bool(arrived), faults=faults)
+        if not mock or self.rest_q_rad is None or len(srv.layout.sides) != 1 or srv.snapshot().get("faults"):
+            return  # (a fault that waits for its cause is still latched: the arm stays braked)
+        back = await rest.return_to_rest(srv, hold_switch=True, rest_q_rad=self.rest_q_rad)
+        faults = back["faults"]
         if faults:  # the return faulted: reset, and the next trial starts where the arm is
             srv.reset()
             await srv.run_for(0.1)

@@ -9,7 +9,7 @@ patient's muscle sharing changed on purpose (docs/decisions.md, "The mock patien
 torque at the posture one EMD ahead"), and again that day when the mock's device came to differ
 from the controller's model ("The mock's device differs from the controller's model") and the
 brakes to stay on while the torque builds ("The brakes release once the motors carry the
-device"); since then they hold the code to itself, so that no
+device"), and when the cuffs' and the peg's weight became the default (docs/mock-device.md); since then they hold the code to itself, so that no
 change to the mock or the loop moves a trajectory unnoticed:
 
 - ``mock_p01_peg.npz``: patient p01 (seed 101) inserting the peg at chapter 4's target 3 with a

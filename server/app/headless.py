@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controller import validate
+from controller import model, validate
 from controller.errors import ExoError, InputError
 from protocols import metrics, report
 from protocols.runner import ProtocolRunner
@@ -28,15 +28,14 @@ from protocols.spec import Protocol
 from protocols.spec import load as load_protocol
 from server.app.clinic import ClinicServer, ServerConfig
 from server.sim import config as patient_config
-from server.sim.patient import REST_Q_RAD
 from server.storage import reading
 
 
 async def run_protocol(name: str, patient: str, seed: int, data_dir: str | Path, device: str = "mock",
-                       repetitions: int | None = None) -> dict:
+                       repetitions: int | None = None, device_options: dict | None = None) -> dict:
     """``name``: a protocol's name or file, or a ``protocols.spec.Protocol`` itself (an experiment's
     variant of one); ``repetitions``: fewer (or more) than the protocol's own (the experiments'
-    short versions)."""
+    short versions); ``device_options``: the mock's besides its patient (``model_error``)."""
     if device not in ("mock", "mock-bilateral"):
         raise InputError("--device", f"is {device!r}", "'mock' or 'mock-bilateral' (a headless run needs the simulated patient)")
     protocol = name if isinstance(name, Protocol) else load_protocol(name)
@@ -47,7 +46,7 @@ async def run_protocol(name: str, patient: str, seed: int, data_dir: str | Path,
     cfg = patient_config.load(patient)
     t0 = time.perf_counter()
     server = ClinicServer(ServerConfig(realtime=False, data_dir=Path(data_dir), device=device,
-                                       device_options={"patient": cfg.source}))
+                                       device_options=dict(device_options or {}, patient=cfg.source)))
     await server.start()
     try:
         ids = {p.id for p in server.patients()}
@@ -58,7 +57,7 @@ async def run_protocol(name: str, patient: str, seed: int, data_dir: str | Path,
         session_id = server.select_patient(cfg.id)
         path = server.recorder.path
         runner = ProtocolRunner(server, protocol, seed, cfg.device_height_m, cfg.side, auto_reset=True,
-                                rest_q_rad=REST_Q_RAD if device == "mock" else None)
+                                rest_q_rad=model.REST_Q_RAD if device == "mock" else None)
         result = await runner.run()
         server.end_session()
         failed = server.recording_error

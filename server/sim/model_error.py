@@ -37,8 +37,8 @@ class ModelError:
     mass_frac: float = 0.04
     com_m: float = 0.004
     friction_frac: float = 0.05
-    cuff_kg: float = 0.0  # 0.15 is a cuff's weight; not the default yet (docs/mock-device.md)
-    peg_kg: float = 0.0  # 0.08 is the peg's
+    cuff_kg: float = 0.15  # a cuff's weight (its sensor's is in its link's mass)
+    peg_kg: float = 0.08  # the peg's
     seed: int = 1
 
     def __post_init__(self):

@@ -57,7 +57,7 @@ from server.sim.dynamics import SCRATCH, dynamics_table, rnea_chain
 from server.sim.physics import PatientBody
 
 HEALTHY_MAX_TORQUE_NM = np.array([60.0, 60.0, 40.0, 60.0, 8.0, 10.0, 10.0])
-REST_Q_RAD = np.radians([0.0, 0.0, 0.0, 10.0, 0.0, 0.0, 0.0])
+REST_Q_RAD = model.REST_Q_RAD
 CONTROL_PERIOD_S = 0.01
 # Delayed voluntary feedback (on the state predicted one EMD ahead) ...
 # (gains tuned so the patient neither oscillates at rest nor lags more than ~20 deg when it

@@ -30,7 +30,9 @@ def test_a_mock_patient_is_fitted_from_its_training_recording_and_stored(tmp_pat
              "--evaluations", str(EVALUATIONS), "--accept", "--json", data=data)
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout.strip().splitlines()[-1])
-    assert out["method"] == "lbfgs" and out["evaluations"] >= EVALUATIONS and out["valid"]  # the default
+    assert out["method"] == "lbfgs" and out["valid"]  # the default
+    # within the budget (one gradient past it at most); L-BFGS-B may converge first (measured 1441 of 1500)
+    assert 0.5 * EVALUATIONS < out["evaluations"] <= EVALUATIONS + 10, out["evaluations"]
     held, ceiling = np.array(out["r2_held_out"]), np.array(out["ceiling"]["r2_held_out"])
     # the shoulder's joints 1-2 and the elbow: a short fit reaches most of the ceiling (the full
     # fit's 95 % is the bench's figure); the patient's own muscles explain most of the torque (the

@@ -8,7 +8,8 @@ import dataclasses
 import numpy as np
 
 from protocols import metrics
-from protocols.runner import RETURNED_RAD, ProtocolRunner
+from protocols.runner import ProtocolRunner
+from server.app.rest import RETURNED_RAD
 from protocols.spec import load
 from server.app.clinic import ClinicServer, ServerConfig
 from server.sim import config as PC

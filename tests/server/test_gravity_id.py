@@ -35,14 +35,15 @@ def test_the_default_mock_is_off_the_model_by_its_error_and_carries_cuffs_and_pe
     assert np.array(dev.params.friction_coulomb_nm) == pytest.approx(np.array(DeviceParams().friction_coulomb_nm) * friction)
     # the geometry is the model's: same axes, points and frames
     assert np.array_equal(dev.true_arm.axes, a.axes) and np.array_equal(dev.true_arm.axis_points_m, a.axis_points_m)
-    # the gravity the controller does not know: a tenth of a N m or so at the shoulder (a few % of
-    # its 3-12 N m), more with the cuffs and the peg on
+    # the gravity the controller does not know: with the cuffs (0.15 kg each) and the peg (0.08 kg)
+    # about a N m at the shoulder; the links' error alone a tenth of a N m or so (a few % of its 3-12 N m)
+    assert (err.cuff_kg, err.peg_kg) == (0.15, 0.08)
     q = np.radians([20, 30, 10, 70, 5, 10, 5])
     gap = G.GravityModel(dev.true_arm).torque(q) - G.GravityModel(a).torque(q)
-    assert 0.05 < abs(gap[0]) < 0.5 and 0.05 < abs(gap[1]) < 0.5, gap
-    loaded = MockDevice(None, model_error={"cuff_kg": 0.15, "peg_kg": 0.08})
-    gap = G.GravityModel(loaded.true_arm).torque(q) - G.GravityModel(a).torque(q)
     assert 0.5 < abs(gap[0]) < 2.0 and 0.5 < abs(gap[1]) < 2.0, gap
+    bare = MockDevice(None, model_error={"cuff_kg": 0.0, "peg_kg": 0.0})
+    gap = G.GravityModel(bare.true_arm).torque(q) - G.GravityModel(a).torque(q)
+    assert 0.05 < abs(gap[0]) < 0.5 and 0.05 < abs(gap[1]) < 0.5, gap
     exact = MockDevice(None, model_error=None)
     assert exact.true_arm is exact.arm and exact.params == DeviceParams()
 

@@ -12,6 +12,11 @@ from server.realtime.runners import SimRunner
 from server.realtime.safety import FAULT_BIT
 
 SL = TICK_LAYOUT.slices
+# The brake-release tests' device: the mock's links and friction off the model by its default error,
+# without the cuffs and the peg. Their 0.9 N m at the shoulder, unknown to table A.3, sags the hold
+# 8 mrad by itself until the PID's integral takes it up: as much as the fall these tests catch
+# (before the fade rule, a press 150 ms into the fade fell 8 mrad).
+NO_CUFFS = {"cuff_kg": 0.0, "peg_kg": 0.0}
 
 
 def enabled_runner(patient=None, mode="gravity", start_q=None):
@@ -61,7 +66,7 @@ def test_the_brakes_release_only_once_the_motors_carry_the_device():
     device fell 66 mrad in the 85 ms the torque took, then oscillated at the 25 N m limit)."""
     q0 = np.array([0.905, 1.187, -0.388, 1.559, -0.024, -0.301, 0.212])  # 12.8 N m on joint 1
     clock = SimClock()
-    dev = MockDevice(patient=None, clock=clock, start_q=q0)
+    dev = MockDevice(patient=None, clock=clock, start_q=q0, model_error=NO_CUFFS)
     dev.enable_override = True
     runner = SimRunner(LoopCore(dev.arm, LoopConfig(initial_mode="hold")), dev, clock)
     runner.run(1.0)
@@ -86,7 +91,7 @@ def test_a_press_during_the_fade_into_hold_releases_the_brakes_onto_a_carried_de
     10 ms: the fade still held the torque low, joint 1 fell into a velocity fault at 0.55 s)."""
     q0 = np.array([0.905, 1.187, -0.388, 1.559, -0.024, -0.301, 0.212])  # 12.8 N m on joint 1
     clock = SimClock()
-    dev = MockDevice(patient=None, clock=clock, start_q=q0)
+    dev = MockDevice(patient=None, clock=clock, start_q=q0, model_error=NO_CUFFS)
     runner = SimRunner(LoopCore(dev.arm, LoopConfig(initial_mode="manual")), dev, clock)
     runner.run(0.1)
     runner.send(SetMode("hold"))

@@ -3,7 +3,8 @@ scripts/record_reference.py) replayed to 1e-9: first written on 2026-12-21 with 
 code the compiled kernels replaced (held to it from 0c6e192 to 1e345bd), re-recorded on 2026-12-24
 after a deliberate change to the mock patient's muscle sharing, and again that day when the mock's
 device became other than the controller's model and the brakes came to stay on while the torque
-builds after the safe state (docs/decisions.md)."""
+builds after the safe state (docs/decisions.md), and once more when the cuffs' and the peg's
+weight became part of the mock's default model error (docs/mock-device.md)."""
 
 import os
 

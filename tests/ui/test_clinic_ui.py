@@ -561,10 +561,15 @@ def test_estop_from_a_signed_out_client_stops_the_device_for_everyone(browser, c
         assert banner.bounding_box()["width"] >= 1279
         wait_status(clinic["pages"][name], "Mode stopped |")
     anna.get_by_role("tab", name="Device").click()
+    click(anna, "Bring the arm to rest")  # nothing moves while a fault is latched
+    refused(anna, "return to rest: needs the faults reset first \\(estop latched\\)")
     click(anna, "Reset faults")
     anna.get_by_text("reset: cleared estop").wait_for(timeout=10000)
     wait_status(anna, "Faults none")
     assert anna.locator(".exo-safety-banner").count() == 0
+    click(anna, "Bring the arm to rest")  # the mock holds its switch for the move (server/app/rest.py)
+    anna.get_by_text("the arm is at rest, held there").wait_for(timeout=30000)
+    wait_status(anna, "Mode pose |")
 
 
 def test_the_controlling_client_leaving_puts_the_device_in_a_safe_hold(clinic):

@@ -52,6 +52,15 @@ def test_a_reset_says_what_it_cleared_and_what_is_still_latched():
     assert words.reset_report([], []) == "reset: cleared nothing (no fault was latched)"
 
 
+def test_the_return_to_rest_says_who_holds_the_switch_and_why_it_stopped_short():
+    assert "hold the enable switch until the arm stops" in words.rest_started(False)
+    assert "the mock holds its enable switch" in words.rest_started(True)
+    assert words.rest_report({"arrived": True, "stopped": None, "faults": []}).startswith("the arm is at rest")
+    said = words.rest_report({"arrived": False, "stopped": "fault", "faults": ["estop"]})
+    assert said == "return to rest ended short of rest: a fault stopped it (estop): the arm is braked"
+    assert "was the enable switch held?" in words.rest_report({"arrived": False, "stopped": "timeout", "faults": []})
+
+
 def test_the_status_bar_shows_a_signed_out_page_the_device_never_the_patient():
     snap = {"patient_id": "P-0042", "session_id": 7, "realtime": False, "sim_speed": 1.0,
             "recording_error": "disk full writing var/recordings/P-0042/session-7.mcap"}
