@@ -35,6 +35,20 @@ def test_the_cohort_is_table_4_1_and_is_what_the_script_writes():
         assert tomllib.loads(path.read_text())["id"] == f"MOCK-C4-S{n}"
 
 
+def test_the_matched_subject_differs_from_its_cohort_file_only_in_its_segments(tmp_path):
+    """scripts/chapter4_matched.py's patient: the device's U and L (table 2.1), all else the subject's."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import chapter4_matched
+
+    own, matched = config.load(chapter4.subject_file(2)), config.load(chapter4_matched.matched_file(2, tmp_path))
+    assert (matched.upper_arm_m, matched.forearm_m) == (0.3036, 0.277) and (own.upper_arm_m, own.forearm_m) == (0.32, 0.291)
+    a = tomllib.loads(chapter4.subject_file(2).read_text())
+    b = tomllib.loads((tmp_path / "s2-matched.toml").read_text())
+    a["anthropometry"].pop("upper_arm_m"), a["anthropometry"].pop("forearm_m")
+    b["anthropometry"].pop("upper_arm_m"), b["anthropometry"].pop("forearm_m")
+    assert b.pop("id") == a.pop("id") + "-MATCHED" and a == b
+
+
 def test_a_short_run_pools_the_trials_and_compares_the_modes(tmp_path):
     r = subprocess.run([sys.executable, "-m", "clinic_ui.cli", "--data", str(tmp_path / "d"), "experiment", "chapter4",
                         "--subjects", "1,4", "--targets", "3", "--repetitions", "1", "--json"],

@@ -1,7 +1,8 @@
 """Bringing the arm back to rest (server/app/rest.py) on a clinic server with the mock, in
 simulated time: the weak patient p02's arm stopped by an E-STOP half-way up a reach is carried down
 to the rest posture without a fault; a return is refused while a fault is latched; an E-STOP
-during the return stops it there and gives the switch back to the patient."""
+during the return stops it there and gives the switch back to the patient; the two-arm device
+refuses it (the pose mode is one arm's)."""
 
 import asyncio
 
@@ -82,3 +83,15 @@ def test_an_estop_during_the_return_stops_it_where_the_arm_is(tmp_path):
     assert after["brakes"] == 1.0 and after["enable"] == 0.0  # braked, the switch no longer held
     assert np.max(np.abs(np.array(after["q_rad"]) - moving)) < 0.05  # stopped near where the E-STOP found it
     assert np.max(np.abs(np.array(after["q_rad"]) - REST_Q_RAD)) > 0.2  # not at rest
+
+
+def test_the_two_arm_device_refuses_it_before_anything_moves(tmp_path):
+    async def go():
+        async with ClinicServer(ServerConfig(realtime=False, data_dir=tmp_path, device="mock-bilateral",
+                                             device_options={})) as srv:
+            with pytest.raises(InputError, match="is for one arm; this device has 2"):
+                rest.begin(srv, hold_switch=True)
+            await srv.run_for(0.1)
+            return srv.status.get("mode")
+
+    assert asyncio.run(go()) != "pose"
