@@ -2,7 +2,7 @@
 through the clinic server's facade (``server.app.ClinicServer``), marshalled onto the server's
 asyncio loop; the UI reads only snapshots, throttled to about 30 Hz by its own updater thread,
 so it never touches or slows the hardware loop (which runs in its own process). This module
-holds the application, sign-in and the updater; the patient and device pages are in
+holds the application and sign-in; the updater thread is ``clinic_ui.updater``; the patient and device pages are in
 ``clinic_ui.care_pages``, the therapy pages (mode, protocol, fits, reports) in
 ``clinic_ui.therapy_pages``.
 
@@ -27,12 +27,8 @@ import warnings
 from pathlib import Path
 
 from clinic_ui.access import Access, Client, SignInThrottle
-from clinic_ui import care_pages, therapy_pages, words
-from controller import modes as M
+from clinic_ui import care_pages, therapy_pages, updater, words
 from controller.errors import ExoError, InputError
-
-UPDATE_HZ = 30.0
-
 
 class UiError(ExoError):
     """The UI cannot start."""
@@ -49,10 +45,7 @@ def port_is_free(host: str, port: int) -> bool:
     return True
 
 
-DEVICE_PAGE_HZ = 5.0  # the force readout: readable, and a browser is not kept busy re-rendering it
-PATIENTS_REFRESH_S = 2.0  # a patient added from the CLI or another browser reaches every list this soon
 PATIENT_PATH = "/patient"  # the websocket path of the patient's screen
-SUCCESS_CUE_S = 3.0  # the success cue stays this long after a completed trial, unless the next target is called
 
 
 class ClinicUI:
@@ -100,7 +93,7 @@ class ClinicUI:
         self.loop = asyncio.get_running_loop()
         await asyncio.to_thread(self._build)
         self.server.listeners.append(self._on_snapshot)
-        self._thread = threading.Thread(target=self._updater, name="ui-updater", daemon=True)
+        self._thread = threading.Thread(target=updater.run, args=(self,), name="ui-updater", daemon=True)
         self._thread.start()
 
     def _build(self) -> None:
@@ -491,127 +484,3 @@ class ClinicUI:
             self.last_result = fut.result()
         except Exception as e:  # recorded, shown; the device is the loop's business
             self.last_result = {"status": "error", "error": str(e)}
-
-    # ------------------------------------------------------------------ 30 Hz updater
-    def _updater(self) -> None:
-        period = 1.0 / UPDATE_HZ
-        next_t = time.monotonic()
-        while not self._stop.is_set():
-            urgent = self._urgent.wait(max(0.0, next_t - time.monotonic()))
-            self._urgent.clear()
-            if not urgent:
-                next_t += period
-                if next_t < time.monotonic() - period:  # fell behind: do not try to catch up
-                    next_t = time.monotonic()
-            snap = self._snap
-            if snap:
-                try:
-                    self._update(snap)
-                except Exception:  # a drawing error must never take the UI down
-                    pass
-                self.updates += 1
-
-    def _loop_health(self, snap: dict) -> dict:
-        h, now, seq = self._health, time.monotonic(), snap.get("seq")
-        if h["t_wall"] is not None and seq is not None and now - h["t_wall"] >= 1.0:
-            h["rate_hz"] = (seq - h["seq"]) / (now - h["t_wall"])
-            h["t_wall"], h["seq"] = now, seq
-        elif h["t_wall"] is None and seq is not None:
-            h["t_wall"], h["seq"] = now, seq
-        return h
-
-    def _show_swivel_fit(self, patient_id) -> None:
-        """The patient's accepted swivel fit on the 3D arm (the predicted elbow beside the real one)."""
-        from controller.swivel import Predictor
-
-        self._swivel_shown_for = patient_id
-        fit = self._call(self.server.store.accepted_fit, patient_id, "mouth") if patient_id else None
-        try:
-            self.scene.show_prediction(Predictor.from_dict(fit["params"]["predictor"]) if fit else None)
-        except (ExoError, KeyError, TypeError):  # a stored fit this version cannot read: not drawn
-            self.scene.show_prediction(None)
-
-    def _update(self, snap: dict) -> None:
-        if snap.get("patient_id") != self._swivel_shown_for:
-            self._show_swivel_fit(snap.get("patient_id"))
-        if len(self.scenes) == 1:
-            if "q_rad" in snap:
-                self.scene.update(snap["q_rad"], snap["wrench"])
-        else:
-            for side, scene in self.scenes.items():
-                if f"{side}.q_rad" in snap:
-                    scene.update(snap[f"{side}.q_rad"], snap[f"{side}.wrench"])
-        status = snap.get("status", {})
-        faults = [f["code"] for f in status.get("faults", [])]
-        overruns = int(self.server.health.get("overruns", 0))
-        mode = words.shown_mode(status, snap.get("loop_error"))
-        line, public = words.status_lines(snap, mode, faults, self._loop_health(snap)["rate_hz"], overruns,
-                                          tuple(self.scenes) if len(self.scenes) > 1 else ())
-        banner = words.banner_html(status, snap.get("loop_error"), overruns)
-        if banner:
-            self._estop_pending_until = 0.0
-        elif time.monotonic() < self._estop_pending_until:
-            banner = words.pending_estop_html()
-        r = self.runner
-        proto, total = words.protocol_md(r, M.REGISTRY) if r is not None else ("", 1)
-        if time.monotonic() - self._patients_t > PATIENTS_REFRESH_S:
-            self._refresh_patients()
-        holder = self.access.controller_name()
-        last_end = next((e for e in reversed(snap.get("events", [])) if e.get("kind") == "trial_end"), None)
-        if last_end is not None and snap.get("t_s", 0.0) - last_end.get("t_s", 0.0) > SUCCESS_CUE_S:
-            last_end = None
-        screen = words.patient_screen_html(r.state if r else None, r.trial if r else None, bool(snap.get("enable")),
-                                           last_end, mode == "stopped")
-        now = time.monotonic()
-        device_due = now - self._device_t >= 1.0 / DEVICE_PAGE_HZ or bool(faults)
-        if device_due:
-            self._device_t = now
-            device_md = words.device_md(status.get("faults", []), overruns, snap.get("wrench"))
-        for c in list(self.access.clients.values()):
-            h = c.handles
-            if "patient_screen" in h:
-                _set(h["patient_screen"], "content", screen)
-                continue
-            if "status" in h:
-                _set(h["status"], "content", line if c.signed_in else public)
-            if "banner" in h and h["banner"].content != banner:
-                h["banner"].content = banner
-            if c.signed_in:
-                self._show_control(c, holder)
-            if "protocol_md" in h and r is not None:
-                _set(h["protocol_md"], "content", proto)
-                _set(h["protocol_bar"], "value", 100.0 * r.done_trials / max(1, total))
-            if "device_md" in h and device_due:
-                _set(h["device_md"], "content", device_md)
-
-    def _show_control(self, c: Client, holder: str | None) -> None:
-        """A watching client sees every control disabled and who is in control; the controller
-        sees them enabled. Applied when it changes."""
-        controlling = self.access.controller == c.client_id
-        key = (controlling, holder)
-        if c.shown_controlling == key:
-            return
-        c.shown_controlling = key
-        for handle in list(c.controls):
-            try:
-                handle.disabled = not controlling
-            except Exception:  # removed meanwhile
-                pass
-        h = c.handles
-        if "control_md" in h:
-            h["control_md"].content = ("**In control:** you; the others watch." if controlling else
-                                       f"**Watching:** {html.escape(holder)} controls the device; every control is "
-                                       "disabled here. Ask for control, or wait for a release." if holder else
-                                       "**Watching:** nobody controls the device; Take control to use it.")
-        for name, show in (("take", not controlling and holder is None), ("ask", not controlling and holder is not None),
-                           ("give", controlling)):
-            if name in h:
-                h[name].visible = show
-
-
-def _set(handle, prop: str, value) -> None:
-    """Send a property to the page only when it changed: every update is a message each
-    browser must render, and a page's main thread kept busy re-rendering delays what matters
-    (the E-STOP banner)."""
-    if getattr(handle, prop) != value:
-        setattr(handle, prop, value)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from clinic_ui import forms
+from clinic_ui import forms, updater
 from clinic_ui.access import Client
 from controller.errors import InputError
 
@@ -169,7 +169,7 @@ def fits_page(ui, c: Client, g) -> None:
         ui._call(ui.server.store.accept_fit, last["patient_id"], "mouth", last["version"])
         accept.visible = False
         result.content += " **Accepted**: swivel-supported admittance uses it; the 3D view shows its prediction."
-        ui._show_swivel_fit(last["patient_id"])
+        updater.show_swivel_fit(ui, last["patient_id"])
         ui._say(c, f"swivel fit v{last['version']} of {html.escape(last['patient_id'])} accepted")
         do_list(None)
 
