@@ -36,7 +36,7 @@ def begin(srv, hold_switch: bool, rest_q_rad=model.REST_Q_RAD, timeout_s: float 
     anything moves, on a two-arm device (the pose mode is one arm's) or with faults latched."""
     if len(srv.layout.sides) != 1:
         raise InputError("return to rest", f"is for one arm; this device has {len(srv.layout.sides)}",
-                         "a one-arm device (bring each arm down in Hold pose)")
+                         "a one-arm device (on two arms, Hold pose carries each arm where it is)")
     faults = srv.snapshot().get("faults") or []
     if faults:
         raise InputError("return to rest", f"needs the faults reset first ({', '.join(map(str, faults))} latched)",
