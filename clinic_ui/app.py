@@ -388,8 +388,8 @@ class ClinicUI:
             ask = g.add_button("Ask for control")
             give = g.add_button("Release control")
             out = g.add_button("Sign out")
-        c.handles["session"] = bar
         c.handles.update(take=take, ask=ask, give=give)
+        c.handles["session"] = bar  # last: the updater draws the control state once this is here
 
         def ask_control(event):
             holder = self.access.clients.get(self.access.controller) if self.access.controller is not None else None

@@ -115,7 +115,10 @@ def update(ui, snap: dict) -> None:
 
 def show_control(ui, c: Client, holder: str | None) -> None:
     """A watching client sees every control disabled and who is in control; the controller
-    sees them enabled. Applied when it changes."""
+    sees them enabled. Applied when it changes, and only once the Session folder is built (drawn
+    before, the change would be recorded as shown and never reach the page being built)."""
+    if "session" not in c.handles:
+        return
     controlling = ui.access.controller == c.client_id
     key = (controlling, holder)
     if c.shown_controlling == key:

@@ -225,3 +225,42 @@ def test_the_3d_view_is_drawn_only_on_attached_pages_and_a_late_page_gets_its_st
     finally:
         server.stop()
         other.stop()
+
+
+def test_the_control_state_is_drawn_once_the_session_folder_is_built_not_recorded_before():
+    """A watcher's page signed in while its pages are still being built (the updater's thread
+    runs meanwhile): the state is not recorded as shown before the Session folder exists, so
+    the built page gets "Watching" and its controls disabled (the race a loaded host showed)."""
+    import types
+
+    import viser
+
+    from clinic_ui import updater
+    from clinic_ui.access import Access
+    from tests.ui.pages import free_port
+
+    access = Access()
+    anna, ben = access.connect(1), access.connect(2)
+    access.sign_in(1, "anna", "therapist")
+    access.sign_in(2, "ben", "therapist")
+    ui = types.SimpleNamespace(access=access)
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    try:
+        updater.show_control(ui, ben, "anna")  # signed in, pages not built yet
+        assert ben.shown_controlling is None
+        g = server.gui
+        with g.add_folder("Session") as bar:
+            ben.handles["control_md"] = g.add_markdown("")
+            ben.handles.update(take=g.add_button("Take control"), ask=g.add_button("Ask for control"),
+                               give=g.add_button("Release control"))
+        button = g.add_button("Start")
+        ben.controls.append(button)
+        ben.handles["session"] = bar
+        updater.show_control(ui, ben, "anna")
+        assert ben.handles["control_md"].content.startswith("**Watching:** anna controls the device")
+        assert button.disabled and ben.handles["ask"].visible and not ben.handles["take"].visible
+        assert ben.shown_controlling == (False, "anna")
+        updater.show_control(ui, anna, None)  # anna's pages not built: nothing recorded for her
+        assert anna.shown_controlling is None
+    finally:
+        server.stop()
