@@ -73,6 +73,8 @@ class PatientConfig:
     strap_damping_ns_per_m: float
     strap_rot_stiffness_nm_per_rad: float
     strap_rot_damping_nms_per_rad: float
+    strap_along_stiffness_n_per_m: float  # the cuffs along the limb (the sensor frame's z), default as across
+    strap_along_rot_stiffness_nm_per_rad: float  # about the limb's axis (torsion), default as the other axes
     grip_stiffness_n_per_m: float
     grip_rot_stiffness_nm_per_rad: float
     sensor_force_noise_n: float
@@ -83,10 +85,11 @@ class PatientConfig:
     source: str = field(default="", compare=False)
 
 
-def _get(table: dict, key: str, where: str, lower: float, upper: float, unit: str = "") -> float:
-    if key not in table:
+def _get(table: dict, key: str, where: str, lower: float, upper: float, unit: str = "", default=None) -> float:
+    """``table[key]`` in lower .. upper (``default``, if given, when the key is absent)."""
+    if key not in table and default is None:
         raise InputError(f"{where}.{key}", "is missing", f"{lower:g} .. {upper:g}{unit}")
-    return validate.scalar(table[key], f"{where}.{key}", lower, upper, unit)
+    return validate.scalar(table.get(key, default), f"{where}.{key}", lower, upper, unit)
 
 
 def _vec(table: dict, key: str, where: str, size: int, lower: float, upper: float) -> tuple:
@@ -111,7 +114,8 @@ SECTION_KEYS = {  # a key a table does not know is refused (a misspelt one was s
     "habit": ("mouth_m", "swivel", "swivel_deg", "reach_speed", "reaction_s", "comfortable_force_n"),
     "emg": ("rate_hz", "emd_s", "activation_tau_s", "hum_v", "baseline_v"),
     "straps": ("stiffness_n_per_m", "damping_ns_per_m", "rot_stiffness_nm_per_rad", "rot_damping_nms_per_rad",
-               "grip_stiffness_n_per_m", "grip_rot_stiffness_nm_per_rad"),
+               "along_stiffness_n_per_m", "along_rot_stiffness_nm_per_rad", "grip_stiffness_n_per_m",
+               "grip_rot_stiffness_nm_per_rad"),
     "sensors": ("force_noise_n", "torque_noise_nm", "force_bias_n", "torque_bias_nm"),
     "muscle": ("f_max_n", "optimal_fiber_m", "tendon_slack_m", "v_max_per_s", "moment_arm_shoulder_m",
                "shoulder_arm_gradient_m", "elbow_moment_arm_m", "emg_mvc_v", "electrode_impedance_kohm"),
@@ -188,6 +192,10 @@ def parse(doc: dict, source: str = "") -> PatientConfig:
         strap_damping_ns_per_m=_get(sp, "damping_ns_per_m", "straps", 0, 500, " N s/m"),
         strap_rot_stiffness_nm_per_rad=_get(sp, "rot_stiffness_nm_per_rad", "straps", 0.1, 100, " N m/rad"),
         strap_rot_damping_nms_per_rad=_get(sp, "rot_damping_nms_per_rad", "straps", 0, 10, " N m s/rad"),
+        strap_along_stiffness_n_per_m=_get(sp, "along_stiffness_n_per_m", "straps", 200, 20000, " N/m",
+                                           default=sp.get("stiffness_n_per_m")),
+        strap_along_rot_stiffness_nm_per_rad=_get(sp, "along_rot_stiffness_nm_per_rad", "straps", 0.1, 100, " N m/rad",
+                                                  default=sp.get("rot_stiffness_nm_per_rad")),
         grip_stiffness_n_per_m=_get(sp, "grip_stiffness_n_per_m", "straps", 200, 20000, " N/m"),
         grip_rot_stiffness_nm_per_rad=_get(sp, "grip_rot_stiffness_nm_per_rad", "straps", 0.1, 100, " N m/rad"),
         sensor_force_noise_n=_get(se, "force_noise_n", "sensors", 0, 5, " N"),

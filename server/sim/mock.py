@@ -81,9 +81,10 @@ class MockDevice:
         strap = None
         if cfg is not None:
             cuff = (cfg.strap_stiffness_n_per_m, cfg.strap_damping_ns_per_m, cfg.strap_rot_stiffness_nm_per_rad,
-                    cfg.strap_rot_damping_nms_per_rad)
+                    cfg.strap_rot_damping_nms_per_rad, cfg.strap_along_stiffness_n_per_m,
+                    cfg.strap_along_rot_stiffness_nm_per_rad)
             grip = (cfg.grip_stiffness_n_per_m, cfg.strap_damping_ns_per_m, cfg.grip_rot_stiffness_nm_per_rad,
-                    cfg.strap_rot_damping_nms_per_rad)
+                    cfg.strap_rot_damping_nms_per_rad, cfg.grip_stiffness_n_per_m, cfg.grip_rot_stiffness_nm_per_rad)
             strap = {"upper_sensor": cuff, "forearm_sensor": cuff, "handle": grip}
         self.world = World(self.true_arm, self.params, self.patient.body(strap) if self.patient else None)
         q0 = REST_Q_RAD if start_q is None else validate.vector(start_q, "start_q", 7)

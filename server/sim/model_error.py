@@ -26,6 +26,11 @@ from controller.model import Arm
 from server.sim.physics import DeviceParams
 
 
+# The ``model_error`` option of a device with nothing strapped on: the links' and friction's error
+# alone, without the cuffs' and the peg's weight (tests that need the bare device say why).
+NO_LOAD = {"cuff_kg": 0.0, "peg_kg": 0.0}
+
+
 @dataclass(frozen=True)
 class ModelError:
     """How far the simulated device is from the controller's model. Each link's mass is scaled by

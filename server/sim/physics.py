@@ -78,7 +78,8 @@ def _strap_geometry(frames, jac, straps, nt, lin, tool, tool_index) -> None:
     """The straps' coordinates x0 and their Jacobian at the present pose into ``lin`` (18, 1 + nt):
     per strap s and coordinate c (translation 3, rotation 3), x0 = [p_h - p_d; vee(R - R^T) / 2]
     with R = R_h R_d^T, and dx/dq = J_h - J_d (the patient's frame relative to the device's; the
-    rotation part to first order). The tool's position and Jacobian (device columns) into
+    rotation part to first order), each expressed in the device's strap frame (its z along the
+    limb: a cuff is softer along the limb than across it). The tool's position and Jacobian (device columns) into
     ``tool`` (4, 7). ``straps`` (2, 3): the frame indices on the device and on the patient."""
     for s in range(straps.shape[1]):
         d, h = frames[0, straps[0, s]], frames[1, straps[1, s]]
@@ -99,6 +100,11 @@ def _strap_geometry(frames, jac, straps, nt, lin, tool, tool_index) -> None:
             for j in range(N):
                 lin[6 * s + c, 1 + j] = -jd[c, j]
                 lin[6 * s + c, 1 + N + j] = jh[c, j]
+        for b in range(6 * s, 6 * s + 6, 3):  # world -> the device's strap frame: R_d^T x, R_d^T J
+            for col in range(1 + nt):
+                x, y, z = lin[b, col], lin[b + 1, col], lin[b + 2, col]
+                for c in range(3):
+                    lin[b + c, col] = d[0, c] * x + d[1, c] * y + d[2, c] * z
     t = frames[0, tool_index]
     for a in range(3):
         tool[0, a] = t[a, 3]
@@ -122,12 +128,13 @@ def _chain_links(geom, q, links, axes) -> None:
 
 
 @jit.kernel_fast
-def _accelerations(q, v, tau_active, q0, geom, parent, pose0, dyn, losses, lin, gains, tool, plates, brakes, gravity,
-                   links, frames, axes, jac, scratch, work, acc, obs, want_obs) -> None:
+def _accelerations(q, v, tau_active, q0, geom, parent, pose0, dyn, losses, lin, gains, straps, tool, plates, brakes,
+                   gravity, links, frames, axes, jac, scratch, work, acc, obs, want_obs) -> None:
     """Joint accelerations at (q, v) (nt,) of both chains into ``acc``: friction and stops, the
     straps (linearised about q0, ``lin``), the plates' contact, then ABA per chain at q. ``obs``
-    (if want_obs): strap wrenches (18), contact force (3), the patient's external torque (7).
-    ``gains`` (18, 2): each strap coordinate's stiffness and damping. ``work``: (6, nt)."""
+    (if want_obs): strap wrenches (18, world frame), contact force (3), the patient's external
+    torque (7). ``gains`` (18, 2): each strap coordinate's stiffness and damping, in the device's
+    strap frame as ``lin`` is (``frames`` still those of q0 when ``want_obs``). ``work``: (6, nt)."""
     nt = q.shape[0]
     tau = work[0]
     dq = work[1]
@@ -153,6 +160,13 @@ def _accelerations(q, v, tau_active, q0, geom, parent, pose0, dyn, losses, lin, 
             obs[i] = w
     for j in range(nt):
         tau[j] -= gen[j]
+    if want_obs:
+        for s in range(straps.shape[1]):  # the wrenches back into the world frame: R_d w
+            r = frames[0, straps[0, s]]
+            for b in range(6 * s, 6 * s + 6, 3):
+                x, y, z = obs[b], obs[b + 1], obs[b + 2]
+                for c in range(3):
+                    obs[b + c] = r[c, 0] * x + r[c, 1] * y + r[c, 2] * z
     fc = work[3]
     fc[0] = fc[1] = fc[2] = 0.0
     if plates.shape[0] > 0:
@@ -218,22 +232,22 @@ def world_step(dt, q, v, drive, brakes, geom, parent, pose0, dyn, losses, gains,
                         device_frames[f, a, b] = frames[0, f, a, b]
         if lin.shape[0] > 0 or plates.shape[0] > 0:
             _strap_geometry(frames, jac, straps, nt, lin, tool, tool_index)
-        _accelerations(q, v, tau_active, q0, geom, parent, pose0, dyn, losses, lin, gains, tool, plates, brakes,
+        _accelerations(q, v, tau_active, q0, geom, parent, pose0, dyn, losses, lin, gains, straps, tool, plates, brakes,
                        gravity, links, frames, axes, jac, scratch, work, a1, obs, i == 0)
         for j in range(nt):
             qs[j] = q[j] + 0.5 * h * v[j]
             vs[j] = v[j] + 0.5 * h * a1[j]
-        _accelerations(qs, vs, tau_active, q0, geom, parent, pose0, dyn, losses, lin, gains, tool, plates, brakes,
+        _accelerations(qs, vs, tau_active, q0, geom, parent, pose0, dyn, losses, lin, gains, straps, tool, plates, brakes,
                        gravity, links, frames, axes, jac, scratch, work, a2, obs, False)
         for j in range(nt):
             qs[j] = q[j] + 0.5 * h * (v[j] + 0.5 * h * a1[j])
             vs[j] = v[j] + 0.5 * h * a2[j]
-        _accelerations(qs, vs, tau_active, q0, geom, parent, pose0, dyn, losses, lin, gains, tool, plates, brakes,
+        _accelerations(qs, vs, tau_active, q0, geom, parent, pose0, dyn, losses, lin, gains, straps, tool, plates, brakes,
                        gravity, links, frames, axes, jac, scratch, work, a3, obs, False)
         for j in range(nt):
             qs[j] = q[j] + h * (v[j] + 0.5 * h * a2[j])
             vs[j] = v[j] + h * a3[j]
-        _accelerations(qs, vs, tau_active, q0, geom, parent, pose0, dyn, losses, lin, gains, tool, plates, brakes,
+        _accelerations(qs, vs, tau_active, q0, geom, parent, pose0, dyn, losses, lin, gains, straps, tool, plates, brakes,
                        gravity, links, frames, axes, jac, scratch, work, a4, obs, False)
         for j in range(nt):
             q[j] = q[j] + h * v[j] + (h * h / 6.0) * (a1[j] + a2[j] + a3[j])
@@ -265,7 +279,7 @@ class PatientBody:
     limits_rad: np.ndarray  # (7, 2)
     damping_nms: np.ndarray  # (7,)
     limit_stiffness_nm_per_rad: float
-    strap: dict  # strap name -> (K, D, K_rot, D_rot)
+    strap: dict  # strap name -> (K, D, K_rot, D_rot, K_along, K_rot_along), along = the strap frame's z
 
 
 class World:
@@ -307,9 +321,10 @@ class World:
             k = np.concatenate([k, np.full(7, patient.limit_stiffness_nm_per_rad)])
             d = np.concatenate([d, np.zeros(7)])
             inv_eps = np.concatenate([inv_eps, np.ones(7)])
-            g = np.array([patient.strap[s] for s in STRAPS])  # (3, 4): K, D, K_rot, D_rot
-            self._gains = np.ascontiguousarray(np.stack([np.repeat(g[:, [0, 2]], 3, axis=1).ravel(),
-                                                         np.repeat(g[:, [1, 3]], 3, axis=1).ravel()], axis=1))
+            g = np.array([patient.strap[s] for s in STRAPS])  # (3, 6): K, D, K_rot, D_rot, K_along, K_rot_along
+            stiff = g[:, [0, 0, 4, 2, 2, 5]]  # per strap frame coordinate: x, y across, z along; rotations the same
+            damp = np.repeat(g[:, [1, 3]], 3, axis=1)
+            self._gains = np.ascontiguousarray(np.stack([stiff.ravel(), damp.ravel()], axis=1))
             pnames = consts[1].names
             self._straps = np.array([[self._names.index(s) for s in STRAPS], [pnames.index(s) for s in STRAPS]],
                                     dtype=np.int64)
@@ -433,7 +448,7 @@ class World:
             _strap_geometry(self._frames, self._jac, self._straps, self.n, self._lin, self._tool, self._tool_index)
         acc = np.zeros(self.n)
         _accelerations(q, v, np.ascontiguousarray(tau_active, dtype=np.float64), q, self._geom, self._parent,
-                       self._pose0, self._dyn, self._losses, self._lin, self._gains, self._tool, plates, brakes,
+                       self._pose0, self._dyn, self._losses, self._lin, self._gains, self._straps, self._tool, plates, brakes,
                        self._gravity, self._links, self._frames, self._axes, self._jac, self._scratch, self._work,
                        acc, self._obs, True)
         self._fill(out)
@@ -447,7 +462,7 @@ class World:
             _strap_geometry(self._frames, self._jac, self._straps, self.n, self._lin, self._tool, self._tool_index)
         acc = np.zeros(self.n)
         _accelerations(q, v, np.ascontiguousarray(tau_active, dtype=np.float64), q, self._geom, self._parent,
-                       self._pose0, self._dyn, self._losses, self._lin, self._gains, self._tool, self._packed_plates(),
+                       self._pose0, self._dyn, self._losses, self._lin, self._gains, self._straps, self._tool, self._packed_plates(),
                        bool(self.brakes), self._gravity, self._links, self._frames, self._axes, self._jac,
                        self._scratch, self._work, acc, self._obs, False)
         return acc

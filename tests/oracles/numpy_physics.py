@@ -147,9 +147,10 @@ class World:
             c = np.concatenate([c, np.zeros(7)])
             k = np.concatenate([k, np.full(7, patient.limit_stiffness_nm_per_rad)])
             d = np.concatenate([d, np.zeros(7)])
-            gains = np.array([patient.strap[s] for s in STRAPS])  # (3, 4): K, D, K_rot, D_rot
-            # per row of the stacked strap coordinates [dp (3), rotation (3)] x 3 straps
-            self._k18 = np.repeat(gains[:, [0, 2]], 3, axis=1).ravel()
+            gains = np.array([patient.strap[s] for s in STRAPS])  # (3, 6): K, D, K_rot, D_rot, K_along, K_rot_along
+            # per strap: the stiffness in the device's strap frame, diagonal (x, y across the
+            # limb, z along it), for translation then rotation; the damping is the same every way
+            self._k_local = gains[:, [0, 0, 4, 2, 2, 5]]
             self._d18 = np.repeat(gains[:, [1, 3]], 3, axis=1).ravel()
         self.lo, self.hi, self.b, self.c, self.k_stop, self.d_stop = lo, hi, b, c, k, d
         inv_eps = 1.0 / np.array(params.coulomb_eps_radps)
@@ -207,9 +208,16 @@ class World:
             x0 = np.empty((3, 6))
             x0[:, :3] = pose[3:, :3, 3] - pose[:3, :3, 3]
             x0[:, 3:] = 0.5 * skew[:, _VEE_PLUS]
+            # the stiffness in the world frame, block diagonal: R_d diag(k) R_d^T per 3 coordinates
+            k18 = np.zeros((18, 18))
+            for s in range(3):
+                r = pose[s, :3, :3]
+                for b in (0, 3):
+                    i = 6 * s + b
+                    k18[i:i + 3, i:i + 3] = r @ np.diag(self._k_local[s, b:b + 3]) @ r.T
             kin["jrel"] = jrel
-            kin["w0"] = self._k18 * x0.ravel()  # the straps' wrenches at q0 at rest
-            kin["kj"] = self._k18[:, None] * jrel
+            kin["w0"] = k18 @ x0.ravel()  # the straps' wrenches at q0 at rest
+            kin["kj"] = k18 @ jrel
             kin["dj"] = self._d18[:, None] * jrel
         if self.plates:
             kin["tool_p"] = poses[3][:3, 3].copy()
@@ -224,6 +232,7 @@ class World:
         if self.has_patient:
             # translation K (x0 + J dq) + D J v; rotation the same with K_rot, D_rot: the
             # rotational spring with potential k (3 - tr R) / 2 has torque k vee(R - R^T) / 2
+            # (isotropic; with a softer axis, to first order in the angle)
             w = kin["w0"] + kin["kj"] @ dq + kin["dj"] @ v
             gen = w @ kin["jrel"]  # (J_h - J_d)^T w
             tau -= gen  # the strap pulls the device towards the patient and the patient back

@@ -83,6 +83,7 @@ def test_swivel_support_completes_a_peg_trial_for_a_patient_of_either_habit(pati
 def _stiff_patient():
     cfg = patient_config.load("p01_mild")
     return replace(cfg, strap_stiffness_n_per_m=1.5 * cfg.strap_stiffness_n_per_m,
+                   strap_along_stiffness_n_per_m=1.5 * cfg.strap_along_stiffness_n_per_m,
                    grip_stiffness_n_per_m=1.5 * cfg.grip_stiffness_n_per_m)
 
 

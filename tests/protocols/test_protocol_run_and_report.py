@@ -16,6 +16,7 @@ import pytest
 from protocols import report as R
 from protocols.spec import load
 from server.app.headless import run_protocol
+from server.sim.model_error import NO_LOAD
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -110,7 +111,7 @@ def test_the_small_left_arm_reaches_the_deepest_target_and_back_without_a_fault(
     spec = tmp_path / "peg-deep.toml"
     spec.write_text(deep_spec())
     s = asyncio.run(run_protocol(str(spec), "p03_left_small", 3, tmp_path / "d",
-                                 device_options={"model_error": {"cuff_kg": 0.0, "peg_kg": 0.0}}))
+                                 device_options={"model_error": NO_LOAD}))
     m = s["modes"]["manual"]
     assert (m["trials"], m["complete"]) == (1, 1) and s["issues"] == [], s["issues"]
     assert m["metrics"]["path_tip_m"]["mean"] > 0.5  # out across the body and back

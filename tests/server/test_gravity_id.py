@@ -19,7 +19,7 @@ from server.realtime.loop import TICK_LAYOUT, LoopConfig, LoopCore, SetMode
 from server.realtime.runners import SimRunner
 from server.sim import gravity_id
 from server.sim.mock import MockDevice
-from server.sim.model_error import ModelError, true_arm
+from server.sim.model_error import NO_LOAD, ModelError, true_arm
 from server.sim.physics import DeviceParams
 
 
@@ -41,7 +41,7 @@ def test_the_default_mock_is_off_the_model_by_its_error_and_carries_cuffs_and_pe
     q = np.radians([20, 30, 10, 70, 5, 10, 5])
     gap = G.GravityModel(dev.true_arm).torque(q) - G.GravityModel(a).torque(q)
     assert 0.5 < abs(gap[0]) < 2.0 and 0.5 < abs(gap[1]) < 2.0, gap
-    bare = MockDevice(None, model_error={"cuff_kg": 0.0, "peg_kg": 0.0})
+    bare = MockDevice(None, model_error=NO_LOAD)
     gap = G.GravityModel(bare.true_arm).torque(q) - G.GravityModel(a).torque(q)
     assert 0.05 < abs(gap[0]) < 0.5 and 0.05 < abs(gap[1]) < 0.5, gap
     exact = MockDevice(None, model_error=None)

@@ -7,6 +7,7 @@ from controller import gravity as G
 from controller.errors import InputError
 from server.devices.clock import SimClock
 from server.sim import MockDevice, Move
+from server.sim.model_error import NO_LOAD
 from server.realtime.loop import TICK_LAYOUT, EStop, LoopConfig, LoopCore, Reset, SetMode
 from server.realtime.runners import SimRunner
 from server.realtime.safety import FAULT_BIT
@@ -16,7 +17,7 @@ SL = TICK_LAYOUT.slices
 # without the cuffs and the peg. Their 0.9 N m at the shoulder, unknown to table A.3, sags the hold
 # 8 mrad by itself until the PID's integral takes it up: as much as the fall these tests catch
 # (before the fade rule, a press 150 ms into the fade fell 8 mrad).
-NO_CUFFS = {"cuff_kg": 0.0, "peg_kg": 0.0}
+NO_CUFFS = NO_LOAD
 
 
 def enabled_runner(patient=None, mode="gravity", start_q=None):
