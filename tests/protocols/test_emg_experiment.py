@@ -10,11 +10,12 @@ from pathlib import Path
 from protocols import emg_experiment as E
 
 ROOT = Path(__file__).resolve().parents[2]
+EVALUATIONS = 1500  # the good fit's budget
 
 
 def test_the_short_experiment_runs_both_fits_and_both_controllers_and_prints_the_tables(tmp_path):
     r = subprocess.run([sys.executable, "-m", "clinic_ui.cli", "experiment", "emg-reach", "--patients",
-                        "p04_constant_swivel", "--repetitions", "2", "--evaluations", "1500", "--out",
+                        "p04_constant_swivel", "--repetitions", "2", "--evaluations", str(EVALUATIONS), "--out",
                         str(tmp_path / "x"), "--json"], capture_output=True, text=True, timeout=900, cwd=ROOT)
     assert r.returncode == 0, r.stderr[-3000:]
     result = json.loads(r.stdout.strip().splitlines()[-1])
@@ -30,11 +31,11 @@ def test_the_short_experiment_runs_both_fits_and_both_controllers_and_prints_the
         assert all(s["p_controller"][k] is not None for k in E.MEASURES)
         assert (tmp_path / "x" / "p04_constant_swivel" / "clinic.db").is_file()  # --out keeps the store
     good, bad = p["good"]["fit"], p["bad"]["fit"]
-    # the good fit within its budget of 1500 (one gradient past it at most; L-BFGS-B may converge
-    # first: 1301 measured after the straps' per-axis change moved the mock's roundoff), the bad
-    # one a few steps of the same method
-    assert 0.5 * 1500 < good["evaluations"] <= 1500 + 10 and bad["evaluations"] < 200, (good["evaluations"],
-                                                                                    bad["evaluations"])
+    # the good fit within its budget (one gradient past it at most). L-BFGS-B may converge first:
+    # 1301 measured in the full suite after the straps' per-axis change, which reorders the mock's
+    # arithmetic. The bad fit is a few steps of the same method.
+    assert 0.5 * EVALUATIONS < good["evaluations"] <= EVALUATIONS + 10 and bad["evaluations"] < 200, \
+        (good["evaluations"], bad["evaluations"])
     scored = (0, 1, 3)
     assert sum(good["r2_held_out"][j] for j in scored) > sum(bad["r2_held_out"][j] for j in scored)
     # the mode's trust per joint is the R^2 against the sensors' torque, clipped to [0, 1]
