@@ -17,10 +17,10 @@ N_STATE = 28
 
 
 @jit.kernel
-def torque_kernel(wrench, jac, sensor_index, p, out) -> None:
+def torque_kernel(wrench, jac, sensor_index, weights, out) -> None:
     """Eq. 4.25-4.30: Gamma (7,) = sum_k w_k J_k^T F_k, each Jacobian (6 x 7, zero columns beyond
     its link: the "appended zeros" of eq. 4.30) at its sensor's origin, world-aligned, as the
-    wrenches are (about each sensor's origin)."""
+    wrenches are (about each sensor's origin); ``weights`` (4,) the w_k."""
     for j in range(7):
         t = 0.0
         for k in range(4):
@@ -28,7 +28,7 @@ def torque_kernel(wrench, jac, sensor_index, p, out) -> None:
             tk = 0.0
             for i in range(6):
                 tk += jk[i, j] * wrench[k, i]
-            t += p[P_W0 + k] * tk
+            t += weights[k] * tk
         out[j] = t
 
 
@@ -38,7 +38,7 @@ def step_kernel(p, dt, wrench, jac, sensor_index, extra, q, qd, lo, hi, s, q_des
     p[P_MAXE], z inside the joint limits; q_des = z + k_p Gamma - k_d qd, inside the limits;
     qd_des its low-passed rate. Gamma is the sensors' torque plus ``extra`` (7,), a torque from
     elsewhere (the EMG mode's prediction, eq. 6.12); ``q_des`` receives Gamma before it is overwritten."""
-    torque_kernel(wrench, jac, sensor_index, p, q_des)
+    torque_kernel(wrench, jac, sensor_index, p[P_W0:P_W0 + 4], q_des)
     for j in range(7):
         q_des[j] += extra[j]
     a = filter_fraction(dt)

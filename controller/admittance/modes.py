@@ -99,6 +99,9 @@ _TASK = (
           label="Virtual table height", display_scale=100.0, display_unit="cm"),
     Param("table_stiffness", 0.0, 0.0, 2000.0, "N/m", "stiffness of the virtual table top (0: none)",
           label="Virtual table stiffness"),
+    Param("statics", 0.0, 0.0, 1.0, "", "share of the force error read as the wrist force of the sensors' joint "
+          "torques (1), the rest eq. 4.6's sum of forces (0: the dissertation's; docs/admittance.md)",
+          label="Force read through the arm", display_scale=100.0, display_unit="%"),
 )
 _VG = (
     Param("gain_near", 0.006, 0.002, 0.017, "m/(N s)", "the gain at the target (precision); ``gain`` far from it",
@@ -140,6 +143,7 @@ def _task_params(p: dict, variable: bool) -> np.ndarray:
         p["gain"], p["compliance"], p["force_rate"], p["max_lead"], p["decay"], p["gain_orientation"],
         p["max_lead_orientation"], p["gain_swivel"], p["max_lead_swivel"], p["table_z"], p["table_stiffness"])
     v[T.P_W0:T.P_W0 + 4] = _weights(p)
+    v[T.P_STATICS] = p["statics"]
     if "swivel_return" in p:  # eq. 5.45: the lead is over the prediction, bounded by the give
         v[T.P_KPS], v[T.P_MAXS] = p["swivel_return"], p["max_give_swivel"]
     if variable:
@@ -243,7 +247,7 @@ def _task_step(st: _State, est, p: dict, data: dict, cmd: ModeCommand):
         fs, ik, jt = est.frames, st.ik, st.joint
         _handover(st, est)
         phi_eq = _guide(st, est, p) if st.guided else math.nan
-        T.step_kernel(_soft_start(st, est, _TASK_GAINS), est.dt_s, est.wrench_world, fs.frames, est.sensor_index, est.tool_index, fs.links, fs.axes,
+        T.step_kernel(_soft_start(st, est, _TASK_GAINS), est.dt_s, est.wrench_world, fs.jac, fs.frames, est.sensor_index, est.tool_index, fs.links, fs.axes,
                       est.q, est.qd, est.swivel_rad, st.target, phi_eq, ik.w, ik.pts, ik.tool0_inv, ik.branch,
                       ik.lengths, ik.wrist_in_tool, st.lo, st.hi, st.s, st.work, st.q_des, st.qd_des)
         J.step_kernel(_soft_start(jt, est, _JOINT_GAINS), est.dt_s, est.wrench_world, fs.jac, est.sensor_index,

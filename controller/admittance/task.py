@@ -7,7 +7,10 @@ docs/admittance.md; in short:
 - eq. 4.1 in any frame: the cuff force's radial part (along shoulder -> cuff) is resisted and
   dropped; the tangential part is carried to the wrist by the rotation that turns the cuff's
   radius onto the wrist's (``upper_force_at_wrist``);
-- eq. 4.6 with per-sensor weights; f_ref renders a virtual table top;
+- eq. 4.6 with per-sensor weights, or in the share ``P_STATICS`` the wrist force whose torques on
+  joints 1-4 are the sensors' (``statics_force_at_wrist``): eq. 4.6's sum reads a push of the
+  humerus's rotation against its own direction (the upper cuff's reaction outweighs the hand's);
+  f_ref renders a virtual table top;
 - eq. 4.7 as an integrator z' = k_i f_e whose lead over the wrist decays at ``decay`` and
   saturates at ``max_lead`` (anti-windup), plus the spring term k_p f_e and -k_d x';
 - eq. 4.10 with the forearm cuff's moment about joint 5's axis added to the handle's and the
@@ -35,6 +38,7 @@ from controller import jit
 from controller import vec3 as v3
 from controller.admittance import (FOREARM, HANDLE, LIMIT_MARGIN_RAD, TIP, UPPER, clamp, filter_fraction, mat_at,
                                    origin, put_mat, put_vec, rotation_of, vec_at)
+from controller.admittance.joint import torque_kernel
 from controller.ik import OK, inverse_kernel
 
 MIN_ELBOW_RAD = math.radians(5.0)  # the wrist target never asks for a straighter elbow (swivel undefined)
@@ -49,11 +53,16 @@ MAX_IK_STEP_RAD = 0.05  # a larger change of the IK's answer in one tick is a br
 # the target's joint speed (rad/s), under the supervisor's limits (2.5-5): near a straight elbow a
 # small task-space step is a large joint step, and the PID would follow it into a velocity fault
 TARGET_SPEED_RADPS = (1.8, 1.8, 2.2, 1.8, 3.0, 3.5, 3.5)
+# The statics' damping (m): the task law moves joint 4 at k_i / (sigma^2 + lambda^2) rad/s per N m
+# of elbow torque, sigma the wrist Jacobian's radial singular value (0 at a straight elbow). With
+# lambda^2 = the largest k_i the UI accepts (0.017 m/(N s)) over the joint law's largest arm gain
+# (1.5 rad/(N m s)), it never asks more than the joint law can (tests/controller/test_admittance.py).
+STATICS_DAMPING_M = math.sqrt(0.017 / 1.5)
 
 # the parameter vector (``controller.admittance.modes`` packs it)
 (P_KI, P_KP, P_KD, P_MAXE, P_DECAY, P_KO, P_MAXO, P_KS, P_MAXS, P_W0, P_W1, P_W2, P_W3, P_TABLE_Z, P_TABLE_K,
- P_VG, P_KNEAR, P_DNEAR, P_DFAR, P_VFAST, P_KPS) = range(21)
-N_PARAMS = 21
+ P_VG, P_KNEAR, P_DNEAR, P_DFAR, P_VFAST, P_KPS, P_STATICS) = range(22)
+N_PARAMS = 22
 # the state vector: z (3), R_d (9), phi_z, filtered f_e (3), tau_w (3), tau_n, the joint target q_d (7: the
 # IK's last valid answer approached at TARGET_SPEED_RADPS), the previous q_d (7), qd_d (7), the valid z (3),
 # R_d (9), phi_z, ticks refused, the IK's last valid answer (7), ticks refused in a row
@@ -61,7 +70,7 @@ S_Z, S_R, S_PHI, S_F, S_TW, S_TN, S_QV, S_QP, S_QD, S_ZV, S_RV, S_PHIV, S_REFUSE
     0, 3, 12, 13, 16, 19, 20, 27, 34, 41, 44, 53, 54, 55, 62)
 N_STATE = 63
 REANCHOR_AFTER = 50  # ticks refused in a row: the task target starts again from where the arm is
-N_WORK = 25  # scratch: the IK's pose (16), its answer (7), its result (2)
+N_WORK = 32  # scratch: the IK's pose (16), its answer (7), its result (2), the sensors' joint torques (7)
 
 
 @jit.inline
@@ -96,24 +105,20 @@ def _moment(wrench, k, at, about):
 
 
 @jit.inline
-def inputs(wrench, frames, sensor_index, shoulder, wrist, forearm_axis, tool_z, p):
+def inputs(wrench, frames, sensor_index, shoulder, wrist, forearm_axis, p):
     """Eq. 4.1-4.6, 4.10-4.12, 4.17-4.23 (wrenches in the world frame, about each sensor's origin):
     the force error at the wrist f_e, the torque about the wrist tau_w from handle and tip, and the
     torque about the swivel axis tau_n from the cuffs, each sensor weighed by p[P_W0 + k].
     tau_w also takes the forearm cuff's moment about ``forearm_axis`` (joint 5's, through the wrist):
     the cuff rides on link 5, so a patient turning the forearm turns the hand through it (eq. 4.10
-    leaves it out: without it the cuff resisted every pronation, docs/admittance.md).
-    f_ref: a table top at z = p[P_TABLE_Z], stiffness p[P_TABLE_K] N/m, under the tool point at
-    height ``tool_z``: f_e = f - f_ref, f_ref = -K depth z (the patient pushes K depth down to hold it)."""
+    leaves it out: without it the cuff resisted every pronation, docs/admittance.md). f_e is eq.
+    4.6's sum without f_ref (``table_force``)."""
     at = (origin(frames[sensor_index[UPPER]]), origin(frames[sensor_index[FOREARM]]),
           origin(frames[sensor_index[HANDLE]]), origin(frames[sensor_index[TIP]]))
     fu = (wrench[UPPER, 0], wrench[UPPER, 1], wrench[UPPER, 2])
     f_e = v3.scale(p[P_W0], upper_force_at_wrist(fu, at[UPPER], shoulder, wrist))
     for k in (FOREARM, HANDLE, TIP):
         f_e = v3.add(f_e, v3.scale(p[P_W0 + k], (wrench[k, 0], wrench[k, 1], wrench[k, 2])))
-    depth = p[P_TABLE_Z] - tool_z
-    if depth > 0.0:
-        f_e = v3.add(f_e, (0.0, 0.0, p[P_TABLE_K] * depth))
     tau_w = v3.add(v3.scale(p[P_W0 + HANDLE], _moment(wrench, HANDLE, at[HANDLE], wrist)),
                    v3.scale(p[P_W0 + TIP], _moment(wrench, TIP, at[TIP], wrist)))
     turn = p[P_W0 + FOREARM] * v3.dot(_moment(wrench, FOREARM, at[FOREARM], wrist), forearm_axis)
@@ -122,6 +127,37 @@ def inputs(wrench, frames, sensor_index, shoulder, wrist, forearm_axis, tool_z, 
     tau_n = (p[P_W0 + UPPER] * v3.dot(_moment(wrench, UPPER, at[UPPER], shoulder), n)
              + p[P_W0 + FOREARM] * v3.dot(_moment(wrench, FOREARM, at[FOREARM], shoulder), n))
     return f_e, tau_w, tau_n
+
+
+@jit.inline
+def table_force(p, tool_z):
+    """f_ref (section 1.5.3): a table top at z = p[P_TABLE_Z], stiffness p[P_TABLE_K] N/m, under the
+    tool point at height ``tool_z``; f_e = f - f_ref, f_ref = -K depth z (the patient pushes K depth
+    down to hold it)."""
+    depth = p[P_TABLE_Z] - tool_z
+    return (0.0, 0.0, p[P_TABLE_K] * depth if depth > 0.0 else 0.0)
+
+
+@jit.inline
+def statics_force_at_wrist(gamma, links, axes_world, wrist):
+    """The wrist force f whose torques on joints 1-4 best match ``gamma`` (7,), the sensors' joint
+    torques of eq. 4.25-4.30: f = (J J^T + lambda^2 I)^-1 J gamma[:4], J (3 x 4) the wrist's
+    Jacobian of joints 1-4 (the damped least squares of J^T f = gamma[:4], lambda
+    STATICS_DAMPING_M). What joints 1-4 feel along the swivel, which moves no wrist, is eq.
+    4.21-4.23's tau_n."""
+    b = (0.0, 0.0, 0.0)
+    m = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
+    for j in range(4):
+        c = v3.cross(vec_at(axes_world[j], 0), v3.sub(wrist, origin(links[j])))
+        b = v3.add(b, v3.scale(gamma[j], c))
+        for r in range(3):
+            for k in range(3):
+                m[r][k] += c[r] * c[k]
+    lam2 = STATICS_DAMPING_M * STATICS_DAMPING_M
+    r0, r1, r2 = (m[0][0] + lam2, m[0][1], m[0][2]), (m[1][0], m[1][1] + lam2, m[1][2]), (m[2][0], m[2][1], m[2][2] + lam2)
+    i0, i1, i2 = v3.cross(r1, r2), v3.cross(r2, r0), v3.cross(r0, r1)  # the symmetric inverse's rows, times det
+    det = v3.dot(r0, i0)
+    return (v3.dot(i0, b) / det, v3.dot(i1, b) / det, v3.dot(i2, b) / det)
 
 
 @jit.inline
@@ -166,14 +202,21 @@ def _in_shell(x, shoulder, upper, lower):
 
 
 @jit.kernel
-def step_kernel(p, dt, wrench, frames, sensor_index, tool_index, links, axes_world, q, qd, phi_meas, target, phi_eq,
+def step_kernel(p, dt, wrench, jac, frames, sensor_index, tool_index, links, axes_world, q, qd, phi_meas, target, phi_eq,
                 ik_w, ik_pts, ik_tool0_inv, ik_branch, ik_lengths, wrist_in_tool, lo, hi, s, work, q_des, qd_des) -> bool:
     """One tick on the state ``s`` (N_STATE,); writes q_des, qd_des (7,). Returns False when the IK
-    refused (the last valid target held). ``target`` (3,): the active target (NaN: none);
+    refused (the last valid target held). ``jac``: the frames' Jacobians (the statics' joint torques);
+    ``target`` (3,): the active target (NaN: none);
     ``phi_eq``: the predicted swivel of eq. 5.45 (NaN: the swivel integrator of eq. 4.24 instead);
     ``wrist_in_tool`` (3,): the wrist point in the tool's frame; ``work`` (N_WORK,): scratch."""
     shoulder, wrist, tool = origin(links[0]), origin(links[4]), frames[tool_index]
-    f_e, tau_w, tau_n = inputs(wrench, frames, sensor_index, shoulder, wrist, vec_at(axes_world[4], 0), tool[2, 3], p)
+    f_e, tau_w, tau_n = inputs(wrench, frames, sensor_index, shoulder, wrist, vec_at(axes_world[4], 0), p)
+    share = p[P_STATICS]  # of the force error read from the joint torques; the rest eq. 4.6's sum
+    if share > 0.0:
+        gamma = work[25:32]
+        torque_kernel(wrench, jac, sensor_index, p[P_W0:P_W0 + 4], gamma)
+        f_e = v3.add(v3.scale(1.0 - share, f_e), v3.scale(share, statics_force_at_wrist(gamma, links, axes_world, wrist)))
+    f_e = v3.add(f_e, table_force(p, tool[2, 3]))
     a = filter_fraction(dt)
     f = v3.add(vec_at(s, S_F), v3.scale(a, v3.sub(f_e, vec_at(s, S_F))))
     tw = v3.add(vec_at(s, S_TW), v3.scale(a, v3.sub(tau_w, vec_at(s, S_TW))))

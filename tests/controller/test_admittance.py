@@ -43,12 +43,6 @@ def test_eq_4_1_puts_the_cuff_force_on_the_wrist_sphere():
     assert np.allclose(same, [1.0, 2.0, 0.0])
 
 
-def _weights(w=(1.0, 1.0, 1.0, 1.0)):
-    p = np.zeros(J.N_PARAMS)
-    p[J.P_W0:J.P_W0 + 4] = w
-    return p
-
-
 def test_eq_4_25_to_4_30_is_the_virtual_work_of_the_four_wrenches():
     a = arm("right")
     fs = FrameSet(a)
@@ -59,7 +53,7 @@ def test_eq_4_25_to_4_30_is_the_virtual_work_of_the_four_wrenches():
         wrench = RNG.normal(size=(4, 6)) * np.array([10, 10, 10, 0.5, 0.5, 0.5])
         weights = RNG.uniform(0.2, 2.0, 4)
         gamma = np.empty(7)
-        J.torque_kernel(wrench, fs.jac, index, _weights(weights), gamma)
+        J.torque_kernel(wrench, fs.jac, index, weights, gamma)
         base = K.forward(a, q)
         for j in range(7):
             dq = np.zeros(7)
@@ -101,8 +95,7 @@ def test_the_swivel_torque_is_the_work_per_radian_of_swivel():
         tool = fs.pose("tool").copy()
         wrench = np.zeros((4, 6))
         wrench[0] = RNG.normal(size=6) * np.array([10, 10, 10, 0.5, 0.5, 0.5])
-        _, _, tau_n = T.inputs(wrench, fs.frames, index, fs.links[0, :3, 3], fs.links[4, :3, 3], fs.axes[4],
-                               tool[2, 3], p)
+        _, _, tau_n = T.inputs(wrench, fs.frames, index, fs.links[0, :3, 3], fs.links[4, :3, 3], fs.axes[4], p)
         h = 1e-6
         q2 = K.inverse(a, tool, phi + h)
         jac = fs.jacobian("upper_sensor")
@@ -125,7 +118,7 @@ def test_the_forearm_cuff_turns_the_hand_by_the_work_per_radian_of_pronation():
         axis = fs.axes[4].copy()
         wrench = np.zeros((4, 6))
         wrench[1] = RNG.normal(size=6) * np.array([10, 10, 10, 0.5, 0.5, 0.5])
-        args = (fs.frames, index, fs.links[0, :3, 3].copy(), fs.links[4, :3, 3].copy(), axis, 0.0, p)
+        args = (fs.frames, index, fs.links[0, :3, 3].copy(), fs.links[4, :3, 3].copy(), axis, p)
         _, tau_w, _ = T.inputs(wrench, *args)
         tau_w = np.array(tau_w)
         assert np.linalg.norm(np.cross(tau_w, axis)) < 1e-9 * (1 + np.linalg.norm(tau_w))  # about the axis only
@@ -141,6 +134,86 @@ def test_the_forearm_cuff_turns_the_hand_by_the_work_per_radian_of_pronation():
         assert tau_w @ axis == pytest.approx(work, abs=1e-4 * (1 + abs(work)))
         _, no_turn, _ = T.inputs(wrench, *args[:-1], _task_params(P_W0=0.0, P_W1=0.0, P_W2=0.0, P_W3=0.0))
         assert np.linalg.norm(no_turn) == 0.0  # its weight 0: the cuff does not turn the hand
+
+
+def test_the_statics_force_is_the_damped_least_squares_wrist_force_of_the_joint_torques():
+    """f = argmin |J^T f - gamma[:4]|^2 + lambda^2 |f|^2, J the wrist's Jacobian of joints 1-4 taken
+    from finite differences of the forward kinematics (not the axes the kernel crosses)."""
+    a = arm("right")
+    fs = FrameSet(a)
+    lam, h = T.STATICS_DAMPING_M, 1e-7
+    for q in random_configurations(a, 20, RNG):
+        fs.update(q)
+        gamma = RNG.normal(size=7) * 3.0
+        f = np.array(T.statics_force_at_wrist(gamma, fs.links, fs.axes, fs.links[4, :3, 3].copy()))
+        wrist = K.forward(a, q).links[4][:3, 3]
+        jw = np.array([(K.forward(a, q + h * np.eye(7)[j]).links[4][:3, 3] - wrist) / h for j in range(4)]).T
+        expected = np.linalg.lstsq(np.vstack([jw.T, lam * np.eye(3)]), np.concatenate([gamma[:4], np.zeros(3)]),
+                                   rcond=None)[0]
+        assert np.allclose(f, expected, atol=1e-5 * (1 + np.linalg.norm(expected)))
+
+
+# reaching postures (degrees) and the straps of the cohort (3000 N/m, 5 N m/rad, docs/mock-device.md)
+POSTURES = ([30, 40, 10, 70, 0, 0, 0], [60, 30, 30, 90, 0, 0, 0], [20, 60, -10, 50, 0, 0, 0])
+STRAPS = np.diag([3000.0] * 3 + [5.0] * 3)
+
+
+def _pushing(fs, joint):
+    """The upper cuff's, the forearm cuff's and the handle's wrenches when the patient's arm (the
+    device's kinematics, strapped in at those three) pushes with 1 N m at one joint and the device
+    is held still: the arm gives by dq = H^-1 tau, H = sum_k J_k^T K J_k, each strap reads K J_k dq."""
+    jac = [fs.jacobian(n).copy() for n in SENSOR_NAMES[:3]]
+    tau = np.eye(7)[joint]
+    dq = np.linalg.solve(sum(j.T @ STRAPS @ j for j in jac), tau)
+    wrench = np.zeros((4, 6))
+    for k in range(3):
+        wrench[k] = STRAPS @ (jac[k] @ dq)
+    return wrench
+
+
+def test_a_push_at_any_arm_joint_is_read_toward_where_that_joint_moves_the_wrist():
+    """The statics reading of the force error points within 60 degrees of the wrist's motion that the
+    pushing joint makes, for every one of joints 1-4; eq. 4.6's sum of the cuffs' forces points
+    against it for the humerus's rotation (joint 3): the upper cuff's reaction to the turn of the
+    forearm outweighs the forearm's and the hand's push (docs/admittance.md)."""
+    a = arm("right")
+    fs = FrameSet(a)
+    index = np.array([fs.c.index[n] for n in SENSOR_NAMES])
+    p = _task_params()
+    for posture in POSTURES:
+        fs.update(np.radians(posture))
+        shoulder, wrist = fs.links[0, :3, 3].copy(), fs.links[4, :3, 3].copy()
+        for joint in range(4):
+            wrench = _pushing(fs, joint)
+            gamma = np.empty(7)
+            J.torque_kernel(wrench, fs.jac, index, np.ones(4), gamma)
+            assert np.allclose(gamma, np.eye(7)[joint], atol=1e-9)  # the straps carry the push whole
+            moves = _unit(np.cross(fs.axes[joint], wrist - fs.links[joint, :3, 3]))
+            statics = _unit(np.array(T.statics_force_at_wrist(gamma, fs.links, fs.axes, wrist)))
+            summed = _unit(np.array(T.inputs(wrench, fs.frames, index, shoulder, wrist, fs.axes[4], p)[0]))
+            assert statics @ moves > 0.5, (posture, joint)
+            if joint == 2:
+                assert summed @ moves < -0.5, posture
+
+
+def test_the_statics_damping_never_asks_the_elbow_for_more_than_the_joint_law_can():
+    """At a straight elbow (the wrist Jacobian's radial singular value 0) an elbow torque moves joint 4
+    at k_i / lambda^2 rad/s per N m; at the largest k_i the UI accepts that is at most the joint law's
+    largest arm gain."""
+    import controller.admittance.modes  # noqa: F401  (registers the modes)
+    from controller.modes import get
+
+    task, joint = get("task-admittance").params, get("joint-admittance").params
+    most_ki = next(x.upper for x in task if x.name == "gain")
+    most_joint = next(x.upper for x in joint if x.name == "gain")
+    assert most_ki / T.STATICS_DAMPING_M ** 2 <= most_joint * (1 + 1e-12)
+
+
+def test_a_virtual_table_pushes_the_hand_up_only_below_its_top():
+    p = _task_params(P_TABLE_Z=-0.45, P_TABLE_K=1000.0)
+    assert T.table_force(p, -0.40) == (0.0, 0.0, 0.0)
+    assert T.table_force(p, -0.47) == pytest.approx((0.0, 0.0, 20.0))  # 2 cm into it at 1000 N/m
+    assert T.table_force(_task_params(P_TABLE_Z=-0.45, P_TABLE_K=0.0), -0.47) == (0.0, 0.0, 0.0)
 
 
 class _Arm:
@@ -162,7 +235,7 @@ class _Arm:
 
     def step(self, wrench, p=None, follow=False, phi_eq=math.nan):
         q_des, qd_des, ik = np.empty(7), np.empty(7), self.ik
-        ok = T.step_kernel(_task_params() if p is None else p, 0.001, wrench, self.fs.frames, self.index, self.tool,
+        ok = T.step_kernel(_task_params() if p is None else p, 0.001, wrench, self.fs.jac, self.fs.frames, self.index, self.tool,
                            self.fs.links, self.fs.axes, self.q, np.zeros(7), K.swivel_angle(self.a, self.q),
                            np.full(3, math.nan), phi_eq, ik.w, ik.pts, ik.tool0_inv, ik.branch, ik.lengths, ik.wrist_in_tool,
                            self.lo, self.hi, self.s, self.work, q_des, qd_des)

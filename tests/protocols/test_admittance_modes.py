@@ -100,6 +100,8 @@ def _bounds():
     cases += [("swivel-admittance", {"gain_swivel": 1.0}), ("swivel-admittance", {"max_give_swivel": 1.5}),
               ("swivel-admittance", {"swivel_return": 0.2}), ("swivel-admittance", {"swivel_return": 5.0}),
               ("swivel-admittance", {"swivel_rate": 2.0})]
+    # the force read through the arm in full, with the largest gain (its damping is set for that gain)
+    cases += [(name, {"statics": 1.0, "gain": 0.017}) for name in ("task-admittance", "task-admittance-vg")]
     return cases
 
 
