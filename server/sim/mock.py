@@ -27,7 +27,8 @@ from server.sim.emg import EmgSynth, emg_kernel
 from server.sim.patient import GIVE_UP_AFTER_S, REST_Q_RAD, Move, VirtualPatient, step_kernel
 from server.sim.contact import Plate
 from server.sim.model_error import ModelError, true_arm, true_params
-from server.sim.physics import STRAPS, DeviceParams, World, world_step
+from server.sim.physics import STRAPS, DeviceParams, World
+from server.sim.physics_kernels import world_step
 
 MOTOR_TORQUE_LIMIT_NM = np.array([2.5, 2.5, 1.5, 1.0, 0.15, 0.1, 0.1])
 ENCODER_COUNTS_PER_REV = 4096  # 1024-line encoder, quadrature
@@ -340,7 +341,7 @@ def patient_step_kernel(excitation, activation, dt_over_tau, act_delay, tau_dela
                         work_w, obs, device_frames) -> int:
     """One millisecond of the mock with its patient, in one call: the patient's torques now
     (``patient.step_kernel``, into the drive table's row 9), the EMG of its activations
-    (``emg.emg_kernel``), then the physics (``physics.world_step``; returns its substeps)."""
+    (``emg.emg_kernel``), then the physics (``physics_kernels.world_step``; returns its substeps)."""
     step_kernel(excitation, activation, dt_over_tau, act_delay, tau_delay, delay_at, tau_extra, q_eq, v_eq,
                 k_intrinsic, b_intrinsic, q[7:], v[7:], geometry, mid, work, drive[9])
     emg_kernel(mvc_v, activation, noise, hum_v, phase, emg_start, rate_hz, baseline_v, base, emg_out)

@@ -1,5 +1,5 @@
 """ORACLE, test-only: the mock's physics as it was in numpy and Pinocchio on 2026-12-21, before the
-compiled kernels of ``server/sim/physics.py``. Kept verbatim (but this note) so that the kernels
+compiled kernels of ``server/sim/physics_kernels.py``. Kept verbatim (but this note) so that the kernels
 are checked against it on random states (tests/server/test_physics_kernels.py); nothing outside
 the tests imports it.
 

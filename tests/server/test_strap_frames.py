@@ -1,4 +1,4 @@
-"""The straps' stiffness in each cuff's own frame (server/sim/physics.py): a cuff is softer along
+"""The straps' stiffness in each cuff's own frame (server/sim/physics_kernels.py): a cuff is softer along
 the limb than across it (docs/mock-device.md). The compiled world against the numpy oracle
 (tests/oracles/numpy_physics.py, which writes the stiffness as R diag(k) R^T in the world frame
 instead of rotating the coordinates), and the softer axis checked by what it means: along the
