@@ -256,6 +256,26 @@ def test_with_no_force_the_task_target_is_the_current_pose():
     assert np.max(np.abs(q_des - Q)) < 1e-9 and np.max(np.abs(qd_des)) < 1e-6
 
 
+def test_the_task_step_reads_the_share_it_is_given_through_the_arm():
+    """In the step: the filtered force error is (1 - share) eq. 4.6's sum + share the statics force,
+    and the humerus's push (joint 3, 10 N m, the device held still) leads the wrist target along the
+    joint's motion read through the arm, against it read as the sum."""
+    q = np.radians(POSTURES[0])
+    filtered, lead_along = {}, {}
+    for share in (0.0, 0.5, 1.0):
+        arm_ = _Arm(q)
+        wrench = 10.0 * _pushing(arm_.fs, 2)
+        for _ in range(100):
+            ok, _, _ = arm_.step(wrench, _task_params(P_STATICS=share))
+            assert ok
+        wrist = arm_.fs.links[4, :3, 3]
+        moves = _unit(np.cross(arm_.fs.axes[2], wrist - arm_.fs.links[2, :3, 3]))
+        filtered[share] = arm_.s[T.S_F:T.S_F + 3].copy()
+        lead_along[share] = (arm_.s[T.S_Z:T.S_Z + 3] - wrist) @ moves
+    assert np.allclose(filtered[0.5], 0.5 * (filtered[0.0] + filtered[1.0]), atol=1e-9)
+    assert lead_along[1.0] > 0.0 > lead_along[0.0], lead_along
+
+
 def test_a_push_moves_the_wrist_target_along_it_and_saturates():
     arm_ = _Arm(Q)
     wrench = np.zeros((4, 6))
