@@ -71,6 +71,7 @@ S_Z, S_R, S_PHI, S_F, S_TW, S_TN, S_QV, S_QP, S_QD, S_ZV, S_RV, S_PHIV, S_REFUSE
 N_STATE = 63
 REANCHOR_AFTER = 50  # ticks refused in a row: the task target starts again from where the arm is
 N_WORK = 32  # scratch: the IK's pose (16), its answer (7), its result (2), the sensors' joint torques (7)
+W_GAMMA = 25  # where the joint torques start in it
 
 
 @jit.inline
@@ -213,7 +214,7 @@ def step_kernel(p, dt, wrench, jac, frames, sensor_index, tool_index, links, axe
     f_e, tau_w, tau_n = inputs(wrench, frames, sensor_index, shoulder, wrist, vec_at(axes_world[4], 0), p)
     share = p[P_STATICS]  # of the force error read from the joint torques; the rest eq. 4.6's sum
     if share > 0.0:
-        gamma = work[25:32]
+        gamma = work[W_GAMMA:W_GAMMA + 7]
         torque_kernel(wrench, jac, sensor_index, p[P_W0:P_W0 + 4], gamma)
         f_e = v3.add(v3.scale(1.0 - share, f_e), v3.scale(share, statics_force_at_wrist(gamma, links, axes_world, wrist)))
     f_e = v3.add(f_e, table_force(p, tool[2, 3]))

@@ -24,7 +24,8 @@ from server.devices.clock import SimClock, WallClock
 from server.devices.base import DriveState, Sample
 from server.sim import config as patient_config
 from server.sim.emg import EmgSynth, emg_kernel
-from server.sim.patient import GIVE_UP_AFTER_S, REST_Q_RAD, Move, VirtualPatient, step_kernel
+from server.sim.patient import GIVE_UP_AFTER_S, REST_Q_RAD, Move, VirtualPatient
+from server.sim.patient_kernels import step_kernel
 from server.sim.contact import Plate
 from server.sim.model_error import ModelError, true_arm, true_params
 from server.sim.physics import STRAPS, DeviceParams, World
@@ -340,7 +341,7 @@ def patient_step_kernel(excitation, activation, dt_over_tau, act_delay, tau_dela
                         losses, gains, straps, tool_index, gravity, links, frames, axes, jac, scratch, lin, tool, st,
                         work_w, obs, device_frames) -> int:
     """One millisecond of the mock with its patient, in one call: the patient's torques now
-    (``patient.step_kernel``, into the drive table's row 9), the EMG of its activations
+    (``patient_kernels.step_kernel``, into the drive table's row 9), the EMG of its activations
     (``emg.emg_kernel``), then the physics (``physics_kernels.world_step``; returns its substeps)."""
     step_kernel(excitation, activation, dt_over_tau, act_delay, tau_delay, delay_at, tau_extra, q_eq, v_eq,
                 k_intrinsic, b_intrinsic, q[7:], v[7:], geometry, mid, work, drive[9])
