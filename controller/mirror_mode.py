@@ -181,6 +181,12 @@ class _Follower:
         return float(self.result[0])
 
 
+# the leader's task law: eq. 4.6's sum at k_i 0.015, the law the mirror was built and measured with; read
+# through the arm at k_i 0.04 the faster leader drove the follower's joint 2 past 2.5 rad/s on a
+# cross-body reach (tests/server/test_bilateral.py; docs/mirror.md)
+LEADER_TASK = {"statics": 0.0, "gain": 0.015}
+
+
 class _State:
     def __init__(self, est, p: dict):
         self.affected = bool(est.affected)
@@ -188,7 +194,8 @@ class _State:
         self.leader = None
         if not self.affected and p["leader"] >= 0.5:
             task = self.leader_mode = get("task-admittance")  # looked up once, not every tick
-            self.leader_params = task.check_params({k: p[k] for k in ("gravity_support", "friction_comp")})
+            self.leader_params = task.check_params(dict(LEADER_TASK, **{k: p[k] for k in ("gravity_support",
+                                                                                      "friction_comp")}))
             self.leader = task.init(est, self.leader_params, {})
 
 

@@ -134,6 +134,7 @@ class Mode:
     step: Callable[..., Any]
     data: tuple = ()  # of DataParam
     bilateral: bool = False  # needs both arms (the mirror mode): a one-arm device refuses it
+    rule: Callable[[dict], None] | None = None  # a bound across parameters, after each is checked on its own
 
     def defaults(self) -> dict:
         return {p.name: p.default for p in self.params}
@@ -146,7 +147,10 @@ class Mode:
             if k not in known:
                 raise InputError(f"{self.name}.{k}", "is not a parameter of this mode",
                                  ", ".join(known) or "no parameters")
-        return {p.name: p.check(values.get(p.name, p.default)) for p in self.params}
+        checked = {p.name: p.check(values.get(p.name, p.default)) for p in self.params}
+        if self.rule is not None:
+            self.rule(checked)
+        return checked
 
     def check_data(self, values: dict | None) -> dict:
         """The array parameters, each checked; a required one that is missing is refused."""

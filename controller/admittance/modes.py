@@ -25,6 +25,7 @@ from controller.admittance import handle as H
 from controller.admittance import joint as J
 from controller.admittance import swivel as SW
 from controller.admittance import task as T
+from controller.errors import InputError
 from controller.ik import IkConsts
 from controller.modes import (
     SUPPORT,
@@ -79,7 +80,8 @@ def _hold(est, cmd: ModeCommand) -> None:
 
 # ------------------------------------------------------------------ task space
 _TASK = (
-    Param("gain", 0.015, 0.002, 0.017, "m/(N s)", "wrist speed per newton of force error (k_i of eq. 4.7)",
+    Param("gain", 0.03, 0.002, T.GAIN_MAX_STATICS, "m/(N s)", "wrist speed per newton of force error (k_i of "
+          "eq. 4.7); at most GAIN_MAX_SUM with the force read as eq. 4.6's sum (``largest_task_gain``)",
           label="Assistance level", display_scale=1000.0, display_unit="mm/s per N"),
     Param("compliance", 0.0, 0.0, 0.0001, "m/N", "spring term k_p of eq. 4.7 (with stiff straps k_p K > 1 oscillates)",
           label="Compliance", display_scale=1000.0, display_unit="mm/N"),
@@ -91,7 +93,7 @@ _TASK = (
           label="Wrist assistance"),
     Param("max_lead_orientation", 0.3, 0.05, 0.6, "rad", "saturation of the orientation target's lead",
           label="Largest wrist lead"),
-    Param("gain_swivel", 0.5, 0.05, 1.0, "rad/(N m s)", "swivel speed per N m about the shoulder-wrist axis (eq. 4.24)",
+    Param("gain_swivel", 0.5, 0.05, 0.6, "rad/(N m s)", "swivel speed per N m about the shoulder-wrist axis (eq. 4.24)",
           label="Elbow assistance"),
     Param("max_lead_swivel", 0.3, 0.05, 0.6, "rad", "saturation of the swivel target's lead", label="Largest elbow lead"),
 ) + _WEIGHTS + (
@@ -99,10 +101,32 @@ _TASK = (
           label="Virtual table height", display_scale=100.0, display_unit="cm"),
     Param("table_stiffness", 0.0, 0.0, 2000.0, "N/m", "stiffness of the virtual table top (0: none)",
           label="Virtual table stiffness"),
-    Param("statics", 0.0, 0.0, 1.0, "", "share of the force error read as the wrist force of the sensors' joint "
+    Param("statics", 1.0, 0.0, 1.0, "", "share of the force error read as the wrist force of the sensors' joint "
           "torques (1), the rest eq. 4.6's sum of forces (0: the dissertation's; docs/admittance.md)",
           label="Force read through the arm", display_scale=100.0, display_unit="%"),
 )
+GAIN_MAX_SUM = 0.017  # m/(N s): k_i's bound read as eq. 4.6's sum (0.025 faulted 4 of the cohort's 408 trials)
+
+
+def largest_task_gain(statics: float) -> float:
+    """The largest k_i the task modes accept at this share of the force read through the arm: from
+    GAIN_MAX_SUM (eq. 4.6's sum) to T.GAIN_MAX_STATICS (read through the arm), in proportion."""
+    return GAIN_MAX_SUM + (T.GAIN_MAX_STATICS - GAIN_MAX_SUM) * statics
+
+
+def _task_rule(p: dict) -> None:
+    """Refuses a gain above ``largest_task_gain`` at the parameters' ``statics``, in the Mode page's
+    words and units with the engineering ones beside them."""
+    most = largest_task_gain(p["statics"])
+    if p["gain"] > most * (1.0 + 1e-9):
+        g = _TASK[0]
+        k, unit = g.display_scale, g.display_unit
+        raise InputError(f"{g.label} ({g.name})", f"is {p['gain'] * k:g} {unit} with {100.0 * p['statics']:g} % of "
+                         f"the force read through the arm", f"{g.lower * k:g} .. {most * k:.4g} {unit} at that share "
+                         f"({g.name} <= {most:.4g} {g.unit}; {GAIN_MAX_SUM * k:g} read as eq. 4.6's sum, "
+                         f"{T.GAIN_MAX_STATICS * k:g} read through the arm): lower the assistance first")
+
+
 _VG = (
     Param("gain_near", 0.006, 0.002, 0.017, "m/(N s)", "the gain at the target (precision); ``gain`` far from it",
           label="Assistance near the target", display_scale=1000.0, display_unit="mm/s per N"),
@@ -143,7 +167,7 @@ def _task_params(p: dict, variable: bool) -> np.ndarray:
         p["gain"], p["compliance"], p["force_rate"], p["max_lead"], p["decay"], p["gain_orientation"],
         p["max_lead_orientation"], p["gain_swivel"], p["max_lead_swivel"], p["table_z"], p["table_stiffness"])
     v[T.P_W0:T.P_W0 + 4] = _weights(p)
-    v[T.P_STATICS] = p["statics"]
+    v[T.P_STATICS], v[T.P_DAMP2] = p["statics"], T.statics_damping_m2(p["gain"])
     if "swivel_return" in p:  # eq. 5.45: the lead is over the prediction, bounded by the give
         v[T.P_KPS], v[T.P_MAXS] = p["swivel_return"], p["max_give_swivel"]
     if variable:
@@ -347,15 +371,16 @@ register(Mode("joint-admittance", "Joint-space admittance (4 sensors)",
 register(Mode("task-admittance", "Task-space admittance (4 sensors)",
               "The device moves the way the patient pushes: the hand's position and orientation and the elbow's "
               "swivel follow the four sensors (eq. 4.1-4.24), through the inverse kinematics.",
-              _TASK + SUPPORT, _task_init(False), _task_step))
+              _TASK + SUPPORT, _task_init(False), _task_step, rule=_task_rule))
 register(Mode("task-admittance-vg", "Task-space admittance, variable gain",
               "Task-space admittance whose assistance is high in free space and low near the target, for fast "
               "reaches and precise insertion (beyond the dissertation: its section 4.4).",
-              _TASK + _VG + SUPPORT, _task_init(True), _task_step, data=(_TARGET,)))
+              _TASK + _VG + SUPPORT, _task_init(True), _task_step, data=(_TARGET,), rule=_task_rule))
 register(Mode("swivel-admittance", "Task-space admittance with swivel support",
               "Task-space admittance whose elbow follows the predicted swivel (the arm ready to bring the hand to "
               "the mouth, eq. 5.22-5.24) within the joint limits, the patient's elbow still able to move it "
-              "(eq. 5.45, chapter 5).", _TASK + _SWIVEL + SUPPORT, _task_init(False), _task_step, data=(_SWIVEL_MODEL,)))
+              "(eq. 5.45, chapter 5).", _TASK + _SWIVEL + SUPPORT, _task_init(False), _task_step, data=(_SWIVEL_MODEL,),
+              rule=_task_rule))
 register(Mode("handle-admittance", "Handle admittance (1 sensor, baseline)",
               "A mass-damper at the handle only, as a single-sensor admittance controller does; the elbow is left "
               "free. For comparison with the four-sensor modes.", _HANDLE + SUPPORT, _handle_init, _handle_step))

@@ -53,16 +53,23 @@ MAX_IK_STEP_RAD = 0.05  # a larger change of the IK's answer in one tick is a br
 # the target's joint speed (rad/s), under the supervisor's limits (2.5-5): near a straight elbow a
 # small task-space step is a large joint step, and the PID would follow it into a velocity fault
 TARGET_SPEED_RADPS = (1.8, 1.8, 2.2, 1.8, 3.0, 3.5, 3.5)
-# The statics' damping (m): the task law moves joint 4 at k_i / (sigma^2 + lambda^2) rad/s per N m
-# of elbow torque, sigma the wrist Jacobian's radial singular value (0 at a straight elbow). With
-# lambda^2 = the largest k_i the UI accepts (0.017 m/(N s)) over the joint law's largest arm gain
-# (1.5 rad/(N m s)), it never asks more than the joint law can (tests/controller/test_admittance.py).
-STATICS_DAMPING_M = math.sqrt(0.017 / 1.5)
+# The statics' damping: the task law moves joint 4 at k_i / (sigma^2 + lambda^2) rad/s per N m of elbow
+# torque, sigma the wrist Jacobian's radial singular value (0 at a straight elbow). With lambda^2 =
+# k_i / ELBOW_GAIN (the joint law's largest arm gain, 1.5 rad/(N m s)) it never asks more than the joint
+# law can, at any assistance level (``statics_damping_m2``; tests/controller/test_admittance.py).
+GAIN_MAX_STATICS = 0.035  # m/(N s): k_i's bound read through the arm (at 0.04 p01 faulted on joint 5; docs/admittance.md)
+ELBOW_GAIN = 1.5
+
+
+def statics_damping_m2(gain):
+    """lambda^2 (m^2) of ``statics_force_at_wrist`` for the task gain k_i (m/(N s)); from the gain
+    set, not the soft start's ramp (which would take lambda to 0 at the press)."""
+    return gain / ELBOW_GAIN
 
 # the parameter vector (``controller.admittance.modes`` packs it)
 (P_KI, P_KP, P_KD, P_MAXE, P_DECAY, P_KO, P_MAXO, P_KS, P_MAXS, P_W0, P_W1, P_W2, P_W3, P_TABLE_Z, P_TABLE_K,
- P_VG, P_KNEAR, P_DNEAR, P_DFAR, P_VFAST, P_KPS, P_STATICS) = range(22)
-N_PARAMS = 22
+ P_VG, P_KNEAR, P_DNEAR, P_DFAR, P_VFAST, P_KPS, P_STATICS, P_DAMP2) = range(23)
+N_PARAMS = 23
 # the state vector: z (3), R_d (9), phi_z, filtered f_e (3), tau_w (3), tau_n, the joint target q_d (7: the
 # IK's last valid answer approached at TARGET_SPEED_RADPS), the previous q_d (7), qd_d (7), the valid z (3),
 # R_d (9), phi_z, ticks refused, the IK's last valid answer (7), ticks refused in a row
@@ -140,11 +147,11 @@ def table_force(p, tool_z):
 
 
 @jit.inline
-def statics_force_at_wrist(gamma, links, axes_world, wrist):
+def statics_force_at_wrist(gamma, links, axes_world, wrist, lam2):
     """The wrist force f whose torques on joints 1-4 best match ``gamma`` (7,), the sensors' joint
     torques of eq. 4.25-4.30: f = (J J^T + lambda^2 I)^-1 J gamma[:4], J (3 x 4) the wrist's
-    Jacobian of joints 1-4 (the damped least squares of J^T f = gamma[:4], lambda
-    STATICS_DAMPING_M). What joints 1-4 feel along the swivel, which moves no wrist, is eq.
+    Jacobian of joints 1-4 (the damped least squares of J^T f = gamma[:4]; ``lam2`` lambda^2, m^2,
+    ``statics_damping_m2``). What joints 1-4 feel along the swivel, which moves no wrist, is eq.
     4.21-4.23's tau_n."""
     b = (0.0, 0.0, 0.0)
     m = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
@@ -154,7 +161,6 @@ def statics_force_at_wrist(gamma, links, axes_world, wrist):
         for r in range(3):
             for k in range(3):
                 m[r][k] += c[r] * c[k]
-    lam2 = STATICS_DAMPING_M * STATICS_DAMPING_M
     r0, r1, r2 = (m[0][0] + lam2, m[0][1], m[0][2]), (m[1][0], m[1][1] + lam2, m[1][2]), (m[2][0], m[2][1], m[2][2] + lam2)
     i0, i1, i2 = v3.cross(r1, r2), v3.cross(r2, r0), v3.cross(r0, r1)  # the symmetric inverse's rows, times det
     det = v3.dot(r0, i0)
@@ -216,7 +222,8 @@ def step_kernel(p, dt, wrench, jac, frames, sensor_index, tool_index, links, axe
     if share > 0.0:
         gamma = work[W_GAMMA:W_GAMMA + 7]
         torque_kernel(wrench, jac, sensor_index, p[P_W0:P_W0 + 4], gamma)
-        f_e = v3.add(v3.scale(1.0 - share, f_e), v3.scale(share, statics_force_at_wrist(gamma, links, axes_world, wrist)))
+        f_e = v3.add(v3.scale(1.0 - share, f_e), v3.scale(share, statics_force_at_wrist(gamma, links, axes_world, wrist,
+                                                                                  p[P_DAMP2])))
     f_e = v3.add(f_e, table_force(p, tool[2, 3]))
     a = filter_fraction(dt)
     f = v3.add(vec_at(s, S_F), v3.scale(a, v3.sub(f_e, vec_at(s, S_F))))

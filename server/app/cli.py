@@ -141,10 +141,28 @@ def _cmd_protocol_list(args) -> int:
     return EXIT_OK
 
 
+def parse_mode_params(items) -> dict:
+    """``--param`` values, "[MODE.]NAME=VALUE", as {MODE or "": {NAME: VALUE}} (checked by the run)."""
+    out: dict = {}
+    for item in items or ():
+        key, eq, value = item.partition("=")
+        mode, _, name = key.rpartition(".")
+        try:
+            number = float(value)
+        except ValueError:
+            number = None
+        if not eq or not name or number is None:
+            raise InputError("--param", f"is {item!r}", "[MODE.]NAME=VALUE with a number, e.g. statics=0 or "
+                             "task-admittance.gain=0.015")
+        out.setdefault(mode, {})[name] = number
+    return out
+
+
 def _cmd_protocol_run(args) -> int:
     from server.app.headless import run_protocol
 
-    summary = asyncio.run(run_protocol(args.name, args.patient, args.seed, args.data, args.device))
+    summary = asyncio.run(run_protocol(args.name, args.patient, args.seed, args.data, args.device,
+                                       mode_params=parse_mode_params(args.param)))
     lines = [f"{summary['protocol']} on {summary['session']['patient_id']}, seed {summary['seed']}: "
              f"{summary['trials']} trials in {summary['run']['wall_s']:.0f} s (session {summary['run']['session_id']})"]
     for mode, m in summary["modes"].items():
@@ -329,6 +347,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--device", default="mock", choices=["mock", "mock-bilateral"])
     run.add_argument("--patient", default="p01_mild", help="the virtual patient (a shipped name or a TOML file)")
     run.add_argument("--seed", type=int, default=0, help="seed of the target order (recorded)")
+    run.add_argument("--param", action="append", default=[], metavar="[MODE.]NAME=VALUE",
+                     help="a mode parameter for the run, as the Mode page sets it (repeatable): NAME=VALUE sets it in "
+                          "each of the protocol's modes that has it, MODE.NAME=VALUE in one")
     run.add_argument("--json", action="store_true")
     run.set_defaults(func=_cmd_protocol_run)
     rp = sub.add_parser("report", help="write a session report (HTML, PDF, CSV) or a patient's progress report")

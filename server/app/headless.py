@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from controller import model, validate
+from controller import modes as M
 from controller.errors import ExoError, InputError
 from protocols import metrics, report
 from protocols.runner import ProtocolRunner
@@ -32,10 +33,13 @@ from server.storage import reading
 
 
 async def run_protocol(name: str, patient: str, seed: int, data_dir: str | Path, device: str = "mock",
-                       repetitions: int | None = None, device_options: dict | None = None) -> dict:
+                       repetitions: int | None = None, device_options: dict | None = None,
+                       mode_params: dict | None = None) -> dict:
     """``name``: a protocol's name or file, or a ``protocols.spec.Protocol`` itself (an experiment's
     variant of one); ``repetitions``: fewer (or more) than the protocol's own (the experiments'
-    short versions); ``device_options``: the mock's besides its patient (``model_error``)."""
+    short versions); ``device_options``: the mock's besides its patient (``model_error``);
+    ``mode_params``: {mode: {name: value}} the trials run with, as a therapist sets them on the Mode
+    page ("" for every mode of the protocol that has the parameter; ``mode_settings``)."""
     if device not in ("mock", "mock-bilateral"):
         raise InputError("--device", f"is {device!r}", "'mock' or 'mock-bilateral' (a headless run needs the simulated patient)")
     protocol = name if isinstance(name, Protocol) else load_protocol(name)
@@ -43,6 +47,7 @@ async def run_protocol(name: str, patient: str, seed: int, data_dir: str | Path,
         raise InputError("--device", f"is {device!r} but {protocol.name} moves both arms", "'mock-bilateral'")
     if repetitions is not None:
         protocol = dataclasses.replace(protocol, repetitions=validate.integer(repetitions, "repetitions", 1, 100))
+    settings = mode_settings(protocol, mode_params)
     cfg = patient_config.load(patient)
     t0 = time.perf_counter()
     server = ClinicServer(ServerConfig(realtime=False, data_dir=Path(data_dir), device=device,
@@ -55,6 +60,7 @@ async def run_protocol(name: str, patient: str, seed: int, data_dir: str | Path,
                                upper_arm_m=cfg.upper_arm_m, forearm_m=cfg.forearm_m,
                                device_height_m=cfg.device_height_m, notes=f"virtual patient {patient}")
         session_id = server.select_patient(cfg.id)
+        server.mode_params.update(settings)
         path = server.recorder.path
         runner = ProtocolRunner(server, protocol, seed, cfg.device_height_m, cfg.side, auto_reset=True,
                                 rest_q_rad=model.REST_Q_RAD if device == "mock" else None)
@@ -68,8 +74,29 @@ async def run_protocol(name: str, patient: str, seed: int, data_dir: str | Path,
     analysis = metrics.analyse(reading.read(path))
     summary = report.summarise(analysis)
     summary["run"] = dict(result, wall_s=time.perf_counter() - t0, session_id=session_id, recording=str(path),
-                          trial_results=runner.results)
+                          trial_results=runner.results, mode_params=settings)
     return summary
+
+
+def mode_settings(protocol: Protocol, mode_params: dict | None) -> dict:
+    """{mode: checked parameters} for the protocol's modes that ``mode_params`` sets ({mode or "":
+    {name: value}}); a parameter no mode of the protocol has, or out of its range, is refused."""
+    given = dict(mode_params or {})
+    for mode in given:
+        if mode and mode not in protocol.modes:
+            raise InputError("--param", f"names the mode {mode!r}", f"one of {protocol.name}'s: {', '.join(protocol.modes)}")
+    out = {}
+    for mode in protocol.modes:
+        names = {p.name for p in M.get(mode).params}
+        values = {k: v for k, v in given.get("", {}).items() if k in names}
+        values.update(given.get(mode, {}))
+        if values:
+            out[mode] = M.get(mode).check_params(values)
+    unused = set(given.get("", {})) - {k for m in protocol.modes for k in (p.name for p in M.get(m).params)}
+    if unused:
+        raise InputError("--param", f"sets {', '.join(sorted(unused))}, which no mode of {protocol.name} has",
+                         "a parameter of " + ", ".join(protocol.modes))
+    return out
 
 
 def write_report(session_id: int, out: str | Path, data_dir: str | Path) -> dict:

@@ -74,6 +74,7 @@ def _task_params(**kw):
     p[T.P_KI], p[T.P_MAXE], p[T.P_DECAY] = 0.015, 0.03, 0.5
     p[T.P_KO], p[T.P_MAXO], p[T.P_KS], p[T.P_MAXS] = 1.0, 0.3, 0.5, 0.3
     p[T.P_TABLE_Z] = -0.45
+    p[T.P_DAMP2] = T.statics_damping_m2(T.GAIN_MAX_STATICS)
     for k, v in kw.items():
         p[getattr(T, k)] = v
     return p
@@ -141,11 +142,11 @@ def test_the_statics_force_is_the_damped_least_squares_wrist_force_of_the_joint_
     from finite differences of the forward kinematics (not the axes the kernel crosses)."""
     a = arm("right")
     fs = FrameSet(a)
-    lam, h = T.STATICS_DAMPING_M, 1e-7
+    lam, h = math.sqrt(T.statics_damping_m2(T.GAIN_MAX_STATICS)), 1e-7
     for q in random_configurations(a, 20, RNG):
         fs.update(q)
         gamma = RNG.normal(size=7) * 3.0
-        f = np.array(T.statics_force_at_wrist(gamma, fs.links, fs.axes, fs.links[4, :3, 3].copy()))
+        f = np.array(T.statics_force_at_wrist(gamma, fs.links, fs.axes, fs.links[4, :3, 3].copy(), lam * lam))
         wrist = K.forward(a, q).links[4][:3, 3]
         jw = np.array([(K.forward(a, q + h * np.eye(7)[j]).links[4][:3, 3] - wrist) / h for j in range(4)]).T
         expected = np.linalg.lstsq(np.vstack([jw.T, lam * np.eye(3)]), np.concatenate([gamma[:4], np.zeros(3)]),
@@ -189,7 +190,8 @@ def test_a_push_at_any_arm_joint_is_read_toward_where_that_joint_moves_the_wrist
             J.torque_kernel(wrench, fs.jac, index, np.ones(4), gamma)
             assert np.allclose(gamma, np.eye(7)[joint], atol=1e-9)  # the straps carry the push whole
             moves = _unit(np.cross(fs.axes[joint], wrist - fs.links[joint, :3, 3]))
-            statics = _unit(np.array(T.statics_force_at_wrist(gamma, fs.links, fs.axes, wrist)))
+            statics = _unit(np.array(T.statics_force_at_wrist(gamma, fs.links, fs.axes, wrist,
+                                                                      T.statics_damping_m2(T.GAIN_MAX_STATICS))))
             summed = _unit(np.array(T.inputs(wrench, fs.frames, index, shoulder, wrist, fs.axes[4], p)[0]))
             assert statics @ moves > 0.5, (posture, joint)
             if joint == 2:
@@ -198,15 +200,20 @@ def test_a_push_at_any_arm_joint_is_read_toward_where_that_joint_moves_the_wrist
 
 def test_the_statics_damping_never_asks_the_elbow_for_more_than_the_joint_law_can():
     """At a straight elbow (the wrist Jacobian's radial singular value 0) an elbow torque moves joint 4
-    at k_i / lambda^2 rad/s per N m; at the largest k_i the UI accepts that is at most the joint law's
-    largest arm gain."""
-    import controller.admittance.modes  # noqa: F401  (registers the modes)
+    at k_i / lambda^2 rad/s per N m; at every k_i the UI accepts, as the mode packs it, that is at most
+    the joint law's largest arm gain, and lambda does not follow the soft start's ramp."""
+    from controller.admittance.modes import _TASK_GAINS
+    from controller.admittance.modes import _task_params as packed
     from controller.modes import get
 
-    task, joint = get("task-admittance").params, get("joint-admittance").params
-    most_ki = next(x.upper for x in task if x.name == "gain")
+    task, joint = get("task-admittance"), get("joint-admittance").params
     most_joint = next(x.upper for x in joint if x.name == "gain")
-    assert most_ki / T.STATICS_DAMPING_M ** 2 <= most_joint * (1 + 1e-12)
+    gain = next(x for x in task.params if x.name == "gain")
+    for k_i in (gain.lower, 0.01, gain.upper):
+        p = packed(task.check_params({"gain": k_i}), False)
+        assert p[T.P_KI] / p[T.P_DAMP2] <= most_joint * (1 + 1e-12)
+        assert p[T.P_DAMP2] > 0.0
+    assert T.P_DAMP2 not in _TASK_GAINS
 
 
 def test_a_virtual_table_pushes_the_hand_up_only_below_its_top():

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from controller import modes as M
+from controller.admittance.modes import largest_task_gain
 from controller.errors import InputError
 from protocols import spec
 from server.devices.clock import SimClock
@@ -97,11 +98,13 @@ def _bounds():
             elif p.name in ("decay", "mass", "damping", "inertia", "damping_rotation"):
                 cases.append((name, {p.name: p.lower}))
     # swivel support: only its own parameters (the task-space ones are above)
-    cases += [("swivel-admittance", {"gain_swivel": 1.0}), ("swivel-admittance", {"max_give_swivel": 1.5}),
+    cases += [("swivel-admittance", {"gain_swivel": 0.6}), ("swivel-admittance", {"max_give_swivel": 1.5}),
               ("swivel-admittance", {"swivel_return": 0.2}), ("swivel-admittance", {"swivel_return": 5.0}),
               ("swivel-admittance", {"swivel_rate": 2.0})]
-    # the force read through the arm in full, with the largest gain (its damping is set for that gain)
-    cases += [(name, {"statics": 1.0, "gain": 0.017}) for name in ("task-admittance", "task-admittance-vg")]
+    # the gain's bound across the reading (``largest_task_gain``): eq. 4.6's sum and half read through the
+    # arm, each at its largest gain (read through the arm in full, the default, is the gain's upper bound
+    # above; the variable-gain mode without a target is the fixed gain)
+    cases += [("task-admittance", {"statics": s, "gain": largest_task_gain(s)}) for s in (0.0, 0.5)]
     return cases
 
 
@@ -120,8 +123,23 @@ def test_every_gain_the_ui_accepts_keeps_the_mock_stable(mode, params):
 
 
 def test_a_gain_outside_its_range_is_refused_with_the_range():
-    with pytest.raises(InputError, match=r"gain.*0\.002.*0\.017"):
+    with pytest.raises(InputError, match=r"gain.*0\.002.*0\.035"):
         M.get("task-admittance").check_params({"gain": 0.5})
+
+
+@pytest.mark.parametrize("mode", ("task-admittance", "task-admittance-vg", "swivel-admittance"))
+def test_the_task_gains_bound_follows_how_the_force_is_read(mode):
+    """Read as eq. 4.6's sum the task law takes k_i up to 0.017 m/(N s), read through the arm up to
+    0.035, in proportion between; a larger gain is refused with the bound at that share."""
+    m = M.get(mode)
+    assert m.check_params({"statics": 1.0, "gain": 0.035})["gain"] == 0.035
+    assert m.check_params({"statics": 0.0, "gain": 0.017})["gain"] == 0.017
+    assert largest_task_gain(0.5) == pytest.approx(0.026, abs=1e-12)
+    with pytest.raises(InputError, match=r"Assistance level \(gain\): is 20 mm/s per N with 0 % .*2 \.\. 17 mm/s per N "
+                                         r"at that share \(gain <= 0\.017 m/\(N s\)"):
+        m.check_params({"statics": 0.0, "gain": 0.02})
+    with pytest.raises(InputError, match=r"with 50 % .*2 \.\. 26 mm/s per N"):
+        m.check_params({"statics": 0.5, "gain": 0.03})
 
 
 @pytest.mark.parametrize("start, then", [("manual", "task-admittance"), ("task-admittance", "joint-admittance"),
