@@ -79,10 +79,14 @@ def _hold(est, cmd: ModeCommand) -> None:
 
 
 # ------------------------------------------------------------------ task space
+# k_i's bounds (m/(N s)) read as eq. 4.6's sum (0.025 faulted 4 of the cohort's 408 trials) and read through
+# the arm (at 0.04 p01 faulted on joint 5); docs/admittance.md, "Gains and stability"
+GAIN_MAX_SUM, GAIN_MAX_STATICS = 0.017, 0.035
+_GAIN = Param("gain", 0.03, 0.002, GAIN_MAX_STATICS, "m/(N s)", "wrist speed per newton of force error (k_i of "
+              "eq. 4.7); at most GAIN_MAX_SUM with the force read as eq. 4.6's sum (``largest_task_gain``)",
+              label="Assistance level", display_scale=1000.0, display_unit="mm/s per N")
 _TASK = (
-    Param("gain", 0.03, 0.002, T.GAIN_MAX_STATICS, "m/(N s)", "wrist speed per newton of force error (k_i of "
-          "eq. 4.7); at most GAIN_MAX_SUM with the force read as eq. 4.6's sum (``largest_task_gain``)",
-          label="Assistance level", display_scale=1000.0, display_unit="mm/s per N"),
+    _GAIN,
     Param("compliance", 0.0, 0.0, 0.0001, "m/N", "spring term k_p of eq. 4.7 (with stiff straps k_p K > 1 oscillates)",
           label="Compliance", display_scale=1000.0, display_unit="mm/N"),
     Param("force_rate", 0.0, 0.0, 0.05, "s", "k_d of eq. 4.7 (the force-rate term, -k_d x')", label="Force-rate damping"),
@@ -105,13 +109,10 @@ _TASK = (
           "torques (1), the rest eq. 4.6's sum of forces (0: the dissertation's; docs/admittance.md)",
           label="Force read through the arm", display_scale=100.0, display_unit="%"),
 )
-GAIN_MAX_SUM = 0.017  # m/(N s): k_i's bound read as eq. 4.6's sum (0.025 faulted 4 of the cohort's 408 trials)
-
-
 def largest_task_gain(statics: float) -> float:
     """The largest k_i the task modes accept at this share of the force read through the arm: from
-    GAIN_MAX_SUM (eq. 4.6's sum) to T.GAIN_MAX_STATICS (read through the arm), in proportion."""
-    return GAIN_MAX_SUM + (T.GAIN_MAX_STATICS - GAIN_MAX_SUM) * statics
+    GAIN_MAX_SUM (eq. 4.6's sum) to GAIN_MAX_STATICS (read through the arm), in proportion."""
+    return GAIN_MAX_SUM + (GAIN_MAX_STATICS - GAIN_MAX_SUM) * statics
 
 
 def _task_rule(p: dict) -> None:
@@ -119,12 +120,12 @@ def _task_rule(p: dict) -> None:
     words and units with the engineering ones beside them."""
     most = largest_task_gain(p["statics"])
     if p["gain"] > most * (1.0 + 1e-9):
-        g = _TASK[0]
+        g = _GAIN
         k, unit = g.display_scale, g.display_unit
         raise InputError(f"{g.label} ({g.name})", f"is {p['gain'] * k:g} {unit} with {100.0 * p['statics']:g} % of "
                          f"the force read through the arm", f"{g.lower * k:g} .. {most * k:.4g} {unit} at that share "
                          f"({g.name} <= {most:.4g} {g.unit}; {GAIN_MAX_SUM * k:g} read as eq. 4.6's sum, "
-                         f"{T.GAIN_MAX_STATICS * k:g} read through the arm): lower the assistance first")
+                         f"{GAIN_MAX_STATICS * k:g} read through the arm): lower the assistance first")
 
 
 _VG = (

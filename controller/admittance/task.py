@@ -57,7 +57,6 @@ TARGET_SPEED_RADPS = (1.8, 1.8, 2.2, 1.8, 3.0, 3.5, 3.5)
 # torque, sigma the wrist Jacobian's radial singular value (0 at a straight elbow). With lambda^2 =
 # k_i / ELBOW_GAIN (the joint law's largest arm gain, 1.5 rad/(N m s)) it never asks more than the joint
 # law can, at any assistance level (``statics_damping_m2``; tests/controller/test_admittance.py).
-GAIN_MAX_STATICS = 0.035  # m/(N s): k_i's bound read through the arm (at 0.04 p01 faulted on joint 5; docs/admittance.md)
 ELBOW_GAIN = 1.5
 
 

@@ -85,17 +85,17 @@ def mode_settings(protocol: Protocol, mode_params: dict | None) -> dict:
     for mode in given:
         if mode and mode not in protocol.modes:
             raise InputError("--param", f"names the mode {mode!r}", f"one of {protocol.name}'s: {', '.join(protocol.modes)}")
-    out = {}
-    for mode in protocol.modes:
-        names = {p.name for p in M.get(mode).params}
-        values = {k: v for k, v in given.get("", {}).items() if k in names}
-        values.update(given.get(mode, {}))
-        if values:
-            out[mode] = M.get(mode).check_params(values)
-    unused = set(given.get("", {})) - {k for m in protocol.modes for k in (p.name for p in M.get(m).params)}
+    names = {mode: {p.name for p in M.get(mode).params} for mode in protocol.modes}
+    unused = set(given.get("", {})) - set().union(*names.values())
     if unused:
         raise InputError("--param", f"sets {', '.join(sorted(unused))}, which no mode of {protocol.name} has",
                          "a parameter of " + ", ".join(protocol.modes))
+    out = {}
+    for mode in protocol.modes:
+        values = {k: v for k, v in given.get("", {}).items() if k in names[mode]}
+        values.update(given.get(mode, {}))
+        if values:
+            out[mode] = M.get(mode).check_params(values)
     return out
 
 

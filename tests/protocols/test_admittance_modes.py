@@ -98,9 +98,12 @@ def _bounds():
             elif p.name in ("decay", "mass", "damping", "inertia", "damping_rotation"):
                 cases.append((name, {p.name: p.lower}))
     # swivel support: only its own parameters (the task-space ones are above)
-    cases += [("swivel-admittance", {"gain_swivel": 0.6}), ("swivel-admittance", {"max_give_swivel": 1.5}),
-              ("swivel-admittance", {"swivel_return": 0.2}), ("swivel-admittance", {"swivel_return": 5.0}),
-              ("swivel-admittance", {"swivel_rate": 2.0})]
+    bound = {p.name: (p.lower, p.upper) for p in M.get("swivel-admittance").params}
+    cases += [("swivel-admittance", {"gain_swivel": bound["gain_swivel"][1]}),
+              ("swivel-admittance", {"max_give_swivel": bound["max_give_swivel"][1]}),
+              ("swivel-admittance", {"swivel_return": bound["swivel_return"][0]}),
+              ("swivel-admittance", {"swivel_return": bound["swivel_return"][1]}),
+              ("swivel-admittance", {"swivel_rate": bound["swivel_rate"][1]})]
     # the gain's bound across the reading (``largest_task_gain``): eq. 4.6's sum and half read through the
     # arm, each at its largest gain (read through the arm in full, the default, is the gain's upper bound
     # above; the variable-gain mode without a target is the fixed gain)
