@@ -80,9 +80,9 @@ def _hold(est, cmd: ModeCommand) -> None:
 
 # ------------------------------------------------------------------ task space
 # k_i's bounds (m/(N s)) read as eq. 4.6's sum (0.025 faulted 4 of the cohort's 408 trials) and read through
-# the arm (at 0.04 p01 faulted on joint 5); docs/admittance.md, "Gains and stability"
-GAIN_MAX_SUM, GAIN_MAX_STATICS = 0.017, 0.035
-_GAIN = Param("gain", 0.03, 0.002, GAIN_MAX_STATICS, "m/(N s)", "wrist speed per newton of force error (k_i of "
+# the arm (at 0.08 p01 faulted on joint 5, with joint 5's PID kd 1.5); docs/admittance.md, "Gains and stability"
+GAIN_MAX_SUM, GAIN_MAX_STATICS = 0.017, 0.07
+_GAIN = Param("gain", 0.06, 0.002, GAIN_MAX_STATICS, "m/(N s)", "wrist speed per newton of force error (k_i of "
               "eq. 4.7); at most GAIN_MAX_SUM with the force read as eq. 4.6's sum (``largest_task_gain``)",
               label="Assistance level", display_scale=1000.0, display_unit="mm/s per N")
 _TASK = (
@@ -260,6 +260,12 @@ def _soft_start(st: _State, est, gains: tuple) -> np.ndarray:
 
 
 _TASK_GAINS = (T.P_KI, T.P_KO, T.P_KS)
+# Joint 5's PID (kd 0.5 N m s/rad against kp 20 N m/rad) is damped 0.42-0.51 of critical on the device's
+# inertia; the task law's swivel rang it at 6-7.5 Hz until it passed 4 rad/s. The task modes add this
+# damping on joint 5 against their target's rate (kd 1.5 in all, 1.26-1.52 of critical): docs/admittance.md,
+# "Joint 5's damping". Only here: the handle baseline's free elbow is held by the PID's damping alone, and a
+# PID kd of 1.5 saturated subject 4's upper-arm sensor in 3 of its 6 handle trials.
+JOINT5_DAMPING_NMS = 1.0
 _JOINT_GAINS = (J.P_KI_ARM, J.P_KI_WRIST)
 
 
@@ -280,6 +286,7 @@ def _task_step(st: _State, est, p: dict, data: dict, cmd: ModeCommand):
                       jt.q_des, jt.qd_des)
         T.blend_kernel(st.share, st.q_des, st.qd_des, jt.q_des, jt.qd_des, st.q_out, st.qd_out)
         cmd.hold_at(st.q_out, st.qd_out)
+        cmd.tau_ff[4] += JOINT5_DAMPING_NMS * (st.qd_out[4] - est.qd[4])
     support(cmd, p)
     return st
 

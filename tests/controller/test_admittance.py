@@ -16,8 +16,10 @@ from controller.admittance import task as T
 from controller.frames import FrameSet
 from controller.ik import IkConsts
 from controller.model import SENSOR_NAMES, arm, random_configurations
+from controller.modes import get
 
 RNG = np.random.default_rng(4)
+DEFAULT_KI = get("task-admittance").defaults()["gain"]  # m/(N s)
 
 
 def _unit(v):
@@ -74,7 +76,7 @@ def _task_params(**kw):
     p[T.P_KI], p[T.P_MAXE], p[T.P_DECAY] = 0.015, 0.03, 0.5
     p[T.P_KO], p[T.P_MAXO], p[T.P_KS], p[T.P_MAXS] = 1.0, 0.3, 0.5, 0.3
     p[T.P_TABLE_Z] = -0.45
-    p[T.P_DAMP2] = T.statics_damping_m2(0.03)  # the default k_i's
+    p[T.P_DAMP2] = T.statics_damping_m2(DEFAULT_KI)  # the default k_i's
     for k, v in kw.items():
         p[getattr(T, k)] = v
     return p
@@ -142,7 +144,7 @@ def test_the_statics_force_is_the_damped_least_squares_wrist_force_of_the_joint_
     from finite differences of the forward kinematics (not the axes the kernel crosses)."""
     a = arm("right")
     fs = FrameSet(a)
-    lam, h = math.sqrt(T.statics_damping_m2(0.03)), 1e-7
+    lam, h = math.sqrt(T.statics_damping_m2(DEFAULT_KI)), 1e-7
     for q in random_configurations(a, 20, RNG):
         fs.update(q)
         gamma = RNG.normal(size=7) * 3.0
@@ -191,7 +193,7 @@ def test_a_push_at_any_arm_joint_is_read_toward_where_that_joint_moves_the_wrist
             assert np.allclose(gamma, np.eye(7)[joint], atol=1e-9)  # the straps carry the push whole
             moves = _unit(np.cross(fs.axes[joint], wrist - fs.links[joint, :3, 3]))
             statics = _unit(np.array(T.statics_force_at_wrist(gamma, fs.links, fs.axes, wrist,
-                                                                      T.statics_damping_m2(0.03))))
+                                                                      T.statics_damping_m2(DEFAULT_KI))))
             summed = _unit(np.array(T.inputs(wrench, fs.frames, index, shoulder, wrist, fs.axes[4], p)[0]))
             assert statics @ moves > 0.5, (posture, joint)
             if joint == 2:

@@ -126,23 +126,23 @@ def test_every_gain_the_ui_accepts_keeps_the_mock_stable(mode, params):
 
 
 def test_a_gain_outside_its_range_is_refused_with_the_range():
-    with pytest.raises(InputError, match=r"gain.*0\.002.*0\.035"):
+    with pytest.raises(InputError, match=r"gain.*0\.002.*0\.07"):
         M.get("task-admittance").check_params({"gain": 0.5})
 
 
 @pytest.mark.parametrize("mode", ("task-admittance", "task-admittance-vg", "swivel-admittance"))
 def test_the_task_gains_bound_follows_how_the_force_is_read(mode):
     """Read as eq. 4.6's sum the task law takes k_i up to 0.017 m/(N s), read through the arm up to
-    0.035, in proportion between; a larger gain is refused with the bound at that share."""
+    0.07, in proportion between; a larger gain is refused with the bound at that share."""
     m = M.get(mode)
-    assert m.check_params({"statics": 1.0, "gain": 0.035})["gain"] == 0.035
+    assert m.check_params({"statics": 1.0, "gain": 0.07})["gain"] == 0.07
     assert m.check_params({"statics": 0.0, "gain": 0.017})["gain"] == 0.017
-    assert largest_task_gain(0.5) == pytest.approx(0.026, abs=1e-12)
+    assert largest_task_gain(0.5) == pytest.approx(0.0435, abs=1e-12)
     with pytest.raises(InputError, match=r"Assistance level \(gain\): is 20 mm/s per N with 0 % .*2 \.\. 17 mm/s per N "
                                          r"at that share \(gain <= 0\.017 m/\(N s\)"):
         m.check_params({"statics": 0.0, "gain": 0.02})
-    with pytest.raises(InputError, match=r"with 50 % .*2 \.\. 26 mm/s per N"):
-        m.check_params({"statics": 0.5, "gain": 0.03})
+    with pytest.raises(InputError, match=r"with 50 % .*2 \.\. 43\.5 mm/s per N"):
+        m.check_params({"statics": 0.5, "gain": 0.05})
 
 
 @pytest.mark.parametrize("start, then", [("manual", "task-admittance"), ("task-admittance", "joint-admittance"),

@@ -285,13 +285,13 @@ def test_a_short_peg_in_hole_protocol_runs_to_the_end_and_its_report_opens(brows
     page.get_by_role("tab", name="Mode").click()
     choose(page, "Treatment mode", "task-admittance")
     # the gain's bound follows how the force is read: read as eq. 4.6's sum, 30 is too much
-    field(page, "Assistance level [2 .. 35 mm/s per N]").fill("30")
+    field(page, "Assistance level [2 .. 70 mm/s per N]").fill("30")
     field(page, "Force read through the arm [0 .. 100 %]").fill("0")
     page.wait_for_timeout(300)
     click(page, "Apply mode")
     page.get_by_text(re.compile(r"Refused: Assistance level \(gain\): is 30 mm/s per N with 0 % of the force read "
                                 r"through the arm; allowed: 2 \.\. 17 mm/s per N at that share")).wait_for(timeout=10000)
-    field(page, "Assistance level [2 .. 35 mm/s per N]").fill("12")
+    field(page, "Assistance level [2 .. 70 mm/s per N]").fill("12")
     page.wait_for_timeout(300)
     click(page, "Apply mode")
     wait_status(page, "Mode task-admittance |")
