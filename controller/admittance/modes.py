@@ -266,6 +266,7 @@ _TASK_GAINS = (T.P_KI, T.P_KO, T.P_KS)
 # "Joint 5's damping". Only here: the handle baseline's free elbow is held by the PID's damping alone, and a
 # PID kd of 1.5 saturated subject 4's upper-arm sensor in 3 of its 6 handle trials.
 JOINT5_DAMPING_NMS = 1.0
+_DAMPING = JOINT5_DAMPING_NMS * np.eye(7)[4]  # per joint, for ``T.blend_kernel``
 _JOINT_GAINS = (J.P_KI_ARM, J.P_KI_WRIST)
 
 
@@ -284,9 +285,9 @@ def _task_step(st: _State, est, p: dict, data: dict, cmd: ModeCommand):
         J.step_kernel(_soft_start(jt, est, _JOINT_GAINS), est.dt_s, est.wrench_world, fs.jac, est.sensor_index,
                       jt.extra, est.q, est.qd, st.lo, st.hi, jt.s,
                       jt.q_des, jt.qd_des)
-        T.blend_kernel(st.share, st.q_des, st.qd_des, jt.q_des, jt.qd_des, st.q_out, st.qd_out)
+        T.blend_kernel(st.share, st.q_des, st.qd_des, jt.q_des, jt.qd_des, st.q_out, st.qd_out, _DAMPING, est.qd,
+                       cmd.tau_ff)
         cmd.hold_at(st.q_out, st.qd_out)
-        cmd.tau_ff[4] += JOINT5_DAMPING_NMS * (st.qd_out[4] - est.qd[4])
     support(cmd, p)
     return st
 

@@ -299,11 +299,14 @@ def step_kernel(p, dt, wrench, jac, frames, sensor_index, tool_index, links, axe
 
 
 @jit.kernel
-def blend_kernel(share, q_task, qd_task, q_joint, qd_joint, q_out, qd_out) -> None:
-    """The target: ``share`` of the task-space law's and the rest of the joint-space law's."""
+def blend_kernel(share, q_task, qd_task, q_joint, qd_joint, q_out, qd_out, damping, qd, tau_ff) -> None:
+    """The target: ``share`` of the task-space law's and the rest of the joint-space law's; and
+    ``damping`` (7,) N m s/rad against the target's rate added to the feed-forward ``tau_ff``
+    (joint 5's: ``controller.admittance.modes.JOINT5_DAMPING_NMS``)."""
     for j in range(7):
         q_out[j] = share * q_task[j] + (1.0 - share) * q_joint[j]
         qd_out[j] = share * qd_task[j] + (1.0 - share) * qd_joint[j]
+        tau_ff[j] += damping[j] * (qd_out[j] - qd[j])
 
 
 @jit.kernel
