@@ -15,7 +15,7 @@ ROOT = Path(__file__).resolve().parents[2]
 def test_swivel_support_lowers_the_mouth_rule_patients_task_energy(tmp_path):
     """The task's positive interaction energy (the sum of its three reaches) is lower with swivel
     support for a patient whose elbow follows the mouth rule along its reaches (20 repetitions:
-    -4.3 % before the task modes damped joint 5; one here: 68.40 -> 67.69 J, -1.0 %), with no fault and both modes in the report's ANOVA."""
+    -1.2 %, p 0.008, -4.3 % before the task modes damped joint 5; one here: 68.40 -> 67.69 J, -1.0 %), with no fault and both modes in the report's ANOVA."""
     spec = (ROOT / "protocols" / "builtin" / "swivel-reach.toml").read_text()
     assert "hand_free = true" in spec  # the patient's own hand: its habit, not the plate, sets the elbow
     path = tmp_path / "swivel-short.toml"
