@@ -80,7 +80,8 @@ def _hold(est, cmd: ModeCommand) -> None:
 
 # ------------------------------------------------------------------ task space
 # k_i's bounds (m/(N s)) read as eq. 4.6's sum (0.025 faulted 4 of the cohort's 408 trials) and read through
-# the arm (at 0.08 p01 faulted on joint 5, with joint 5's PID kd 1.5); docs/admittance.md, "Gains and stability"
+# the arm (at 0.08 p01 faulted on joint 5, with the task modes' joint-5 damping); docs/admittance.md, "Gains and
+# stability"
 GAIN_MAX_SUM, GAIN_MAX_STATICS = 0.017, 0.07
 _GAIN = Param("gain", 0.06, 0.002, GAIN_MAX_STATICS, "m/(N s)", "wrist speed per newton of force error (k_i of "
               "eq. 4.7); at most GAIN_MAX_SUM with the force read as eq. 4.6's sum (``largest_task_gain``)",
